@@ -1,0 +1,240 @@
+"""``depthlight``: the command-line entry point.
+
+Every subcommand is ``main(argv) -> int``; a user's mistake prints one line
+``depthlight: error: ...`` and returns 1, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EPILOG = """examples:
+  depthlight run samples/classroom.jpg --fov 90 --camera-height 1.2 \\
+      --object samples/bunny.ply --at 0.4,0.76,2.2 --scale 1.5 --out shots/classroom
+  depthlight run pano.hdr --input-kind pano-hdr --camera-height 1.6 --out shots/x
+  depthlight stage depth shots/classroom --method room-prior
+  depthlight methods
+"""
+
+
+def _triple(text: str):
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,z in metres, got {text!r}") from None
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected three numbers x,y,z, got {text!r}")
+    return values
+
+
+def _option(text: str):
+    """``stage.key=value`` with value parsed as JSON when it can be."""
+    import json
+
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise argparse.ArgumentTypeError(f"expected stage.option=value, got {text!r}")
+    key, value = text.split("=", 1)
+    stage, name = key.split(".", 1)
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    return stage, name, parsed
+
+
+class _ObjectAction(argparse.Action):
+    """``--object`` starts a new object; ``--at/--scale/--rotate-y`` set the last one."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        objects = getattr(namespace, "objects", None) or []
+        if self.dest == "object":
+            objects.append({"path": values})
+        elif not objects:
+            parser.error(f"{option_string} must follow an --object")
+        else:
+            objects[-1][self.dest] = values
+        namespace.objects = objects
+
+
+def _add_run_parser(sub):
+    p = sub.add_parser(
+        "run", help="photo or panorama -> USD shot (every stage)",
+        description="Build a shot folder from one photo (or a 360 LDR/HDR panorama): camera, panorama, "
+                    "HDR, depth, emissive mesh, objects, shadow catchers, preview and shot.usda. "
+                    "Writes into a temporary folder and moves it into place when every stage succeeded.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("input", help="the photo (JPEG/PNG/TIFF) or a 2:1 panorama (.hdr/.exr for HDR)")
+    p.add_argument("--out", required=True, help="shot folder to create (refused if it exists, unless --force)")
+    p.add_argument("--input-kind", default="auto", choices=["auto", "photo", "pano-ldr", "pano-hdr"],
+                   help="auto: .hdr/.exr are HDR panoramas, 2:1 images LDR panoramas, else a photo")
+    p.add_argument("--fov", dest="fov_deg", type=float, default=90.0,
+                   help="horizontal field of view of the photo in degrees, 0 < fov < 180 (default 90)")
+    p.add_argument("--tilt", dest="tilt_deg", type=float, default=0.0,
+                   help="camera pitch in degrees, positive looks up, -90 < tilt < 90 (default 0)")
+    p.add_argument("--camera-height", dest="camera_height_m", type=float, required=True,
+                   help="height of the lens above the floor in metres (gives the scene its scale)")
+    p.add_argument("--quality", default="preview", choices=["draft", "preview", "final"],
+                   help="panorama size / mesh budget / render samples preset (default preview)")
+    p.add_argument("--object", dest="object", action=_ObjectAction, metavar="FILE",
+                   help="a USD, PLY or OBJ object to insert (repeatable; --at/--scale/--rotate-y follow it)")
+    p.add_argument("--at", dest="at_m", action=_ObjectAction, type=_triple, metavar="X,Y,Z",
+                   help="where the object's base rests, metres, world frame (+Z forward, +Y up, +X left)")
+    p.add_argument("--scale", dest="scale", action=_ObjectAction, type=float, help="uniform scale of the object")
+    p.add_argument("--rotate-y", dest="rotate_y_deg", action=_ObjectAction, type=float, metavar="DEG",
+                   help="rotation of the object about +Y in degrees")
+    p.add_argument("--panorama-method", help="panorama fill method (see 'depthlight methods')")
+    p.add_argument("--hdr-method", help="LDR -> HDR method")
+    p.add_argument("--depth-method", help="depth method")
+    p.add_argument("--depth-file", help="depth EXR for --depth-method file (lat-long, metres)")
+    p.add_argument("--light-gain", type=float, help="hdr: peak gain of a clipped light of 0.01 sr (default 20)")
+    p.add_argument("--ceiling-height", type=float, help="depth: ceiling height in metres (default 2.7)")
+    p.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
+                   help="any method option, e.g. --set emitter.dome=true --set depth.wall_distance_m=4")
+    p.add_argument("--force", action="store_true", help="update an existing shot folder (unchanged stages skip)")
+    p.add_argument("--quiet", action="store_true", help="print only the final summary")
+
+
+def _collect_options(args) -> dict:
+    options: dict = {}
+    for stage, key, value in args.options:
+        options.setdefault(stage, {})[key] = value
+    if getattr(args, "light_gain", None) is not None:
+        options.setdefault("hdr", {})["light_gain"] = args.light_gain
+    if getattr(args, "ceiling_height", None) is not None:
+        options.setdefault("depth", {})["ceiling_height_m"] = args.ceiling_height
+    return options
+
+
+def _cmd_run(args) -> int:
+    from depthlight_usd.pipeline import ObjectSpec, run_shot
+
+    methods = {k: v for k, v in (("panorama", args.panorama_method), ("hdr", args.hdr_method),
+                                  ("depth", args.depth_method)) if v}
+    if args.depth_file and "depth" not in methods:
+        methods["depth"] = "file"
+    objects = []
+    for o in getattr(args, "objects", None) or []:
+        objects.append(ObjectSpec(path=o["path"], at_m=o.get("at_m", (0.0, 0.0, 2.0)), scale=o.get("scale", 1.0),
+                                  rotate_y_deg=o.get("rotate_y_deg", 0.0)))
+    log = (lambda *_: None) if args.quiet else print
+    result = run_shot(args.input, out=args.out, camera_height_m=args.camera_height_m, fov_deg=args.fov_deg,
+                      tilt_deg=args.tilt_deg, input_kind=args.input_kind, quality=args.quality, objects=objects,
+                      methods=methods, options=_collect_options(args), depth_file=args.depth_file,
+                      force=args.force, log=log)
+    _print_written(Path(args.out))
+    print(f"shot: {result['shot']}")
+    return 0
+
+
+def _print_written(shot_dir: Path) -> None:
+    print(f"wrote {shot_dir}/:")
+    for path in sorted(p for p in shot_dir.rglob("*") if p.is_file()):
+        print(f"  {path.relative_to(shot_dir)}  ({path.stat().st_size / 1024:.0f} KiB)")
+
+
+def _cmd_stage(args) -> int:
+    from depthlight_usd.pipeline import run_stage
+
+    options = {}
+    for stage, key, value in args.options:
+        if stage != args.name:
+            raise SystemExit(_fail(f"--set {stage}.{key}: this command runs stage {args.name!r} only"))
+        options[key] = value
+    result = run_stage(args.name, args.shot, method=args.method, options=options)
+    if result["stale"]:
+        print(f"out of date now: {', '.join(result['stale'])} "
+              f"(run 'depthlight stage NAME {args.shot}' for each, in that order)")
+    print(f"shot: {result['shot']}")
+    return 0
+
+
+def _cmd_methods(args) -> int:
+    from depthlight_usd.stages import ORDER, STAGES
+
+    for name in ORDER:
+        spec = STAGES[name]
+        print(f"{name:<9} {spec.description}")
+        if spec.methods is not None:
+            for method in spec.methods.methods():
+                default = " (default)" if method.name == spec.methods.default else ""
+                print(f"    {method.name:<12} {method.description}{default}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from depthlight_usd.bench.stages import bench_stages
+
+    bench_stages(args.input, presets=args.preset or ["draft", "preview", "final"], repeats=args.repeats,
+                 fov_deg=args.fov_deg, camera_height_m=args.camera_height_m)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from depthlight_usd import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="depthlight",
+        description="DepthLight-USD: light virtual objects with a photo's own light. One photo -> 360 HDR "
+                    "panorama -> depth -> emissive mesh -> a USD shot with camera, emitter, shadow catchers "
+                    "and objects, ready for usdview, Houdini or the Mitsuba delegate.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"depthlight-usd {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_run_parser(sub)
+    from depthlight_usd.stages import ORDER
+
+    s = sub.add_parser("stage", help="re-run one stage of an existing shot",
+                       description="Re-run one stage of a shot with its recorded parameters (and any override); "
+                                   "shot.usda records the change. Later stages are listed if now out of date.")
+    s.add_argument("name", choices=ORDER, help="the stage")
+    s.add_argument("shot", help="the shot folder")
+    s.add_argument("--method", help="switch the stage's method (see 'depthlight methods')")
+    s.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
+                   help="a method option of this stage")
+    sub.add_parser("methods", help="list every stage and its methods",
+                   description="List every stage, what it does, and the methods it can use.")
+    b = sub.add_parser("bench", help="time every stage for each quality preset",
+                       description="Run the estimation stages on a photo for each preset and print seconds per "
+                                   "stage (best of --repeats).")
+    b.add_argument("--stages", action="store_true", help="per-stage timing table (the default)")
+    b.add_argument("--input", default=str(Path(__file__).resolve().parents[2] / "samples" / "classroom.jpg"))
+    b.add_argument("--preset", action="append", choices=["draft", "preview", "final"])
+    b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--fov", dest="fov_deg", type=float, default=90.0)
+    b.add_argument("--camera-height", dest="camera_height_m", type=float, default=1.2)
+    return parser
+
+
+def _fail(message: str) -> int:
+    print(f"depthlight: error: {message}", file=sys.stderr)
+    return 1
+
+
+def main(argv=None) -> int:
+    from depthlight_usd.errors import DepthLightError
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed its one-line usage error
+        return 0 if exc.code in (0, None) else 1
+    handlers = {"run": _cmd_run, "stage": _cmd_stage, "methods": _cmd_methods, "bench": _cmd_bench}
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return handlers[args.command](args)
+    except DepthLightError as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        return _fail("interrupted; nothing was written")
+
+
+def entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

@@ -1,0 +1,105 @@
+"""The fixed conventions of DESIGN.md: world axes, panorama mapping, camera.
+
+World: Y up, metres, floor at y = 0, camera at (0, h, 0) looking toward +Z.
+Panorama (equirectangular, latitude-longitude, as UsdLux DomeLight reads it)::
+
+    lon = pi * (1 - 2 u)        u in [0, 1], u = 0.5 looks along +Z, u = 0.25 along +X
+    lat = pi * (0.5 - v)        v in [0, 1], v = 0 is +Y (top row)
+    d   = (sin lon cos lat, sin lat, cos lon cos lat)
+
+Pixel (column i, row j) of a W x H panorama has its centre at
+``u = (i + 0.5) / W``, ``v = (j + 0.5) / H``.
+
+Camera: a USD camera looks down its local -Z with +Y up. Its local-to-world
+rotation is ``R = Ry(180 deg) @ Rx(tilt)``, so with tilt t the camera looks
+along ``(0, sin t, cos t)`` and its image-right is world -X.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+UP_AXIS = "Y"
+METERS_PER_UNIT = 1.0
+
+
+def uv_to_direction(u, v):
+    """Unit world directions of panorama coordinates.
+
+    Parameters
+    ----------
+    u, v : array_like
+        Panorama coordinates in [0, 1] (any matching shapes).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(..., 3)`` unit vectors, ``d = (sin lon cos lat, sin lat, cos lon cos lat)``
+        with ``lon = pi (1 - 2u)`` and ``lat = pi (0.5 - v)``.
+    """
+    lon = np.pi * (1.0 - 2.0 * np.asarray(u, dtype=np.float64))
+    lat = np.pi * (0.5 - np.asarray(v, dtype=np.float64))
+    cos_lat = np.cos(lat)
+    return np.stack([np.sin(lon) * cos_lat, np.sin(lat), np.cos(lon) * cos_lat], axis=-1)
+
+
+def direction_to_uv(dirs):
+    """Panorama coordinates of world directions (inverse of :func:`uv_to_direction`).
+
+    ``lon = atan2(x, z)``, ``lat = asin(y / |d|)``, ``u = (1 - lon / pi) / 2``,
+    ``v = 0.5 - lat / pi``. Directions need not be normalised; u is in [0, 1).
+    """
+    d = np.asarray(dirs, dtype=np.float64)
+    norm = np.linalg.norm(d, axis=-1)
+    norm = np.where(norm > 0.0, norm, 1.0)
+    lon = np.arctan2(d[..., 0], d[..., 2])
+    lat = np.arcsin(np.clip(d[..., 1] / norm, -1.0, 1.0))
+    u = np.mod(0.5 * (1.0 - lon / np.pi), 1.0)
+    v = 0.5 - lat / np.pi
+    return u, v
+
+
+def pixel_centres_uv(width_px: int, height_px: int):
+    """(u, v) grids of the pixel centres of a ``height_px x width_px`` panorama."""
+    u = (np.arange(width_px) + 0.5) / width_px
+    v = (np.arange(height_px) + 0.5) / height_px
+    return np.meshgrid(u, v)
+
+
+def panorama_directions(width_px: int, height_px: int):
+    """``(H, W, 3)`` world directions of a panorama's pixel centres."""
+    u, v = pixel_centres_uv(width_px, height_px)
+    return uv_to_direction(u, v)
+
+
+def pixel_solid_angle_sr(width_px: int, height_px: int):
+    """``(H, 1)`` solid angle of each pixel row: ``cos(lat) * (2 pi / W) * (pi / H)``.
+
+    The exact value ``(2 pi / W) (sin lat_top - sin lat_bottom)`` is used so the
+    rows sum to 4 pi exactly.
+    """
+    edges = np.pi * (0.5 - np.arange(height_px + 1) / height_px)
+    band = np.sin(edges[:-1]) - np.sin(edges[1:])
+    return (band * (2.0 * np.pi / width_px))[:, None]
+
+
+def camera_rotation(tilt_deg: float):
+    """Camera-to-world rotation ``Ry(180) @ Rx(tilt)`` (3x3, column vectors).
+
+    Columns are the camera's right, up and back (+Z local) axes in world space.
+    """
+    t = np.radians(tilt_deg)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(t), -np.sin(t)], [0.0, np.sin(t), np.cos(t)]])
+    ry180 = np.diag([-1.0, 1.0, -1.0])
+    return ry180 @ rx
+
+
+def camera_position_m(camera_height_m: float):
+    """World position of the camera: (0, h, 0)."""
+    return np.array([0.0, float(camera_height_m), 0.0])
+
+
+def tan_half_fov(fov_deg: float, width_px: int, height_px: int):
+    """``(tan(hfov/2), tan(vfov/2))``; the vertical follows from the aspect ratio."""
+    tx = np.tan(np.radians(fov_deg) / 2.0)
+    return tx, tx * height_px / width_px

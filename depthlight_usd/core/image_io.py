@@ -1,0 +1,202 @@
+"""Image reading and EXR writing through OpenImageIO.
+
+Every EXR the tool writes is tagged as ACEScg: the ``chromaticities`` header
+holds the AP1 primaries and the ACES white, ``colorInteropID`` is
+``lin_ap1_scene``. Images whose values exceed the half-float range are written
+as 32-bit float.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from depthlight_usd.core.colour import ACESCG_INTEROP_ID, AP1_CHROMATICITIES, HALF_MAX
+from depthlight_usd.errors import InputFileError, NonFiniteImageError
+
+#: Extensions treated as high dynamic range (linear) on input.
+HDR_EXTENSIONS = (".hdr", ".exr")
+RECORD_ATTRIBUTE = "depthlight:record"
+
+
+def _oiio():
+    import OpenImageIO as oiio
+
+    return oiio
+
+
+def read_image(path, *, what: str = "image") -> np.ndarray:
+    """Read an image as float32 ``(H, W, C)``.
+
+    8/16-bit files come back in [0, 1] as stored (sRGB-encoded for photos);
+    HDR files come back linear, as stored.
+
+    Raises
+    ------
+    InputFileError
+        When the file is missing, is a folder, or is not an image.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputFileError(f"{what} not found: {path} (check the path)")
+    if path.is_dir():
+        raise InputFileError(f"{what} is a folder, not an image file: {path}")
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        oiio.geterror()
+        raise InputFileError(
+            f"{what} cannot be read as an image: {path} (give a JPEG, PNG, TIFF, EXR or HDR file)"
+        )
+    try:
+        spec = inp.spec()
+        if spec.width < 1 or spec.height < 1:
+            raise InputFileError(f"{what} has no pixels: {path}")
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+    finally:
+        inp.close()
+    if pixels is None:
+        raise InputFileError(f"{what} is damaged or truncated: {path} (re-export the file)")
+    pixels = np.asarray(pixels, dtype=np.float32)
+    if pixels.ndim == 2:
+        pixels = pixels[:, :, None]
+    return pixels
+
+
+def require_finite(pixels: np.ndarray, path, *, what: str = "image") -> np.ndarray:
+    """Raise :class:`NonFiniteImageError` if ``pixels`` has NaN or Inf."""
+    bad = ~np.isfinite(pixels)
+    if bad.any():
+        raise NonFiniteImageError(
+            f"{what} {path} has {int(bad.sum())} NaN/Inf values; "
+            "fix or clamp them in your compositing package and export again"
+        )
+    return pixels
+
+
+def to_rgb(pixels: np.ndarray) -> np.ndarray:
+    """First three channels; grey images are repeated to RGB; alpha dropped."""
+    if pixels.shape[2] >= 3:
+        return np.ascontiguousarray(pixels[:, :, :3])
+    return np.repeat(pixels[:, :, :1], 3, axis=2)
+
+
+def image_size(path) -> tuple[int, int]:
+    """``(width_px, height_px)`` of an image without reading its pixels."""
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        oiio.geterror()
+        raise InputFileError(f"cannot read image header: {path}")
+    spec = inp.spec()
+    inp.close()
+    return spec.width, spec.height
+
+
+def _temporary_sibling(path: Path) -> Path:
+    """A hidden file next to ``path`` with the same extension (written, then renamed)."""
+    return path.with_name(f".{path.stem}.part{os.getpid()}{path.suffix}")
+
+
+def write_exr(path, pixels, *, channels=None, record: dict | None = None,
+              force_float: bool = False, attributes: dict | None = None) -> Path:
+    """Write an ACEScg-tagged EXR (zip compression).
+
+    Parameters
+    ----------
+    pixels : array ``(H, W)`` or ``(H, W, C)``
+    channels : list of str, optional
+        Channel names (default R, G, B[, A] or Y / Z for one channel).
+    record : dict, optional
+        A stage record, stored as the JSON string attribute ``depthlight:record``.
+    force_float : bool
+        32-bit float even when all values fit in half floats.
+    attributes : dict, optional
+        Extra header attributes (str, float, int or matrices as 16 floats).
+    """
+    oiio = _oiio()
+    arr = np.asarray(pixels, dtype=np.float32)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    height, width, nch = arr.shape
+    if channels is None:
+        channels = {1: ["Y"], 3: ["R", "G", "B"], 4: ["R", "G", "B", "A"]}.get(nch) or [f"c{i}" for i in range(nch)]
+    finite = arr[np.isfinite(arr)]
+    fits_half = finite.size == 0 or float(np.abs(finite).max()) <= HALF_MAX
+    fmt = oiio.HALF if (fits_half and not force_float) else oiio.FLOAT
+    spec = oiio.ImageSpec(width, height, nch, fmt)
+    spec.channelnames = tuple(channels)
+    spec.attribute("compression", "zip")
+    spec.attribute("chromaticities", oiio.TypeDesc("float[8]"), AP1_CHROMATICITIES)
+    spec.attribute("colorInteropID", ACESCG_INTEROP_ID)
+    spec.attribute("oiio:ColorSpace", ACESCG_INTEROP_ID)
+    for key, value in (attributes or {}).items():
+        if isinstance(value, str):
+            spec.attribute(key, value)
+        elif isinstance(value, (list, tuple, np.ndarray)) and len(value) == 16:
+            spec.attribute(key, oiio.TypeDesc("matrix"), tuple(float(x) for x in np.ravel(value)))
+        else:
+            spec.attribute(key, value)
+    if record is not None:
+        spec.attribute(RECORD_ATTRIBUTE, json.dumps(record, sort_keys=True))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out_path = _temporary_sibling(path)
+    out = oiio.ImageOutput.create(str(out_path))
+    if out is None or not out.open(str(out_path), spec):
+        raise InputFileError(f"cannot write {path}: {oiio.geterror()}")
+    ok = out.write_image(np.ascontiguousarray(arr))
+    out.close()
+    if not ok:
+        raise InputFileError(f"cannot write {path}: {oiio.geterror()}")
+    os.replace(out_path, path)
+    return path
+
+
+def write_png(path, rgb_encoded, *, record: dict | None = None) -> Path:
+    """Write an 8-bit PNG of display-encoded values in [0, 1]."""
+    oiio = _oiio()
+    arr = np.clip(np.nan_to_num(np.asarray(rgb_encoded, dtype=np.float32)), 0.0, 1.0)
+    height, width = arr.shape[:2]
+    nch = 1 if arr.ndim == 2 else arr.shape[2]
+    spec = oiio.ImageSpec(width, height, nch, oiio.UINT8)
+    if record is not None:
+        spec.attribute(RECORD_ATTRIBUTE, json.dumps(record, sort_keys=True))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary_sibling(path)
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None or not out.open(str(tmp), spec):
+        raise InputFileError(f"cannot write {path}: {oiio.geterror()}")
+    out.write_image(np.ascontiguousarray(arr))
+    out.close()
+    os.replace(tmp, path)
+    return path
+
+
+def read_record(path) -> dict | None:
+    """The stage record stored in an image header, or None."""
+    if not Path(path).exists():
+        return None
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        oiio.geterror()
+        return None
+    text = inp.spec().get_string_attribute(RECORD_ATTRIBUTE)
+    inp.close()
+    return json.loads(text) if text else None
+
+
+def resize_area(pixels: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
+    """Resize with OIIO's filtered resize (downscaling averages, no aliasing)."""
+    oiio = _oiio()
+    src = oiio.ImageBuf(np.ascontiguousarray(pixels, dtype=np.float32))
+    nch = pixels.shape[2] if pixels.ndim == 3 else 1
+    roi = oiio.ROI(0, int(width_px), 0, int(height_px), 0, 1, 0, nch)
+    dst = oiio.ImageBufAlgo.resize(src, roi=roi)
+    out = np.asarray(dst.get_pixels(oiio.FLOAT), dtype=np.float32)
+    return out.reshape(int(height_px), int(width_px), nch) if pixels.ndim == 3 else out.reshape(int(height_px), int(width_px))

@@ -1,0 +1,106 @@
+"""The stage framework: a stage is a pure function of its input files and
+parameters that writes its outputs into a shot folder and records both.
+
+A stage module defines a :class:`StageSpec` (name, outputs, the function
+listing its inputs and parameters, the function computing it). The pipeline
+computes the record first; when the stage's primary output already carries a
+record with the same hash (and every output exists) the stage is skipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from depthlight_usd.core import image_io
+from depthlight_usd.core.presets import QualityPreset
+from depthlight_usd.core.records import layer_record_data, read_layer_record
+from depthlight_usd.core.registry import Registry
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """What the pipeline needs to know of a stage.
+
+    Attributes
+    ----------
+    name : str
+    version : int
+        Bumped when the stage's algorithm changes (re-runs then recompute).
+    outputs : tuple of str
+        Files written, relative to the shot; the first holds the record.
+    inputs : callable(params) -> list of str
+        Files read: shot-relative paths or absolute paths of the user's files.
+    parameters : callable(params, preset) -> dict
+        The JSON-able parameters that change the result.
+    compute : callable(StageContext) -> list of str
+        Writes the outputs; returns notes for the user (may be empty).
+    methods : Registry or None
+    method_of : callable(params) -> str or None
+    """
+
+    name: str
+    version: int
+    outputs: tuple
+    inputs: Callable
+    parameters: Callable
+    compute: Callable
+    methods: Registry | None = None
+    method_of: Callable = lambda params: None
+    description: str = ""
+
+
+@dataclass
+class StageContext:
+    """Everything a stage's compute function gets."""
+
+    shot_dir: Path
+    params: object  # ShotParams (kept untyped to avoid an import cycle)
+    preset: QualityPreset
+    spec: StageSpec
+    record: dict
+    log: Callable[[str], None] = print
+    notes: list = field(default_factory=list)
+
+    def path(self, rel: str) -> Path:
+        return self.shot_dir / rel
+
+    @property
+    def primary(self) -> str:
+        return self.spec.outputs[0]
+
+    def _record_for(self, rel: str):
+        return self.record if rel == self.primary else None
+
+    def write_exr(self, rel: str, pixels: np.ndarray, **kwargs) -> Path:
+        return image_io.write_exr(self.path(rel), pixels, record=self._record_for(rel), **kwargs)
+
+    def write_png(self, rel: str, rgb_encoded: np.ndarray) -> Path:
+        return image_io.write_png(self.path(rel), rgb_encoded, record=self._record_for(rel))
+
+    def new_layer(self, rel: str):
+        """A fresh USD stage for output ``rel`` with the World conventions set."""
+        from depthlight_usd.usd.authoring import new_stage
+
+        return new_stage(self.path(rel))
+
+    def save_stage(self, stage, rel: str) -> Path:
+        """Save a stage created by :meth:`new_layer`, recording the record."""
+        layer = stage.GetRootLayer()
+        if rel == self.primary:
+            data = dict(layer.customLayerData)
+            data["depthlight"] = layer_record_data(self.record)
+            layer.customLayerData = data
+        layer.Save()
+        return self.path(rel)
+
+
+def stored_record(shot_dir: Path, spec: StageSpec) -> dict | None:
+    """The record stored with a stage's primary output, if any."""
+    primary = shot_dir / spec.outputs[0]
+    if primary.suffix in (".usda", ".usd", ".usdc"):
+        return read_layer_record(primary)
+    return image_io.read_record(primary)

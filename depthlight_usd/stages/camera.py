@@ -1,0 +1,133 @@
+"""Stage ``camera``: the USD camera that took the photo, and the plate.
+
+Writes ``layers/camera.usda`` with ``/World/Camera`` at (0, h, 0) looking
+toward +Z, pitched by the tilt, and copies the input into ``source/``. The
+plate (the picture objects are composited into) is that copy for a photo, or
+a perspective view of the panorama (field of view ``fov_deg``, 3:2) for
+panorama inputs, written to ``plate/plate.png`` / ``plate/plate.exr``.
+
+Lens: a horizontal aperture of 36 mm (full-frame), focal length
+``f = (36 / 2) / tan(fov / 2)`` mm, vertical aperture ``36 * H / W`` mm.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from depthlight_usd.core import conventions
+from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.usd.authoring import relative_asset
+
+LAYER = "layers/camera.usda"
+HORIZONTAL_APERTURE_MM = 36.0
+PANO_PLATE_SIZE_PX = (1536, 1024)
+CLIPPING_RANGE_M = (0.01, 10000.0)
+
+
+def focal_length_mm(fov_deg: float, horizontal_aperture_mm: float = HORIZONTAL_APERTURE_MM) -> float:
+    """Pinhole focal length for a horizontal field of view:
+    ``f = (aperture / 2) / tan(fov / 2)``."""
+    return 0.5 * horizontal_aperture_mm / np.tan(np.radians(fov_deg) / 2.0)
+
+
+def plate_relpath(params) -> str:
+    """The plate's path inside the shot."""
+    if params.input_kind == "photo":
+        return source_relpath(params)
+    return "plate/plate.exr" if params.input_kind == "pano-hdr" else "plate/plate.png"
+
+
+def source_relpath(params) -> str:
+    return f"source/{Path(params.input_path).name}"
+
+
+def plate_size_px(params, shot_dir: Path) -> tuple[int, int]:
+    from depthlight_usd.core.image_io import image_size
+
+    return image_size(shot_dir / plate_relpath(params))
+
+
+def _inputs(params):
+    return [params.input_path]
+
+
+def _parameters(params, preset):
+    return {
+        "fov_deg": params.fov_deg,
+        "tilt_deg": params.tilt_deg,
+        "camera_height_m": params.camera_height_m,
+        "input_kind": params.input_kind,
+    }
+
+
+def _compute(ctx) -> list:
+    from pxr import Gf, Sdf, UsdGeom
+
+    params = ctx.params
+    source = ctx.path(source_relpath(params))
+    source.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(params.input_path, source)
+    notes = []
+    if params.input_kind != "photo":
+        _write_pano_plate(ctx, source)
+        notes.append(f"plate rendered from the panorama at fov {params.fov_deg:g} deg into {plate_relpath(params)}")
+    width_px, height_px = plate_size_px(params, ctx.shot_dir)
+    stage = ctx.new_layer(LAYER)
+    cam = UsdGeom.Camera.Define(stage, "/World/Camera")
+    xf = UsdGeom.Xformable(cam)
+    xf.AddTranslateOp().Set(Gf.Vec3d(*conventions.camera_position_m(params.camera_height_m)))
+    xf.AddRotateYOp().Set(180.0)
+    xf.AddRotateXOp().Set(float(params.tilt_deg))
+    cam.CreateProjectionAttr(UsdGeom.Tokens.perspective)
+    cam.CreateHorizontalApertureAttr(HORIZONTAL_APERTURE_MM)
+    cam.CreateVerticalApertureAttr(HORIZONTAL_APERTURE_MM * height_px / width_px)
+    cam.CreateFocalLengthAttr(float(focal_length_mm(params.fov_deg)))
+    cam.CreateClippingRangeAttr(Gf.Vec2f(*CLIPPING_RANGE_M))
+    prim = cam.GetPrim()
+    plate_attr = prim.CreateAttribute("depthlight:plate", Sdf.ValueTypeNames.Asset, custom=True)
+    plate_attr.Set(Sdf.AssetPath(relative_asset(ctx.path(plate_relpath(params)), ctx.path(LAYER))))
+    prim.CreateAttribute("depthlight:plateResolution", Sdf.ValueTypeNames.Int2, custom=True).Set(
+        Gf.Vec2i(width_px, height_px)
+    )
+    prim.CreateAttribute("depthlight:fovDeg", Sdf.ValueTypeNames.Double, custom=True).Set(float(params.fov_deg))
+    prim.SetCustomDataByKey("depthlight:sourcePath", params.input_path)
+    ctx.save_stage(stage, LAYER)
+    return notes
+
+
+def _write_pano_plate(ctx, source: Path) -> None:
+    """Perspective view of the input panorama (what a camera with this fov and
+    tilt would have seen): the plate for panorama inputs."""
+    from depthlight_usd.core import image_io
+    from depthlight_usd.stages.panorama import sample_panorama_for_camera
+
+    params = ctx.params
+    pano = image_io.to_rgb(image_io.require_finite(image_io.read_image(source, what="input panorama"), source))
+    view = sample_panorama_for_camera(pano, params.fov_deg, params.tilt_deg, *PANO_PLATE_SIZE_PX)
+    if params.input_kind == "pano-hdr":
+        from depthlight_usd.core.colour import rec709_to_acescg
+
+        ctx.write_exr(plate_relpath(params), rec709_to_acescg(view))
+    else:
+        ctx.write_png(plate_relpath(params), np.clip(view, 0.0, 1.0))
+
+
+SPEC = StageSpec(
+    name="camera",
+    version=1,
+    outputs=(LAYER,),
+    inputs=_inputs,
+    parameters=_parameters,
+    compute=_compute,
+    description="USD camera of the photo (fov, tilt, height) and the plate",
+)
+
+
+def run(shot_dir, **overrides) -> dict:
+    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
+    from depthlight_usd.pipeline import run_stage
+
+    return run_stage(SPEC.name, shot_dir, **overrides)

@@ -1,0 +1,227 @@
+"""Stage ``catcher``: shadow-catcher prims for the surfaces the objects rest on.
+
+Writes ``layers/catcher.usda`` with ``/World/DepthLight/ShadowCatchers/<Name>``
+meshes carrying the ``DepthLightShadowCatcherAPI`` schema.
+
+Support search. The depth panorama gives a point per pixel
+(``camera + depth * d``) and a normal (cross product of its neighbours'
+differences). Under each object (points within its footprint radius of its
+base, no higher than its base + 2 cm, normal within 15 degrees of +Y) the
+highest such surface is the support: the floor when it is at y = 0, else a
+``surface`` (a table top). When the object's base is more than
+``support_gap_m`` (5 cm) above any found support, the user put it on
+something the depth does not know: a ``placed`` catcher is made at the base.
+Objects on the same support height (within 2 cm) share one catcher: a
+horizontal quad around them, half-size ``max(min_half_size_m, footprint +
+2 x object height)`` on the floor (long shadows), ``footprint + object
+height`` on surfaces.
+
+Albedo. Seen panorama pixels whose ray meets the catcher's quad give the
+plate's outgoing radiance ``L`` (median, linear ACEScg). The irradiance from
+the HDR panorama, taken as distant, is ``E = sum L_hdr(d) max(d_y, 0) dOmega``.
+A Lambertian surface has ``L = albedo E / pi``, so ``albedo = pi L / E``,
+clipped to [0.02, 0.95]. With no seen pixel or no light the albedo is 0.5.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from depthlight_usd.core import conventions, image_io
+from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.errors import InvalidParameterError
+
+LAYER = "layers/catcher.usda"
+CATCHERS_PATH = "/World/DepthLight/ShadowCatchers"
+SAME_HEIGHT_M = 0.02
+UP_NORMAL_DEG = 15.0
+DEFAULT_ALBEDO = 0.5
+ALBEDO_RANGE = (0.02, 0.95)
+
+
+def point_cloud(depth_m: np.ndarray, camera_height_m: float):
+    """World points ``(H, W, 3)`` and unit normals of a depth panorama."""
+    height, width = depth_m.shape
+    dirs = conventions.panorama_directions(width, height)
+    pts = conventions.camera_position_m(camera_height_m) + dirs * depth_m[..., None]
+    du = np.roll(pts, -1, axis=1) - np.roll(pts, 1, axis=1)
+    dv = np.vstack([pts[1:2] - pts[0:1], pts[2:] - pts[:-2], pts[-1:] - pts[-2:-1]])
+    n = np.cross(du, dv)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    n *= np.where(n[..., 1:2] < 0, -1.0, 1.0)  # orientation-free: make them point up where horizontal
+    return pts, n
+
+
+def find_support(points, normals, base_m, footprint_m: float, support_gap_m: float = 0.05):
+    """Height and kind (``floor``, ``surface``, ``placed``) of what an object
+    with bottom centre ``base_m`` rests on."""
+    horizontal = np.hypot(points[..., 0] - base_m[0], points[..., 2] - base_m[2])
+    up = normals[..., 1] > np.cos(np.radians(UP_NORMAL_DEG))
+    cand = (horizontal <= max(footprint_m, 0.1)) & up & (points[..., 1] <= base_m[1] + SAME_HEIGHT_M)
+    support = float(np.percentile(points[..., 1][cand], 95)) if cand.sum() >= 3 else 0.0
+    if base_m[1] - support > support_gap_m:
+        return float(base_m[1]), "placed"
+    if abs(support) <= SAME_HEIGHT_M:
+        return 0.0, "floor"
+    return support, "surface"
+
+
+def irradiance_up(radiance: np.ndarray) -> np.ndarray:
+    """``E = sum L(d) max(d_y, 0) dOmega`` over a lat-long radiance map (RGB)."""
+    height, width = radiance.shape[:2]
+    dirs = conventions.panorama_directions(width, height)
+    weight = np.maximum(dirs[..., 1], 0.0) * conventions.pixel_solid_angle_sr(width, height)
+    return (radiance * weight[..., None]).sum(axis=(0, 1))
+
+
+def estimate_albedo(height_m, centre_xz, half_size_m, camera_height_m, pano_ldr, mask, radiance):
+    """pi L / E over the plate pixels that see the catcher quad (see module doc)."""
+    height, width = mask.shape
+    dirs = conventions.panorama_directions(width, height)
+    dy = dirs[..., 1]
+    drop = height_m - camera_height_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(dy * drop > 0, drop / dy, -1.0)
+    hit = conventions.camera_position_m(camera_height_m) + dirs * t[..., None]
+    inside = (t > 0) & (np.abs(hit[..., 0] - centre_xz[0]) <= half_size_m) & (np.abs(hit[..., 2] - centre_xz[1]) <= half_size_m)
+    seen = inside & (mask > 0.5)
+    if not seen.any():
+        return np.full(3, DEFAULT_ALBEDO), "not seen in the photo"
+    outgoing = np.median(pano_ldr[seen], axis=0)
+    e = irradiance_up(radiance)
+    if not (e > 1e-8).all():
+        return np.full(3, DEFAULT_ALBEDO), "no light in the panorama"
+    return np.clip(np.pi * outgoing / e, *ALBEDO_RANGE), f"from {int(seen.sum())} plate pixels"
+
+
+def object_bounds(objects_layer):
+    """``{prim path: (min, max)}`` world bounds of every /World/Objects child."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(objects_layer))
+    cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+    out = {}
+    root = stage.GetPrimAtPath("/World/Objects")
+    for prim in root.GetChildren() if root else []:
+        box = cache.ComputeWorldBound(prim).ComputeAlignedRange()
+        if not box.IsEmpty():
+            out[str(prim.GetPath())] = (np.array(box.GetMin()), np.array(box.GetMax()))
+    return out
+
+
+def plan_catchers(bounds: dict, points, normals, *, support_gap_m: float, min_half_size_m: float):
+    """Group objects by support; returns a list of catcher dicts."""
+    groups = []
+    for path, (lo, hi) in bounds.items():
+        base = np.array([(lo[0] + hi[0]) / 2, lo[1], (lo[2] + hi[2]) / 2])
+        footprint = 0.5 * float(np.hypot(hi[0] - lo[0], hi[2] - lo[2]))
+        height, kind = find_support(points, normals, base, footprint, support_gap_m)
+        for g in groups:
+            if abs(g["height_m"] - height) <= SAME_HEIGHT_M and g["kind"] == kind:
+                g["objects"].append((path, base, footprint, hi[1] - lo[1]))
+                break
+        else:
+            groups.append({"height_m": height, "kind": kind, "objects": [(path, base, footprint, hi[1] - lo[1])]})
+    for g in groups:
+        bases = np.array([o[1] for o in g["objects"]])
+        centre = bases[:, [0, 2]].mean(axis=0)
+        reach = max(np.hypot(*(o[1][[0, 2]] - centre)) + o[2] + (2.0 if g["kind"] == "floor" else 1.0) * o[3]
+                    for o in g["objects"])
+        g["centre_xz"] = centre
+        g["half_size_m"] = float(max(min_half_size_m if g["kind"] == "floor" else 0.0, reach))
+    return groups
+
+
+def _inputs(params):
+    from depthlight_usd.stages.depth import DEPTH
+    from depthlight_usd.stages.hdr import HDR
+    from depthlight_usd.stages.objects import LAYER as OBJECTS
+    from depthlight_usd.stages.panorama import LDR, MASK
+
+    return [DEPTH, HDR, LDR, MASK, OBJECTS]
+
+
+def _parameters(params, preset):
+    return {"camera_height_m": params.camera_height_m, "options": params.stage_options("catcher")}
+
+
+def _compute(ctx):
+    from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
+
+    from depthlight_usd.stages.depth import DEPTH
+    from depthlight_usd.stages.hdr import HDR
+    from depthlight_usd.stages.objects import LAYER as OBJECTS
+    from depthlight_usd.stages.panorama import LDR, MASK
+    from depthlight_usd.usd.schema import SHADOW_CATCHER_API
+
+    options = ctx.params.stage_options("catcher")
+    allowed = {"support_gap_m", "min_half_size_m"}
+    if set(options) - allowed:
+        raise InvalidParameterError(f"unknown catcher options {sorted(set(options) - allowed)}; known: {sorted(allowed)}")
+    h = ctx.params.camera_height_m
+    depth = image_io.read_image(ctx.path(DEPTH))[:, :, 0]
+    points, normals = point_cloud(depth, h)
+    groups = plan_catchers(object_bounds(ctx.path(OBJECTS)), points, normals,
+                           support_gap_m=float(options.get("support_gap_m", 0.05)),
+                           min_half_size_m=float(options.get("min_half_size_m", 1.0)))
+    ldr = image_io.read_image(ctx.path(LDR))[:, :, :3]
+    mask = image_io.read_image(ctx.path(MASK))[:, :, 0]
+    radiance = image_io.read_image(ctx.path(HDR))[:, :, :3]
+    stage = ctx.new_layer(LAYER)
+    UsdGeom.Scope.Define(stage, "/World/DepthLight")
+    UsdGeom.Scope.Define(stage, CATCHERS_PATH)
+    notes = []
+    counts = {}
+    for g in groups:
+        counts[g["kind"]] = counts.get(g["kind"], 0) + 1
+        name = "Floor" if g["kind"] == "floor" and counts["floor"] == 1 else f"{g['kind'].capitalize()}_{counts[g['kind']]:02d}"
+        albedo, how = estimate_albedo(g["height_m"], g["centre_xz"], g["half_size_m"], h, ldr, mask, radiance)
+        cx, cz, s, y = float(g["centre_xz"][0]), float(g["centre_xz"][1]), g["half_size_m"], g["height_m"]
+        mesh = UsdGeom.Mesh.Define(stage, f"{CATCHERS_PATH}/{name}")
+        corners = [(cx - s, y, cz - s), (cx - s, y, cz + s), (cx + s, y, cz + s), (cx + s, y, cz - s)]
+        mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*c) for c in corners]))
+        mesh.CreateFaceVertexCountsAttr([4])
+        mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])  # counter-clockwise seen from +Y: normal up
+        mesh.CreateNormalsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 1, 0)] * 4))
+        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(cx - s, y, cz - s), Gf.Vec3f(cx + s, y, cz + s)]))
+        colour = Gf.Vec3f(*map(float, albedo))
+        mesh.CreateDisplayColorAttr(Vt.Vec3fArray([colour]))
+        prim = mesh.GetPrim()
+        prim.ApplyAPI(SHADOW_CATCHER_API)
+        prim.GetAttribute("depthlight:albedo").Set(colour)
+        prim.GetAttribute("depthlight:support").Set(g["kind"])
+        prim.GetRelationship("depthlight:objects").SetTargets([Sdf.Path(o[0]) for o in g["objects"]])
+        material = UsdShade.Material.Define(stage, f"{CATCHERS_PATH}/Looks/{name}Material")
+        shader = UsdShade.Shader.Define(stage, f"{material.GetPath()}/PreviewSurface")
+        shader.CreateIdAttr("UsdPreviewSurface")
+        shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(colour)
+        shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+        material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+        UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
+        notes.append(f"{name}: {g['kind']} at y = {y:.3f} m, half-size {s:.2f} m, albedo "
+                     f"({albedo[0]:.2f}, {albedo[1]:.2f}, {albedo[2]:.2f}) {how}")
+        if g["kind"] == "placed":
+            notes.append(f"{name}: no surface in the depth under {', '.join(o[0].split('/')[-1] for o in g['objects'])}; "
+                         "a catcher was placed at the object's base")
+    ctx.save_stage(stage, LAYER)
+    return notes
+
+
+SPEC = StageSpec(
+    name="catcher",
+    version=1,
+    outputs=(LAYER,),
+    inputs=_inputs,
+    parameters=_parameters,
+    compute=_compute,
+    description="shadow-catcher surfaces under the objects, albedo from the plate",
+)
+
+
+def run(shot_dir, **overrides) -> dict:
+    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
+    from depthlight_usd.pipeline import run_stage
+
+    return run_stage(SPEC.name, shot_dir, **overrides)

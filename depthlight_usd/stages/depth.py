@@ -1,0 +1,210 @@
+"""Stage ``depth``: distance (metres, along each ray from the camera) of every
+panorama pixel. Writes ``textures/depth.exr`` (one channel ``Z``, float).
+
+Method ``room-prior`` (default)
+    The room is a floor at y = 0 (the camera at height h above it), a
+    ceiling at ``ceiling_height_m`` (none when the camera is at or above it)
+    and vertical walls whose horizontal distance ``r(phi)`` depends on the
+    azimuth. A ray of latitude ``lat`` and azimuth ``phi`` hits::
+
+        floor    t = h / sin(-lat)                    (lat < 0)
+        ceiling  t = (c - h) / sin(lat)               (lat > 0)
+        wall     t = r(phi) / cos(lat)
+
+    and its depth is the nearest hit, clamped to ``far_m``.
+    ``r(phi)`` comes from the floor/wall boundary seen in the photo: in each
+    seen column below the horizon the row of strongest vertical luminance
+    edge (after a small blur) is the boundary candidate, kept when it stands
+    out (``edge_contrast`` times the column's median gradient); it gives the
+    floor point at horizontal distance ``h / tan(-lat_b)``. An axis-aligned
+    box (walls at +-X, +-Z) is fitted to those points (each assigned to the
+    wall its azimuth hits first, each wall set to the median of its points,
+    three rounds); walls with no points keep ``wall_distance_m``. Where the
+    boundary was seen, ``r(phi)`` follows the (median-filtered) detections,
+    blended into the box by their confidence; elsewhere it is the box. With
+    nothing seen (a black photo) the room is the default box.
+Method ``file``
+    A user depth EXR (metres along the ray, lat-long, channel Z or the
+    first one), resized to the panorama. NaN, Inf or non-positive values are
+    refused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from depthlight_usd.core import image_io
+from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
+from depthlight_usd.core.registry import Registry
+from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.errors import InputFileError, InvalidParameterError
+
+DEPTH = "textures/depth.exr"
+METHODS = Registry("depth", default="room-prior")
+MIN_WALL_M = 0.3
+
+
+def detect_floor_boundary(pano_ldr: np.ndarray, mask: np.ndarray, *, edge_contrast: float = 3.0,
+                          search_lat_deg=(-75.0, -3.0)):
+    """Per column: latitude (radians) of the floor/wall boundary and a
+    confidence in [0, 1] (0 where nothing reliable was seen)."""
+    height, width = mask.shape
+    lum = srgb_encode(acescg_to_rec709(pano_ldr)).mean(axis=-1)
+    lum = ndimage.gaussian_filter(lum, sigma=1.5, mode=("nearest", "wrap"))
+    grad = np.abs(np.diff(lum, axis=0))  # between rows j and j+1
+    seen = (mask[:-1] > 0) & (mask[1:] > 0)
+    lat_edge = np.pi * (0.5 - (np.arange(1, height)) / height)  # latitude of the edge between rows
+    band = (np.degrees(lat_edge) > search_lat_deg[0]) & (np.degrees(lat_edge) < search_lat_deg[1])
+    valid = seen & band[:, None]
+    g = np.where(valid, grad, 0.0)
+    best = g.argmax(axis=0)
+    peak = g[best, np.arange(width)]
+    counts = valid.sum(axis=0)
+    masked = np.where(valid, grad, np.nan)
+    with np.errstate(all="ignore"):
+        median = np.nanmedian(np.where(counts[None, :] > 0, masked, 0.0), axis=0)
+    contrast = peak / np.maximum(median, 1e-4)
+    ok = (counts >= 8) & (peak > 0.01) & (contrast >= edge_contrast)
+    confidence = np.where(ok, np.clip((contrast - edge_contrast) / edge_contrast, 0.0, 1.0) * 0.5 + 0.5, 0.0)
+    return lat_edge[best], confidence
+
+
+def fit_box(points_xz: np.ndarray, default_m: float, rounds: int = 3) -> np.ndarray:
+    """Distances (+X, -X, +Z, -Z) of an axis-aligned box of walls around the
+    camera fitted to floor points on the walls' feet."""
+    dist = np.full(4, float(default_m))
+    if len(points_xz) == 0:
+        return dist
+    axis = np.array([0, 0, 1, 1])
+    sign = np.array([1.0, -1.0, 1.0, -1.0])
+    for _ in range(rounds):
+        comp = points_xz[:, axis] * sign  # distance of each point along each wall's normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            norm = np.linalg.norm(points_xz, axis=1, keepdims=True)
+            direction = comp / np.maximum(norm, 1e-9)
+            t = np.where(direction > 1e-6, dist / direction, np.inf)
+        face = t.argmin(axis=1)
+        for f in range(4):
+            sel = comp[face == f, f]
+            if sel.size >= 5:
+                dist[f] = max(MIN_WALL_M, float(np.median(sel)))
+    return dist
+
+
+def box_wall_distance(lon: np.ndarray, box_m: np.ndarray) -> np.ndarray:
+    """Horizontal distance from the camera to the box walls along azimuth lon
+    (direction (sin lon, cos lon) in XZ)."""
+    x, z = np.sin(lon), np.cos(lon)
+    with np.errstate(divide="ignore"):
+        tx = np.where(x > 1e-9, box_m[0] / np.maximum(x, 1e-9), np.where(x < -1e-9, box_m[1] / np.maximum(-x, 1e-9), np.inf))
+        tz = np.where(z > 1e-9, box_m[2] / np.maximum(z, 1e-9), np.where(z < -1e-9, box_m[3] / np.maximum(-z, 1e-9), np.inf))
+    return np.minimum(tx, tz)
+
+
+def layout_depth(wall_m_per_column: np.ndarray, height_px: int, camera_height_m: float,
+                 ceiling_height_m: float | None, far_m: float) -> np.ndarray:
+    """Depth of a floor / ceiling / walls room for each panorama pixel."""
+    width_px = wall_m_per_column.shape[0]
+    lat = np.pi * (0.5 - (np.arange(height_px) + 0.5) / height_px)
+    sin_lat, cos_lat = np.sin(lat)[:, None], np.cos(lat)[:, None]
+    t = np.broadcast_to(wall_m_per_column[None, :] / np.maximum(cos_lat, 1e-9), (height_px, width_px)).copy()
+    down = sin_lat < 0
+    t = np.where(down, np.minimum(t, camera_height_m / np.where(down, -sin_lat, 1.0)), t)
+    if ceiling_height_m is not None and ceiling_height_m > camera_height_m:
+        up = sin_lat > 0
+        t = np.where(up, np.minimum(t, (ceiling_height_m - camera_height_m) / np.where(up, sin_lat, 1.0)), t)
+    return np.clip(t, 1e-4, far_m).astype(np.float32)
+
+
+@METHODS.register("room-prior", "floor + ceiling + walls fitted to the floor/wall boundary, scaled by camera height")
+def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float = 2.7, wall_distance_m: float = 3.0,
+               far_m: float = 100.0, edge_contrast: float = 3.0, max_wall_m: float = 30.0, depth_file=None):
+    """See the module docstring. Returns ``(H, W)`` metres."""
+    for name, value in (("ceiling_height_m", ceiling_height_m), ("wall_distance_m", wall_distance_m), ("far_m", far_m)):
+        if not (np.isfinite(value) and value > 0):
+            raise InvalidParameterError(f"depth option {name} must be a positive number of metres, got {value}")
+    height, width = mask.shape
+    h = float(camera_height_m)
+    lat_b, conf = detect_floor_boundary(pano_ldr, mask, edge_contrast=edge_contrast)
+    lon = np.pi * (1.0 - 2.0 * (np.arange(width) + 0.5) / width)
+    r_det = np.clip(h / np.tan(np.maximum(-lat_b, 1e-3)), MIN_WALL_M, max_wall_m)
+    good = conf > 0
+    pts = np.stack([r_det * np.sin(lon), r_det * np.cos(lon)], axis=1)[good]
+    box = fit_box(pts, max(wall_distance_m, MIN_WALL_M))
+    r_box = box_wall_distance(lon, box)
+    if good.any():
+        window = max(3, width // 64) | 1
+        padded = np.concatenate([r_det[-window:], r_det, r_det[:window]])
+        r_med = ndimage.median_filter(padded, size=window)[window:-window]
+        weight = ndimage.gaussian_filter1d(conf, sigma=max(1.0, width / 128), mode="wrap")
+        r = r_box + np.clip(weight, 0.0, 1.0) * (np.where(good, r_med, r_box) - r_box)
+    else:
+        r = r_box
+    r = np.clip(r, MIN_WALL_M, far_m)
+    ceiling = ceiling_height_m if ceiling_height_m > h else None
+    return layout_depth(r, height, h, ceiling, far_m)
+
+
+@METHODS.register("file", "a depth EXR you supply (metres along each ray, lat-long)")
+def depth_from_file(pano_ldr, mask, camera_height_m, *, depth_file=None, far_m: float = 1000.0):
+    if not depth_file:
+        raise InvalidParameterError("depth method 'file' needs --depth-file PATH (a lat-long depth EXR in metres)")
+    pixels = image_io.read_image(depth_file, what="depth file")
+    image_io.require_finite(pixels, depth_file, what="depth file")
+    depth = pixels[:, :, 0]
+    if (depth <= 0).any():
+        raise InputFileError(f"depth file {depth_file} has {int((depth <= 0).sum())} pixels <= 0; depth must be positive metres")
+    height, width = mask.shape
+    if depth.shape != (height, width):
+        depth = image_io.resize_area(depth[:, :, None], width, height)[:, :, 0]
+    return np.clip(depth, 1e-4, far_m).astype(np.float32)
+
+
+def _inputs(params):
+    from depthlight_usd.stages.panorama import LDR, MASK
+
+    files = [LDR, MASK]
+    if params.depth_file and params.method("depth") == "file":
+        files.append(params.depth_file)
+    return files
+
+
+def _parameters(params, preset):
+    return {"camera_height_m": params.camera_height_m, "options": params.stage_options("depth")}
+
+
+def _compute(ctx):
+    from depthlight_usd.stages.panorama import LDR, MASK
+
+    params = ctx.params
+    ldr = image_io.read_image(ctx.path(LDR))[:, :, :3]
+    mask = image_io.read_image(ctx.path(MASK))[:, :, 0]
+    method = METHODS.get(params.method("depth"))
+    try:
+        depth = method.function(ldr, mask, params.camera_height_m, depth_file=params.depth_file,
+                                **params.stage_options("depth"))
+    except TypeError as exc:
+        raise InvalidParameterError(f"depth method {method.name!r} options not accepted: {exc}") from None
+    ctx.write_exr(DEPTH, depth, channels=["Z"], force_float=True)
+    return [f"depth {float(depth.min()):.2f} .. {float(depth.max()):.2f} m"]
+
+
+SPEC = StageSpec(
+    name="depth",
+    version=1,
+    outputs=(DEPTH,),
+    inputs=_inputs,
+    parameters=_parameters,
+    compute=_compute,
+    methods=METHODS,
+    method_of=lambda params: params.method("depth"),
+    description="per-pixel distance of the panorama from the camera, in metres",
+)
+
+
+def run(shot_dir, **overrides) -> dict:
+    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
+    from depthlight_usd.pipeline import run_stage
+
+    return run_stage(SPEC.name, shot_dir, **overrides)

@@ -1,0 +1,247 @@
+"""Stage ``emitter``: the depth panorama as an emissive, textured mesh.
+
+Writes ``layers/emitter.usda`` with ``/World/DepthLight/Emitter`` (a
+``UsdGeom.Mesh``) bound to ``/World/DepthLight/Looks/EmitterMaterial``: a
+``UsdPreviewSurface`` with black diffuse, no specular, and ``emissiveColor``
+from a ``UsdUVTexture`` of ``textures/pano_hdr.exr`` (ACEScg) read through
+``primvars:st``. Every face radiates the light the photo saw in its
+direction, from where it is.
+
+Tessellation
+    A lat-long grid of ``W_m = 2 H_m`` columns and ``H_m - 1`` vertex rings
+    (ring j at ``v = j / H_m``), plus one vertex at each pole joined to the
+    nearest ring by triangles (no collapsed quads), gives
+    ``F = 2 W_m (H_m - 1)`` triangles; ``H_m`` is chosen as
+    ``round((1 + sqrt(1 + F_budget)) / 2)`` so F lands within 1 % of the
+    preset's budget (``draft`` 20k, ``preview`` 100k, ``final`` 400k): the mesh
+    is built at the right resolution, never decimated. Columns wrap, so the
+    u = 0/1 seam shares its vertices (welded); ``primvars:st`` is
+    face-varying so the texture still runs from u = 0 to 1 across it.
+    Vertex i of ring j sits at ``camera + depth(u, v) * d(u, v)``, depth
+    sampled bilinearly; pole vertices take the mean depth of the polar row.
+    Triangles face the camera (their normals point inward).
+Discontinuity culling
+    A triangle stretched across a depth discontinuity (say a table edge in
+    front of a far wall) is seen almost edge-on from the camera. Triangles
+    whose normal makes more than ``max_incidence_deg`` (default 85) degrees
+    with the ray to their centroid are dropped, except horizontal ones
+    (normal within 5 degrees of vertical: a floor seen at grazing angles is
+    real, not a discontinuity).
+MeshLightAPI
+    Not applied by default: under UsdLux a mesh light's emission is its
+    ``inputs:color`` x ``inputs:intensity``, uniform over the mesh; the
+    material's emissive texture is only honoured with
+    ``light:materialSyncMode = "materialGlowTintsLight"``, which Storm and
+    Hydra delegates without mesh-light support ignore, so the texture would be
+    dropped. Path tracers (Karma, RenderMan, Cycles, our Mitsuba delegate)
+    light the scene from emissive geometry without it. ``mesh_light=True``
+    applies it with that sync mode for renderers that need it;
+    ``dome=True`` adds a ``UsdLux.DomeLight`` of the same texture (the
+    infinitely distant HDRI), for comparisons.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from depthlight_usd.core import conventions, image_io
+from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.usd.authoring import relative_asset
+
+LAYER = "layers/emitter.usda"
+EMITTER_PATH = "/World/DepthLight/Emitter"
+LOOKS_PATH = "/World/DepthLight/Looks"
+MATERIAL_PATH = f"{LOOKS_PATH}/EmitterMaterial"
+HORIZONTAL_KEEP_DEG = 5.0
+
+
+def grid_rings_for_budget(face_budget: int) -> int:
+    """``H_m`` such that ``2 * (2 H_m) * (H_m - 1)`` is closest to the budget."""
+    if face_budget < 16:
+        raise InvalidParameterError(f"emitter face budget must be at least 16, got {face_budget}")
+    return max(2, int(round((1.0 + np.sqrt(1.0 + face_budget)) / 2.0)))
+
+
+def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *, max_incidence_deg: float = 85.0):
+    """Triangulate a depth panorama.
+
+    Returns
+    -------
+    dict with ``points`` (V, 3) metres, ``faces`` (F, 3) vertex indices,
+    ``st`` (F, 3, 2) face-varying texture coordinates (USD: t = 1 - v),
+    ``culled`` number of triangles dropped, ``grid`` (W_m, H_m).
+    """
+    if not (0.0 < max_incidence_deg <= 90.0):
+        raise InvalidParameterError(f"max_incidence_deg must be in (0, 90], got {max_incidence_deg}")
+    from depthlight_usd.stages.panorama import sample_panorama
+
+    rings = grid_rings_for_budget(face_budget)
+    cols = 2 * rings
+    u = np.arange(cols) / cols
+    v = np.arange(1, rings) / rings
+    uu, vv = np.meshgrid(u, v)
+    dirs = conventions.uv_to_direction(uu, vv)
+    depth = sample_panorama(depth_m[:, :, None].astype(np.float32), uu, vv)[..., 0].astype(np.float64)
+    centre = conventions.camera_position_m(camera_height_m)
+    ring_points = centre + dirs * depth[..., None]
+    north = centre + np.array([0.0, 1.0, 0.0]) * float(depth_m[0].mean())
+    south = centre + np.array([0.0, -1.0, 0.0]) * float(depth_m[-1].mean())
+    points = np.concatenate([ring_points.reshape(-1, 3), north[None], south[None]])
+    n_ring = rings - 1
+    north_i, south_i = n_ring * cols, n_ring * cols + 1
+
+    def vid(j, i):
+        return j * cols + np.mod(i, cols)
+
+    # st values: ring j, column i (i = cols is the seam copy at u = 1), then pole values per column
+    ring_st_index = lambda j, i: j * (cols + 1) + i  # noqa: E731
+    st_values = [np.stack(np.meshgrid(np.arange(cols + 1) / cols, 1.0 - v), axis=-1).reshape(-1, 2)]
+    pole_u = (np.arange(cols) + 0.5) / cols
+    north_st0 = n_ring * (cols + 1)
+    south_st0 = north_st0 + cols
+    st_values.append(np.stack([pole_u, np.ones(cols)], axis=-1))
+    st_values.append(np.stack([pole_u, np.zeros(cols)], axis=-1))
+    st_values = np.concatenate(st_values)
+
+    i = np.arange(cols)
+    faces, st_idx = [], []
+    # north cap: (pole, ring0[i+1], ring0[i]) faces the camera (see orientation test)
+    faces.append(np.stack([np.full(cols, north_i), vid(0, i + 1), vid(0, i)], axis=1))
+    st_idx.append(np.stack([north_st0 + i, ring_st_index(0, i + 1), ring_st_index(0, i)], axis=1))
+    jj, ii = np.meshgrid(np.arange(n_ring - 1), i, indexing="ij")
+    jj, ii = jj.ravel(), ii.ravel()
+    a, b, c, d = vid(jj, ii), vid(jj, ii + 1), vid(jj + 1, ii + 1), vid(jj + 1, ii)
+    sa, sb, sc, sd = (ring_st_index(jj, ii), ring_st_index(jj, ii + 1), ring_st_index(jj + 1, ii + 1),
+                      ring_st_index(jj + 1, ii))
+    faces += [np.stack([a, b, d], axis=1), np.stack([b, c, d], axis=1)]
+    st_idx += [np.stack([sa, sb, sd], axis=1), np.stack([sb, sc, sd], axis=1)]
+    last = n_ring - 1
+    faces.append(np.stack([np.full(cols, south_i), vid(last, i), vid(last, i + 1)], axis=1))
+    st_idx.append(np.stack([south_st0 + i, ring_st_index(last, i), ring_st_index(last, i + 1)], axis=1))
+    faces = np.concatenate(faces)
+    st_idx = np.concatenate(st_idx)
+
+    tri = points[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(normal, axis=1)
+    ray = tri.mean(axis=1) - centre
+    ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
+    unit_n = normal / np.maximum(area2[:, None], 1e-30)
+    facing = np.abs((unit_n * ray).sum(axis=1))
+    horizontal = np.abs(unit_n[:, 1]) > np.cos(np.radians(HORIZONTAL_KEEP_DEG))
+    keep = (area2 > 1e-12) & (horizontal | (facing >= np.cos(np.radians(max_incidence_deg))))
+    return {
+        "points": points.astype(np.float32),
+        "faces": faces[keep].astype(np.int32),
+        "st": st_values[st_idx[keep]].astype(np.float32),
+        "st_values": st_values.astype(np.float32),
+        "st_indices": st_idx[keep].astype(np.int32),
+        "culled": int((~keep).sum()),
+        "grid": (cols, rings),
+    }
+
+
+def author_emitter(stage, mesh: dict, texture_asset: str, *, mesh_light: bool = False, dome: bool = False):
+    """Author the emitter mesh, its material and (optionally) a dome light."""
+    from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdShade, Vt
+
+    UsdGeom.Scope.Define(stage, "/World/DepthLight")
+    geom = UsdGeom.Mesh.Define(stage, EMITTER_PATH)
+    points = mesh["points"]
+    geom.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+    geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(mesh["faces"]), 3, np.int32)))
+    geom.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh["faces"].ravel()))
+    geom.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    geom.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    geom.CreateDoubleSidedAttr(False)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    geom.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    st = UsdGeom.PrimvarsAPI(geom).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+    st.Set(Vt.Vec2fArray.FromNumpy(mesh["st_values"]))
+    st.SetIndices(Vt.IntArray.FromNumpy(mesh["st_indices"].ravel()))
+    prim = geom.GetPrim()
+    prim.SetCustomDataByKey("depthlight:role", "emitter")
+
+    UsdGeom.Scope.Define(stage, LOOKS_PATH)
+    material = UsdShade.Material.Define(stage, MATERIAL_PATH)
+    surface = UsdShade.Shader.Define(stage, f"{MATERIAL_PATH}/PreviewSurface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    surface.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    surface.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    reader = UsdShade.Shader.Define(stage, f"{MATERIAL_PATH}/StReader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    texture = UsdShade.Shader.Define(stage, f"{MATERIAL_PATH}/RadianceTexture")
+    texture.CreateIdAttr("UsdUVTexture")
+    file_input = texture.CreateInput("file", Sdf.ValueTypeNames.Asset)
+    file_input.Set(Sdf.AssetPath(texture_asset))
+    file_input.GetAttr().SetColorSpace("lin_ap1_scene")
+    texture.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+    texture.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("repeat")
+    texture.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+    texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    rgb = texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    surface.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
+
+    if mesh_light:
+        light = UsdLux.MeshLightAPI.Apply(prim)
+        light.CreateMaterialSyncModeAttr("materialGlowTintsLight")
+    if dome:
+        dome_light = UsdLux.DomeLight.Define(stage, "/World/DepthLight/Dome")
+        dome_light.CreateTextureFileAttr(Sdf.AssetPath(texture_asset))
+        dome_light.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+    return geom
+
+
+def _inputs(params):
+    from depthlight_usd.stages.depth import DEPTH
+    from depthlight_usd.stages.hdr import HDR
+
+    return [DEPTH, HDR]
+
+
+def _parameters(params, preset):
+    return {"mesh_faces": preset.mesh_faces, "camera_height_m": params.camera_height_m,
+            "options": params.stage_options("emitter")}
+
+
+def _compute(ctx):
+    from depthlight_usd.stages.depth import DEPTH
+    from depthlight_usd.stages.hdr import HDR
+
+    options = ctx.params.stage_options("emitter")
+    allowed = {"max_incidence_deg", "mesh_light", "dome", "face_budget"}
+    if set(options) - allowed:
+        raise InvalidParameterError(f"unknown emitter options {sorted(set(options) - allowed)}; known: {sorted(allowed)}")
+    depth = image_io.read_image(ctx.path(DEPTH))[:, :, 0]
+    budget = int(options.get("face_budget", ctx.preset.mesh_faces))
+    mesh = build_mesh(depth, ctx.params.camera_height_m, budget,
+                      max_incidence_deg=float(options.get("max_incidence_deg", 85.0)))
+    stage = ctx.new_layer(LAYER)
+    author_emitter(stage, mesh, relative_asset(ctx.path(HDR), ctx.path(LAYER)),
+                   mesh_light=bool(options.get("mesh_light", False)), dome=bool(options.get("dome", False)))
+    ctx.save_stage(stage, LAYER)
+    return [f"{len(mesh['faces'])} triangles ({mesh['grid'][0]}x{mesh['grid'][1]} grid, {mesh['culled']} culled at depth edges)"]
+
+
+SPEC = StageSpec(
+    name="emitter",
+    version=1,
+    outputs=(LAYER,),
+    inputs=_inputs,
+    parameters=_parameters,
+    compute=_compute,
+    description="emissive textured mesh from depth + HDR panorama",
+)
+
+
+def run(shot_dir, **overrides) -> dict:
+    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
+    from depthlight_usd.pipeline import run_stage
+
+    return run_stage(SPEC.name, shot_dir, **overrides)

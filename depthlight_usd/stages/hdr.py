@@ -1,0 +1,182 @@
+"""Stage ``hdr``: the LDR panorama becomes an HDR radiance panorama.
+
+Writes ``textures/pano_hdr.exr``: linear ACEScg radiance, 32-bit float, AP1
+chromaticities; a valid UsdLux DomeLight texture as it stands.
+
+Method ``itm`` (default): inverse tone mapping with light-source boosting.
+Unsaturated pixels keep their linear value, so renders lit by the panorama
+match the plate. Clipped pixels (any Rec.709 channel of the sRGB-encoded
+value at or above ``clip_threshold``) are grouped into connected regions
+(8-connected, wrapping at u = 0/1); each region k is a light source (lamp,
+window, sun) whose peak gain is set by its solid angle Omega_k::
+
+    g_k = clip(light_gain * (reference_sr / Omega_k) ** size_exponent, 1, max_gain)
+
+so small bright regions (lamps) get more than large ones (windows), as
+their clipped energy is more concentrated. Inside a region the gain ramps
+from 1 at its border to g_k at its core with the distance to the border
+``s``: ``b(x) = 1 + (g_k - 1) * smoothstep(min(1, s / (ramp * r_k)))`` with
+``r_k`` the region's equivalent radius in pixels, and the radiance is
+``L = L_lin * b``. This is the expand-map idea of Banterle et al. 2006
+("Inverse tone mapping", doi:10.1145/1174429.1174489) with the bright-region
+classification of Didyk et al. 2008 ("Enhancement of bright video features
+for HDR displays", doi:10.1111/j.1467-8659.2008.01265.x), simplified to one
+gain law per region.
+
+For ``pano-hdr`` inputs the input radiance is used as it is (converted from
+linear Rec.709 to ACEScg), resized to the preset's panorama size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from depthlight_usd.core import conventions, image_io
+from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_encode
+from depthlight_usd.core.registry import Registry
+from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.errors import InvalidParameterError
+
+HDR = "textures/pano_hdr.exr"
+METHODS = Registry("hdr", default="itm")
+
+
+def _smoothstep(t):
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def label_wrapped(mask: np.ndarray):
+    """8-connected labels of a lat-long mask, joining regions across u = 0/1."""
+    labels, count = ndimage.label(mask, structure=np.ones((3, 3)))
+    if count == 0:
+        return labels, 0
+    parent = np.arange(count + 1)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    left, right = labels[:, 0], labels[:, -1]
+    for dr in (-1, 0, 1):
+        a = left
+        b = np.roll(right, dr)
+        if dr == -1:
+            b[-1] = 0
+        if dr == 1:
+            b[0] = 0
+        for x, y in zip(a[(a > 0) & (b > 0)], b[(a > 0) & (b > 0)]):
+            rx, ry = find(x), find(y)
+            if rx != ry:
+                parent[max(rx, ry)] = min(rx, ry)
+    roots = np.array([find(i) for i in range(count + 1)])
+    uniq, relabel = np.unique(roots, return_inverse=True)
+    return relabel.reshape(-1)[labels], len(uniq) - 1
+
+
+@METHODS.register("itm", "inverse tone mapping: linear where unclipped, clipped regions boosted by size")
+def inverse_tone_map(pano_ldr_acescg: np.ndarray, *, clip_threshold: float = 0.98, light_gain: float = 20.0,
+                     reference_sr: float = 0.01, size_exponent: float = 0.5, max_gain: float = 1.0e4,
+                     ramp: float = 0.5) -> np.ndarray:
+    """LDR panorama (linear ACEScg, in [0, 1]) -> HDR radiance (linear ACEScg).
+
+    Parameters
+    ----------
+    clip_threshold : float
+        sRGB-encoded level from which a channel counts as clipped.
+    light_gain : float
+        Peak gain of a region of solid angle ``reference_sr`` steradians.
+    size_exponent : float
+        How fast the gain falls with region size (0: same gain for all).
+    max_gain : float
+        Upper bound of any gain (keeps a one-pixel region finite).
+    ramp : float
+        Fraction of the region radius over which the gain rises from 1.
+    """
+    for name, value in (("clip_threshold", clip_threshold), ("light_gain", light_gain), ("max_gain", max_gain)):
+        if not (np.isfinite(value) and value > 0):
+            raise InvalidParameterError(f"hdr option {name} must be positive, got {value}")
+    rgb709 = acescg_to_rec709(pano_ldr_acescg)
+    encoded_max = srgb_encode(rgb709).max(axis=-1)
+    clipped = encoded_max >= clip_threshold
+    labels, count = label_wrapped(clipped)
+    gain_map = np.ones(clipped.shape, np.float64)
+    if count:
+        height, width = clipped.shape
+        row_sr = conventions.pixel_solid_angle_sr(width, height)
+        solid_angle = ndimage.sum_labels(np.broadcast_to(row_sr, clipped.shape), labels, np.arange(1, count + 1))
+        area_px = ndimage.sum_labels(np.ones_like(gain_map), labels, np.arange(1, count + 1))
+        gains = np.clip(light_gain * (reference_sr / np.maximum(solid_angle, 1e-12)) ** size_exponent, 1.0, max_gain)
+        radius_px = np.sqrt(area_px / np.pi)
+        # distance to the region border, with wrap: pad by a quarter width each side
+        pad = width // 4
+        padded = np.concatenate([clipped[:, -pad:], clipped, clipped[:, :pad]], axis=1) if pad else clipped
+        dist = ndimage.distance_transform_edt(padded)[:, pad:pad + width] if pad else ndimage.distance_transform_edt(padded)
+        inside = labels > 0
+        k = labels[inside] - 1
+        t = dist[inside] / np.maximum(ramp * radius_px[k], 1.0)
+        gain_map[inside] = 1.0 + (gains[k] - 1.0) * _smoothstep(t)
+    return (np.asarray(pano_ldr_acescg, np.float64) * gain_map[:, :, None]).astype(np.float32)
+
+
+def hdr_from_file(path, pano_width_px: int) -> np.ndarray:
+    """An HDR panorama file (linear Rec.709) as ACEScg at the preset size."""
+    pixels = image_io.to_rgb(image_io.require_finite(image_io.read_image(path, what="HDR panorama"), path))
+    pixels = image_io.resize_area(np.maximum(pixels, 0.0), pano_width_px, pano_width_px // 2)
+    return rec709_to_acescg(pixels).astype(np.float32)
+
+
+def _inputs(params):
+    from depthlight_usd.stages.camera import source_relpath
+    from depthlight_usd.stages.panorama import LDR
+
+    return [source_relpath(params)] if params.input_kind == "pano-hdr" else [LDR]
+
+
+def _parameters(params, preset):
+    return {"input_kind": params.input_kind, "pano_width_px": preset.pano_width_px,
+            "options": params.stage_options("hdr")}
+
+
+def _compute(ctx):
+    from depthlight_usd.stages.camera import source_relpath
+    from depthlight_usd.stages.panorama import LDR
+
+    params = ctx.params
+    if params.input_kind == "pano-hdr":
+        radiance = hdr_from_file(ctx.path(source_relpath(params)), ctx.preset.pano_width_px)
+        notes = ["HDR input used as radiance"]
+    else:
+        ldr = image_io.read_image(ctx.path(LDR))[:, :, :3]
+        method = METHODS.get(params.method("hdr"))
+        try:
+            radiance = method.function(ldr, **params.stage_options("hdr"))
+        except TypeError as exc:
+            raise InvalidParameterError(f"hdr method {method.name!r} options not accepted: {exc}") from None
+        notes = [f"peak radiance {float(radiance.max()):.3g}"]
+    radiance = np.nan_to_num(radiance, nan=0.0, posinf=0.0, neginf=0.0)
+    ctx.write_exr(HDR, radiance, force_float=True)
+    return notes
+
+
+SPEC = StageSpec(
+    name="hdr",
+    version=1,
+    outputs=(HDR,),
+    inputs=_inputs,
+    parameters=_parameters,
+    compute=_compute,
+    methods=METHODS,
+    method_of=lambda params: params.method("hdr") if params.input_kind != "pano-hdr" else "itm",
+    description="LDR panorama -> HDR radiance panorama (ACEScg, float)",
+)
+
+
+def run(shot_dir, **overrides) -> dict:
+    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
+    from depthlight_usd.pipeline import run_stage
+
+    return run_stage(SPEC.name, shot_dir, **overrides)

@@ -1,0 +1,112 @@
+"""Stage ``shot``: ``shot.usda``, the layers composed into one stage, and
+``layers/render.usda``, the render settings and AOVs as UsdRender prims.
+
+``shot.usda`` sublayers, strongest first: render, objects, catcher,
+emitter, camera (all as ``./layers/...``: anchored relative paths, so the
+folder can be moved or zipped). It carries ``upAxis = Y``,
+``metersPerUnit = 1``, ``defaultPrim = World`` and, in
+``customLayerData["depthlight"]``, every parameter of the shot
+(``shotParams``) so a stage can be re-run alone.
+
+``layers/render.usda`` declares ``/Render/Settings`` (camera, resolution of
+the preset at the plate's aspect, ``depthlight:spp`` / ``depthlight:maxDepth``)
+with one product ``render/aovs.exr`` whose RenderVars are the AOVs of
+DESIGN.md (``objects.R/G/B/A``, ``shadow.R/G/B``, ``catcher.R/G/B``,
+``mask.A``, ``depth.Z``), so Houdini/Karma users see them.
+"""
+
+from __future__ import annotations
+
+from depthlight_usd.core.stage import StageSpec
+
+SHOT = "shot.usda"
+RENDER_LAYER = "layers/render.usda"
+SUBLAYERS = ("layers/render.usda", "layers/objects.usda", "layers/catcher.usda", "layers/emitter.usda",
+             "layers/camera.usda")
+#: AOV name -> (channels, data type, source name in the render delegate)
+AOVS = {
+    "objects": ("RGBA", "color4f", "lighting pass of the objects, premultiplied"),
+    "shadow": ("RGB", "color3f", "catcher with / without objects (1 = unshadowed)"),
+    "catcher": ("RGB", "color3f", "catcher with minus without objects (bounce, colour bleeding)"),
+    "mask": ("A", "float", "object coverage after occlusion by real geometry"),
+    "depth": ("Z", "float", "distance from the camera, metres"),
+}
+
+
+def author_render_settings(stage, resolution, preset, product_path: str = "render/aovs.exr"):
+    from pxr import Gf, Sdf, UsdGeom, UsdRender
+
+    UsdGeom.Scope.Define(stage, "/Render")
+    settings = UsdRender.Settings.Define(stage, "/Render/Settings")
+    settings.CreateCameraRel().SetTargets([Sdf.Path("/World/Camera")])
+    settings.CreateResolutionAttr(Gf.Vec2i(*resolution))
+    settings.CreatePixelAspectRatioAttr(1.0)
+    settings.GetPrim().CreateAttribute("depthlight:quality", Sdf.ValueTypeNames.Token, custom=True).Set(preset.name)
+    settings.GetPrim().CreateAttribute("depthlight:spp", Sdf.ValueTypeNames.Int, custom=True).Set(preset.spp)
+    settings.GetPrim().CreateAttribute("depthlight:maxDepth", Sdf.ValueTypeNames.Int, custom=True).Set(preset.max_depth)
+    product = UsdRender.Product.Define(stage, "/Render/Products/AOVs")
+    product.CreateProductNameAttr(product_path)
+    product.CreateProductTypeAttr("raster")
+    product.CreateCameraRel().SetTargets([Sdf.Path("/World/Camera")])
+    var_paths = []
+    for name, (_channels, dtype, doc) in AOVS.items():
+        var = UsdRender.Var.Define(stage, f"/Render/Vars/{name}")
+        var.CreateSourceNameAttr(name)
+        var.CreateSourceTypeAttr(UsdRender.Tokens.raw)
+        var.CreateDataTypeAttr(dtype)
+        var.GetPrim().SetDocumentation(doc)
+        var_paths.append(var.GetPath())
+    product.CreateOrderedVarsRel().SetTargets(var_paths)
+    settings.CreateProductsRel().SetTargets([product.GetPath()])
+    return settings
+
+
+def _inputs(params):
+    return [layer for layer in SUBLAYERS if layer != RENDER_LAYER]
+
+
+def _parameters(params, preset):
+    return {"shotParams": params.to_json(), "preset": preset.to_dict()}
+
+
+def _compute(ctx):
+    from pxr import UsdGeom
+
+    from depthlight_usd.core.records import layer_record_data
+    from depthlight_usd.stages.camera import plate_size_px
+
+    preset = ctx.preset
+    width, height = plate_size_px(ctx.params, ctx.shot_dir)
+    resolution = (preset.render_width_px, max(1, round(preset.render_width_px * height / width)))
+    render = ctx.new_layer(RENDER_LAYER)
+    author_render_settings(render, resolution, preset)
+    render.GetRootLayer().Save()
+
+    shot = ctx.new_layer(SHOT)
+    layer = shot.GetRootLayer()
+    layer.subLayerPaths = [f"./{p}" for p in SUBLAYERS]
+    UsdGeom.SetStageUpAxis(shot, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(shot, 1.0)
+    layer.defaultPrim = "World"
+    data = {"depthlight": {**layer_record_data(ctx.record), "shotParams": ctx.params.to_json()}}
+    layer.customLayerData = data
+    layer.Save()
+    return [f"render settings {resolution[0]}x{resolution[1]}, {preset.spp} spp ({preset.name})"]
+
+
+SPEC = StageSpec(
+    name="shot",
+    version=1,
+    outputs=(SHOT, RENDER_LAYER),
+    inputs=_inputs,
+    parameters=_parameters,
+    compute=_compute,
+    description="shot.usda composing every layer, and the render settings layer",
+)
+
+
+def run(shot_dir, **overrides) -> dict:
+    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
+    from depthlight_usd.pipeline import run_stage
+
+    return run_stage(SPEC.name, shot_dir, **overrides)

@@ -1,0 +1,1 @@
+"""USD helpers: schema plugin registration, layer authoring, validation."""
