@@ -48,7 +48,8 @@ def point_cloud(depth_m: np.ndarray, camera_height_m: float):
     dv = np.vstack([pts[1:2] - pts[0:1], pts[2:] - pts[:-2], pts[-1:] - pts[-2:-1]])
     n = np.cross(du, dv)
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-    n *= np.where(n[..., 1:2] < 0, -1.0, 1.0)  # orientation-free: make them point up where horizontal
+    # orient every normal toward the camera (the side the photo saw)
+    n *= np.where((n * dirs).sum(axis=-1, keepdims=True) > 0, -1.0, 1.0)
     return pts, n
 
 

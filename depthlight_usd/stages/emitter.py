@@ -106,19 +106,19 @@ def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *,
 
     i = np.arange(cols)
     faces, st_idx = [], []
-    # north cap: (pole, ring0[i+1], ring0[i]) faces the camera (see orientation test)
-    faces.append(np.stack([np.full(cols, north_i), vid(0, i + 1), vid(0, i)], axis=1))
-    st_idx.append(np.stack([north_st0 + i, ring_st_index(0, i + 1), ring_st_index(0, i)], axis=1))
+    # winding chosen so that every normal points at the camera (tests/test_emitter.py pins it)
+    faces.append(np.stack([np.full(cols, north_i), vid(0, i), vid(0, i + 1)], axis=1))
+    st_idx.append(np.stack([north_st0 + i, ring_st_index(0, i), ring_st_index(0, i + 1)], axis=1))
     jj, ii = np.meshgrid(np.arange(n_ring - 1), i, indexing="ij")
     jj, ii = jj.ravel(), ii.ravel()
     a, b, c, d = vid(jj, ii), vid(jj, ii + 1), vid(jj + 1, ii + 1), vid(jj + 1, ii)
     sa, sb, sc, sd = (ring_st_index(jj, ii), ring_st_index(jj, ii + 1), ring_st_index(jj + 1, ii + 1),
                       ring_st_index(jj + 1, ii))
-    faces += [np.stack([a, b, d], axis=1), np.stack([b, c, d], axis=1)]
-    st_idx += [np.stack([sa, sb, sd], axis=1), np.stack([sb, sc, sd], axis=1)]
+    faces += [np.stack([a, d, b], axis=1), np.stack([b, d, c], axis=1)]
+    st_idx += [np.stack([sa, sd, sb], axis=1), np.stack([sb, sd, sc], axis=1)]
     last = n_ring - 1
-    faces.append(np.stack([np.full(cols, south_i), vid(last, i), vid(last, i + 1)], axis=1))
-    st_idx.append(np.stack([south_st0 + i, ring_st_index(last, i), ring_st_index(last, i + 1)], axis=1))
+    faces.append(np.stack([np.full(cols, south_i), vid(last, i + 1), vid(last, i)], axis=1))
+    st_idx.append(np.stack([south_st0 + i, ring_st_index(last, i + 1), ring_st_index(last, i)], axis=1))
     faces = np.concatenate(faces)
     st_idx = np.concatenate(st_idx)
 

@@ -93,7 +93,8 @@ def photo_coordinates(dirs_world: np.ndarray, fov_deg: float, tilt_deg: float, w
     safe = np.where(forward > 1e-9, forward, 1.0)
     x_ndc = cam[..., 0] / (safe * tx)
     y_ndc = cam[..., 1] / (safe * ty)
-    seen = (forward > 1e-9) & (np.abs(x_ndc) <= 1.0) & (np.abs(y_ndc) <= 1.0)
+    edge = 1.0 + 1e-9  # a ray exactly on the frame edge counts as seen despite rounding
+    seen = (forward > 1e-9) & (np.abs(x_ndc) <= edge) & (np.abs(y_ndc) <= edge)
     col = (x_ndc + 1.0) * 0.5 * width_px - 0.5
     row = (1.0 - y_ndc) * 0.5 * height_px - 0.5
     return col, row, seen

@@ -1,0 +1,1 @@
+"""Benchmarks: tables of seconds (and errors) per stage and preset."""

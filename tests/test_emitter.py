@@ -1,0 +1,69 @@
+"""Emitter mesh: budget, welded seam, no degenerate faces, culling, facing."""
+
+import numpy as np
+import pytest
+
+from depthlight_usd.core import conventions
+from depthlight_usd.core.presets import PRESETS
+from depthlight_usd.stages import depth, emitter
+
+
+def _room(width=256, height=128, h=1.2):
+    return depth.layout_depth(np.full(width, 3.0), height, h, 2.7, 100.0)
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_face_count_within_ten_percent_of_budget(preset):
+    budget = PRESETS[preset].mesh_faces
+    mesh = emitter.build_mesh(_room(), 1.2, budget)
+    assert abs(len(mesh["faces"]) - budget) <= 0.1 * budget
+
+
+def test_no_nan_no_degenerate_faces_and_faces_look_at_the_camera():
+    mesh = emitter.build_mesh(_room(), 1.2, 20_000)
+    pts = mesh["points"].astype(np.float64)
+    assert np.isfinite(pts).all() and np.isfinite(mesh["st"]).all()
+    tri = pts[mesh["faces"]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert (np.linalg.norm(n, axis=1) > 1e-9).all()
+    assert (np.array([len(set(f)) for f in mesh["faces"]]) == 3).all()
+    to_camera = conventions.camera_position_m(1.2) - tri.mean(axis=1)
+    assert ((n * to_camera).sum(axis=1) > 0).all()
+
+
+def test_seam_is_welded():
+    mesh = emitter.build_mesh(_room(), 1.2, 20_000)
+    cols, rings = mesh["grid"]
+    faces = mesh["faces"]
+    pts = mesh["points"]
+    # no two vertices at the same place (the u = 0/1 column exists once)
+    rounded = np.round(pts.astype(np.float64), 6)
+    assert len(np.unique(rounded, axis=0)) == len(pts)
+    # and faces connect the last column to the first: every edge is shared by two faces (closed surface)
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert (counts == 2).all()
+    # texture coordinates still reach u = 1 on the seam faces
+    assert mesh["st"][..., 0].max() == pytest.approx(1.0)
+    assert mesh["st"][..., 0].min() == pytest.approx(0.0)
+
+
+def test_faces_across_a_depth_step_are_culled():
+    d = _room()
+    d[40:80, 100:140] = 0.8  # a box standing close to the camera in front of the far wall
+    mesh = emitter.build_mesh(d, 1.2, 20_000)
+    pts = mesh["points"].astype(np.float64)
+    tri = pts[mesh["faces"]]
+    dist = np.linalg.norm(tri - conventions.camera_position_m(1.2), axis=2)
+    stretched = dist.max(axis=1) / dist.min(axis=1) > 2.0
+    assert mesh["culled"] > 0
+    assert not stretched.any()
+    plain = emitter.build_mesh(_room(), 1.2, 20_000)
+    assert plain["culled"] == 0
+
+
+def test_tiny_budget_is_refused():
+    from depthlight_usd.errors import InvalidParameterError
+
+    with pytest.raises(InvalidParameterError):
+        emitter.build_mesh(_room(), 1.2, 4)
