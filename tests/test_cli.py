@@ -1,0 +1,125 @@
+"""The CLI: help, methods, and every bad input giving one line and exit 1
+with the inputs untouched and no half-written shot."""
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from depthlight_usd.console.main import main
+from tests.conftest import SAMPLES, synthetic_photo, write_photo
+
+
+def _digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_help_and_methods(capsys):
+    assert main(["--help"]) == 0
+    assert "run" in capsys.readouterr().out
+    assert main(["run", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--camera-height" in out and "--fov" in out
+    assert main(["methods"]) == 0
+    out = capsys.readouterr().out
+    for name in ("classical", "mirror", "itm", "room-prior", "file"):
+        assert name in out
+
+
+def _run(args, capsys):
+    code = main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    return code, err
+
+
+@pytest.fixture
+def photo(tmp_path):
+    return write_photo(tmp_path / "photo.png", synthetic_photo())
+
+
+def _cases(tmp_path, photo):
+    not_image = tmp_path / "notes.txt"
+    not_image.write_text("hello")
+    a_file = tmp_path / "taken"
+    a_file.write_text("x")
+    return {
+        "missing input": ([str(tmp_path / "nope.jpg"), "--camera-height", "1.2"], "not found"),
+        "not an image": ([str(not_image), "--camera-height", "1.2"], "cannot be read"),
+        "fov too big": ([str(photo), "--camera-height", "1.2", "--fov", "180"], "--fov"),
+        "fov zero": ([str(photo), "--camera-height", "1.2", "--fov", "0"], "--fov"),
+        "negative height": ([str(photo), "--camera-height", "-1"], "--camera-height"),
+        "tilt out of range": ([str(photo), "--camera-height", "1.2", "--tilt", "95"], "--tilt"),
+        "missing object": ([str(photo), "--camera-height", "1.2", "--object", str(tmp_path / "no.ply")], "object"),
+        "unknown method": ([str(photo), "--camera-height", "1.2", "--depth-method", "magic"], "known methods"),
+        "output is a file": ([str(photo), "--camera-height", "1.2"], "is a file", a_file),
+    }
+
+
+@pytest.mark.parametrize("case", ["missing input", "not an image", "fov too big", "fov zero", "negative height",
+                                  "tilt out of range", "missing object", "unknown method", "output is a file"])
+def test_bad_input_one_line_exit_1_nothing_written(case, tmp_path, photo, capsys):
+    spec = _cases(tmp_path, photo)[case]
+    args, expected = spec[0], spec[1]
+    out = spec[2] if len(spec) > 2 else tmp_path / "shot"
+    before = _digest(photo)
+    code, err = _run(["run", *args, "--out", str(out)], capsys)
+    assert code == 1
+    assert len(err) == 1 and err[0].startswith("depthlight: error:") and expected in err[0], err
+    assert _digest(photo) == before
+    if case != "output is a file":
+        assert not out.exists()
+    leftovers = [p for p in tmp_path.iterdir() if p.name.startswith(".shot")]
+    assert leftovers == []
+
+
+def test_existing_shot_is_refused_without_force(tmp_path, photo, capsys):
+    out = tmp_path / "shot"
+    args = ["run", str(photo), "--camera-height", "1.2", "--quality", "draft", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    capsys.readouterr()
+    before = {p: _digest(p) for p in out.rglob("*") if p.is_file()}
+    code, err = _run(args, capsys)
+    assert code == 1 and "--force" in err[0]
+    assert {p: _digest(p) for p in out.rglob("*") if p.is_file()} == before
+    assert main(args + ["--force"]) == 0
+
+
+def test_failure_midway_leaves_no_half_written_shot(tmp_path, capsys):
+    # a NaN EXR panorama passes validation (it is an image) and fails inside a stage
+    from depthlight_usd.core import image_io
+
+    pano = np.ones((32, 64, 3), np.float32)
+    pano[3, 4, 1] = np.nan
+    bad = tmp_path / "bad.exr"
+    image_io.write_exr(bad, pano, force_float=True)
+    out = tmp_path / "shot"
+    code, err = _run(["run", str(bad), "--camera-height", "1.6", "--out", str(out), "--quiet"], capsys)
+    assert code == 1 and "NaN" in err[0]
+    assert not out.exists()
+    assert [p for p in tmp_path.iterdir() if p.name.startswith(".shot")] == []
+
+
+def test_stage_command_and_pano_hdr_input(tmp_path, capsys):
+    from depthlight_usd.core import image_io
+
+    sky = np.ones((64, 128, 3), np.float32) * 0.5
+    sky[5:10, 60:66] = 500.0  # a small sun
+    hdr = tmp_path / "pano.exr"
+    image_io.write_exr(hdr, sky, force_float=True)
+    out = tmp_path / "x"
+    assert main(["run", str(hdr), "--input-kind", "pano-hdr", "--camera-height", "1.6", "--quality", "draft",
+                 "--out", str(out), "--quiet"]) == 0
+    radiance = image_io.read_image(out / "textures" / "pano_hdr.exr")
+    assert radiance.max() > 100  # the HDR input's sun survives (converted to ACEScg, resized)
+    assert main(["stage", "depth", str(out), "--method", "room-prior"]) == 0
+    assert "out of date now: emitter" in capsys.readouterr().out
+    assert main(["stage", "depth", str(out), "--method", "nope"]) == 1
+
+
+def test_sample_commands_from_the_readme(tmp_path, capsys):
+    out = tmp_path / "classroom"
+    assert main(["run", str(SAMPLES / "classroom.jpg"), "--fov", "90", "--camera-height", "1.2", "--object",
+                 str(SAMPLES / "bunny.ply"), "--at", "0.4,0.76,2.2", "--scale", "0.15", "--quality", "draft",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "shot.usda" in printed and (out / "preview" / "contact.png").is_file()

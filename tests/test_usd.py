@@ -1,0 +1,132 @@
+"""The composed shot: validation, dependencies, schema, relocation, records."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils, UsdValidation
+
+import depthlight_usd
+from depthlight_usd.stages import ORDER
+
+
+def test_shot_passes_every_usd_validator(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    assert len(validators) > 10
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    assert [e.GetMessage() for e in errors] == []
+
+
+def test_shot_metadata_and_layer_order(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    assert UsdGeom.GetStageUpAxis(stage) == "Y"
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetDefaultPrim().GetPath() == Sdf.Path("/World")
+    assert list(stage.GetRootLayer().subLayerPaths) == [
+        "./layers/render.usda", "./layers/objects.usda", "./layers/catcher.usda", "./layers/emitter.usda",
+        "./layers/camera.usda"]
+
+
+def test_all_dependencies_resolve_and_are_relative(sample_shot):
+    layers, assets, unresolved = UsdUtils.ComputeAllDependencies(str(sample_shot / "shot.usda"))
+    assert unresolved == []
+    assert any(str(a).endswith("pano_hdr.exr") for a in assets)
+    # every asset path authored in the shot's own layers is relative (@./...@ or @../...@)
+    import re
+
+    for layer_file in sample_shot.rglob("*.usda"):
+        for asset in re.findall(r"@([^@]+)@", layer_file.read_text()):
+            assert asset.startswith(".") or asset.startswith("usd/"), (layer_file, asset)
+
+
+def test_shot_opens_after_the_folder_is_moved(sample_shot, tmp_path):
+    moved = tmp_path / "elsewhere" / "moved_shot"
+    shutil.copytree(sample_shot, moved)
+    stage = Usd.Stage.Open(str(moved / "shot.usda"))
+    _, _, unresolved = UsdUtils.ComputeAllDependencies(str(moved / "shot.usda"))
+    assert unresolved == []
+    bunny = stage.GetPrimAtPath("/World/Objects/bunny")
+    assert bunny.IsValid() and any(p.IsA(UsdGeom.Mesh) for p in Usd.PrimRange(bunny))
+
+
+def test_emitter_material_follows_design(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    mesh = stage.GetPrimAtPath("/World/DepthLight/Emitter")
+    material, _ = UsdShade.MaterialBindingAPI(mesh).ComputeBoundMaterial()
+    surface = material.ComputeSurfaceSource()[0]
+    assert surface.GetIdAttr().Get() == "UsdPreviewSurface"
+    assert tuple(surface.GetInput("diffuseColor").Get()) == (0, 0, 0)
+    source = surface.GetInput("emissiveColor").GetConnectedSources()[0][0].source
+    texture = UsdShade.Shader(source.GetPrim())
+    assert texture.GetIdAttr().Get() == "UsdUVTexture"
+    file_input = texture.GetInput("file")
+    assert file_input.Get().path == "../textures/pano_hdr.exr"
+    assert file_input.GetAttr().GetColorSpace() == "lin_ap1_scene"
+    assert texture.GetInput("sourceColorSpace").Get() == "raw"
+    reader = UsdShade.Shader(texture.GetInput("st").GetConnectedSources()[0][0].source.GetPrim())
+    assert reader.GetIdAttr().Get() == "UsdPrimvarReader_float2"
+    assert reader.GetInput("varname").GetTypeName() == Sdf.ValueTypeNames.String
+    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    assert st.GetInterpolation() == "faceVarying"
+    values = np.array(st.ComputeFlattened())
+    assert values.min() >= 0 and values.max() <= 1
+
+
+def test_shadow_catcher_schema_applies(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    catchers = stage.GetPrimAtPath("/World/DepthLight/ShadowCatchers").GetChildren()
+    meshes = [c for c in catchers if c.IsA(UsdGeom.Mesh)]
+    assert meshes
+    for prim in meshes:
+        assert prim.HasAPI("DepthLightShadowCatcherAPI")
+        albedo = np.array(prim.GetAttribute("depthlight:albedo").Get())
+        assert ((albedo >= 0.02) & (albedo <= 0.95)).all()
+        assert prim.GetAttribute("depthlight:support").Get() in ("floor", "surface", "placed")
+        assert prim.GetRelationship("depthlight:objects").GetTargets()
+    # the bunny sits at y = 0.76 on a table the room prior does not know: a catcher at its base
+    ys = [np.array(UsdGeom.Mesh(p).GetPointsAttr().Get())[:, 1].mean() for p in meshes]
+    assert any(abs(y - 0.76) < 0.01 for y in ys)
+
+
+def test_object_base_rests_at_the_given_point(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(), ["default", "render"])
+    box = cache.ComputeWorldBound(stage.GetPrimAtPath("/World/Objects/bunny")).ComputeAlignedRange()
+    lo, hi = np.array(box.GetMin()), np.array(box.GetMax())
+    assert lo[1] == pytest.approx(0.76, abs=1e-4)
+    assert (lo[0] + hi[0]) / 2 == pytest.approx(0.4, abs=1e-4)
+    assert (lo[2] + hi[2]) / 2 == pytest.approx(2.2, abs=1e-4)
+
+
+def test_every_stage_records_its_hash(sample_shot):
+    from depthlight_usd.core.stage import stored_record
+    from depthlight_usd.stages import STAGES
+
+    for name in ORDER:
+        record = stored_record(sample_shot, STAGES[name])
+        assert record is not None and record["stage"] == name and len(record["hash"]) == 64
+
+
+def test_rerun_skips_unchanged_stages_and_redoes_changed_ones(shot_copy):
+    from tests.conftest import SAMPLES
+
+    objects = [depthlight_usd.ObjectSpec(str(SAMPLES / "bunny.ply"), (0.4, 0.76, 2.2), 1.5)]
+    same = depthlight_usd.run_shot(SAMPLES / "classroom.jpg", out=shot_copy, camera_height_m=1.2, fov_deg=90.0,
+                                   quality="draft", objects=objects, force=True, log=lambda *_: None)
+    assert all(s["skipped"] for s in same["stages"])
+    changed = depthlight_usd.run_shot(SAMPLES / "classroom.jpg", out=shot_copy, camera_height_m=1.5, fov_deg=90.0,
+                                      quality="draft", objects=objects, force=True, log=lambda *_: None)
+    redone = {s["stage"] for s in changed["stages"] if not s["skipped"]}
+    assert {"camera", "depth", "emitter", "catcher", "shot"} <= redone
+    assert "panorama" not in redone and "hdr" not in redone and "objects" not in redone
+
+
+def test_one_stage_alone_records_the_change(shot_copy):
+    result = depthlight_usd.stages.depth.run(shot_copy, options={"ceiling_height_m": 3.5}, log=lambda *_: None)
+    assert result["stages"][0]["stage"] == "depth" and not result["stages"][0]["skipped"]
+    assert "emitter" in result["stale"]
+    from depthlight_usd.pipeline import load_params
+
+    assert load_params(shot_copy).options["depth"]["ceiling_height_m"] == 3.5
