@@ -1,0 +1,38 @@
+# Two commands set up a fresh machine:
+#   make demo   creates .venv, installs DepthLight-USD, runs the bundled sample end to end
+#   make test   creates .venv, installs the test dependencies, runs the test suite
+VENV   ?= .venv
+PYTHON ?= python3
+PY      = $(VENV)/bin/python
+STAMP   = $(VENV)/.depthlight-installed
+
+.PHONY: demo test bench llvm clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+# Mitsuba's llvm_ad_rgb variant needs LLVM >= 17 (15/16 abort during a render):
+# install libllvm19 with apt when running as root and none is present; never fatal.
+llvm:
+	@if ldconfig -p 2>/dev/null | grep -Eq 'libLLVM(-|\.so\.)?(1[7-9]|[2-9][0-9])'; then \
+		echo "LLVM >= 17 present"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null) \
+		  && echo "installed libllvm19" || echo "libllvm19 not installed: Mitsuba will use scalar_rgb"; \
+	else echo "no LLVM >= 17 and not root: Mitsuba will use scalar_rgb"; fi
+
+demo: $(STAMP) llvm
+	$(VENV)/bin/depthlight run samples/classroom.jpg --fov 90 --camera-height 1.2 \
+	    --object samples/bunny.ply --at 0.4,0.76,2.2 --scale 1.5 --out shots/classroom --force
+
+test: $(STAMP) llvm
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(VENV)/bin/depthlight bench --stages
+
+clean:
+	rm -rf shots $(VENV)
