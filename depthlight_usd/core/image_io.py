@@ -101,6 +101,24 @@ def _temporary_sibling(path: Path) -> Path:
     return path.with_name(f".{path.stem}.part{os.getpid()}{path.suffix}")
 
 
+def _write_atomic(path: Path, spec, pixels: np.ndarray) -> Path:
+    """Write to a hidden sibling, then rename over ``path`` (never half written)."""
+    from depthlight_usd.errors import OutputPathError
+
+    oiio = _oiio()
+    tmp = _temporary_sibling(path)
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None or not out.open(str(tmp), spec):
+        raise OutputPathError(f"cannot write {path}: {oiio.geterror()} (check the folder is writable)")
+    ok = out.write_image(np.ascontiguousarray(pixels))
+    out.close()
+    if not ok:
+        tmp.unlink(missing_ok=True)
+        raise OutputPathError(f"cannot write {path}: {oiio.geterror()}")
+    os.replace(tmp, path)
+    return path
+
+
 def write_exr(path, pixels, *, channels=None, record: dict | None = None,
               force_float: bool = False, attributes: dict | None = None) -> Path:
     """Write an ACEScg-tagged EXR (zip compression).
@@ -144,16 +162,7 @@ def write_exr(path, pixels, *, channels=None, record: dict | None = None,
         spec.attribute(RECORD_ATTRIBUTE, json.dumps(record, sort_keys=True))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    out_path = _temporary_sibling(path)
-    out = oiio.ImageOutput.create(str(out_path))
-    if out is None or not out.open(str(out_path), spec):
-        raise InputFileError(f"cannot write {path}: {oiio.geterror()}")
-    ok = out.write_image(np.ascontiguousarray(arr))
-    out.close()
-    if not ok:
-        raise InputFileError(f"cannot write {path}: {oiio.geterror()}")
-    os.replace(out_path, path)
-    return path
+    return _write_atomic(path, spec, arr)
 
 
 def write_png(path, rgb_encoded, *, record: dict | None = None) -> Path:
@@ -167,14 +176,7 @@ def write_png(path, rgb_encoded, *, record: dict | None = None) -> Path:
         spec.attribute(RECORD_ATTRIBUTE, json.dumps(record, sort_keys=True))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary_sibling(path)
-    out = oiio.ImageOutput.create(str(tmp))
-    if out is None or not out.open(str(tmp), spec):
-        raise InputFileError(f"cannot write {path}: {oiio.geterror()}")
-    out.write_image(np.ascontiguousarray(arr))
-    out.close()
-    os.replace(tmp, path)
-    return path
+    return _write_atomic(path, spec, arr)
 
 
 def read_record(path) -> dict | None:

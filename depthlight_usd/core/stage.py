@@ -104,3 +104,16 @@ def stored_record(shot_dir: Path, spec: StageSpec) -> dict | None:
     if primary.suffix in (".usda", ".usd", ".usdc"):
         return read_layer_record(primary)
     return image_io.read_record(primary)
+
+
+def stage_runner(name: str) -> Callable:
+    """The ``run(shot_dir, **overrides)`` function of a stage module: re-run
+    that stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
+
+    def run(shot_dir, **overrides) -> dict:
+        from depthlight_usd.pipeline import run_stage
+
+        return run_stage(name, shot_dir, **overrides)
+
+    run.__doc__ = f"Re-run stage ``{name}`` alone on an existing shot; keywords as :func:`depthlight_usd.run_stage`."
+    return run

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from depthlight_usd.core import conventions
-from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.core.stage import StageSpec, stage_runner
 from depthlight_usd.usd.authoring import relative_asset
 
 LAYER = "layers/camera.usda"
@@ -126,8 +126,4 @@ SPEC = StageSpec(
 )
 
 
-def run(shot_dir, **overrides) -> dict:
-    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
-    from depthlight_usd.pipeline import run_stage
-
-    return run_stage(SPEC.name, shot_dir, **overrides)
+run = stage_runner(SPEC.name)

@@ -45,7 +45,7 @@ from __future__ import annotations
 import numpy as np
 
 from depthlight_usd.core import conventions, image_io
-from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.core.stage import StageSpec, stage_runner
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.usd.authoring import relative_asset
 
@@ -240,8 +240,4 @@ SPEC = StageSpec(
 )
 
 
-def run(shot_dir, **overrides) -> dict:
-    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
-    from depthlight_usd.pipeline import run_stage
-
-    return run_stage(SPEC.name, shot_dir, **overrides)
+run = stage_runner(SPEC.name)

@@ -35,7 +35,7 @@ from scipy import ndimage
 from depthlight_usd.core import conventions, image_io
 from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_encode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.core.stage import StageSpec, stage_runner
 from depthlight_usd.errors import InvalidParameterError
 
 HDR = "textures/pano_hdr.exr"
@@ -175,8 +175,4 @@ SPEC = StageSpec(
 )
 
 
-def run(shot_dir, **overrides) -> dict:
-    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
-    from depthlight_usd.pipeline import run_stage
-
-    return run_stage(SPEC.name, shot_dir, **overrides)
+run = stage_runner(SPEC.name)

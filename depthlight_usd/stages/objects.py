@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.core.stage import StageSpec, stage_runner
 from depthlight_usd.errors import InputFileError
 from depthlight_usd.usd.authoring import new_stage, relative_asset
 
@@ -162,8 +162,4 @@ SPEC = StageSpec(
 )
 
 
-def run(shot_dir, **overrides) -> dict:
-    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
-    from depthlight_usd.pipeline import run_stage
-
-    return run_stage(SPEC.name, shot_dir, **overrides)
+run = stage_runner(SPEC.name)

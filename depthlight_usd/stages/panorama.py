@@ -39,7 +39,7 @@ from scipy.sparse.linalg import spsolve
 from depthlight_usd.core import conventions, image_io
 from depthlight_usd.core.colour import rec709_to_acescg, srgb_decode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.core.stage import StageSpec, stage_runner
 
 LDR = "textures/pano_ldr.exr"
 MASK = "textures/pano_mask.exr"
@@ -315,8 +315,4 @@ SPEC = StageSpec(
 )
 
 
-def run(shot_dir, **overrides) -> dict:
-    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
-    from depthlight_usd.pipeline import run_stage
-
-    return run_stage(SPEC.name, shot_dir, **overrides)
+run = stage_runner(SPEC.name)

@@ -13,7 +13,7 @@ import numpy as np
 
 from depthlight_usd.core import image_io
 from depthlight_usd.core.colour import acescg_to_display_srgb
-from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.core.stage import StageSpec, stage_runner
 
 SHEET = "preview/contact.png"
 HDR_EXPOSURES_EV = (0.0, -6.0)
@@ -105,8 +105,4 @@ SPEC = StageSpec(
 )
 
 
-def run(shot_dir, **overrides) -> dict:
-    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
-    from depthlight_usd.pipeline import run_stage
-
-    return run_stage(SPEC.name, shot_dir, **overrides)
+run = stage_runner(SPEC.name)

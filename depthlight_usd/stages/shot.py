@@ -17,7 +17,7 @@ DESIGN.md (``objects.R/G/B/A``, ``shadow.R/G/B``, ``catcher.R/G/B``,
 
 from __future__ import annotations
 
-from depthlight_usd.core.stage import StageSpec
+from depthlight_usd.core.stage import StageSpec, stage_runner
 
 SHOT = "shot.usda"
 RENDER_LAYER = "layers/render.usda"
@@ -105,8 +105,4 @@ SPEC = StageSpec(
 )
 
 
-def run(shot_dir, **overrides) -> dict:
-    """Re-run this stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
-    from depthlight_usd.pipeline import run_stage
-
-    return run_stage(SPEC.name, shot_dir, **overrides)
+run = stage_runner(SPEC.name)
