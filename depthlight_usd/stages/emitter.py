@@ -94,8 +94,10 @@ def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *,
     def vid(j, i):
         return j * cols + np.mod(i, cols)
 
-    # st values: ring j, column i (i = cols is the seam copy at u = 1), then pole values per column
-    ring_st_index = lambda j, i: j * (cols + 1) + i  # noqa: E731
+    def ring_st_index(j, i):
+        # st values: ring j, column i (i = cols is the seam copy at u = 1), then pole values per column
+        return j * (cols + 1) + i
+
     st_values = [np.stack(np.meshgrid(np.arange(cols + 1) / cols, 1.0 - v), axis=-1).reshape(-1, 2)]
     pole_u = (np.arange(cols) + 0.5) / cols
     north_st0 = n_ring * (cols + 1)
