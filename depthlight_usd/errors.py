@@ -37,3 +37,7 @@ class ShotStateError(DepthLightError):
 
 class SchemaError(DepthLightError):
     """The DepthLight USD schema plugin could not be registered."""
+
+
+class RenderError(DepthLightError):
+    """The render delegate cannot render this shot as asked."""

@@ -254,14 +254,20 @@ def _pipeline(order, params: ShotParams, out: Path, log: Callable, force_stages:
 
 def run_shot(input_path, *, out, camera_height_m: float, fov_deg: float = 90.0, tilt_deg: float = 0.0,
              input_kind: str = "auto", quality: str = "preview", objects=(), methods=None, options=None,
-             depth_file=None, force: bool = False, log: Callable = print) -> dict:
-    """Run every stage from one photo or panorama to ``out/shot.usda``.
+             depth_file=None, force: bool = False, render: bool = False, comp: bool = False,
+             log: Callable = print) -> dict:
+    """Run every stage from one photo or panorama to ``out/shot.usda``, then
+    (``render`` / ``comp``) the Mitsuba render and the composite.
 
-    Parameters mirror ``depthlight run`` (see ``depthlight run --help``).
+    Parameters mirror ``depthlight run`` (see ``depthlight run --help``);
+    render and comp options go in ``options["render"]`` / ``options["comp"]``.
     ``objects`` is a sequence of :class:`ObjectSpec`. Returns
     ``{"shot": path, "stages": [summaries]}``.
     """
     from depthlight_usd.stages import ORDER
+
+    if comp and not render and not (Path(out).expanduser() / "render" / "aovs.exr").is_file():
+        raise InvalidParameterError("--comp needs the render passes: add --render")
 
     out = Path(out).expanduser().absolute()
     _check_output(out, force)
@@ -274,7 +280,8 @@ def run_shot(input_path, *, out, camera_height_m: float, fov_deg: float = 90.0, 
             depth_file=str(depth_file) if depth_file else None,
         )
     )
-    summaries = _pipeline(ORDER, params, out, log, force_stages=False)
+    order = ORDER + (("render",) if render else ()) + (("comp",) if comp else ())
+    summaries = _pipeline(order, params, out, log, force_stages=False)
     return {"shot": out / SHOT_LAYER, "stages": summaries}
 
 
@@ -301,10 +308,10 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     any ShotParams field overridden; ``shot.usda`` records the change. Stages
     downstream are not re-run: the summary lists those now out of date.
     """
-    from depthlight_usd.stages import ORDER, STAGES
+    from depthlight_usd.stages import ORDER, RENDER_ORDER, STAGES
 
     if stage_name not in STAGES:
-        raise InvalidParameterError(f"unknown stage {stage_name!r}; stages: {', '.join(ORDER)}")
+        raise InvalidParameterError(f"unknown stage {stage_name!r}; stages: {', '.join(ORDER + RENDER_ORDER)}")
     shot_dir = Path(shot_dir).expanduser().absolute()
     params = load_params(shot_dir)
     methods = dict(params.methods)
@@ -323,16 +330,19 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     txn_summaries = _pipeline_stage(order, params, shot_dir, log)
     stale = []
     with_shot = {s["stage"] for s in txn_summaries}
-    for name in ORDER[ORDER.index(stage_name) + 1:]:
+    full = ORDER + RENDER_ORDER
+    for name in full[full.index(stage_name) + 1:]:
         if name in with_shot:
             continue
         spec = STAGES[name]
+        previous = stored_record(shot_dir, spec)
+        if name in RENDER_ORDER and previous is None:
+            continue  # never rendered / composited: nothing out of date
         try:
             record = _record_for(spec, params, shot_dir)
         except ShotStateError:
             stale.append(name)
             continue
-        previous = stored_record(shot_dir, spec)
         if previous is None or previous.get("hash") != record["hash"]:
             stale.append(name)
     return {"shot": shot_dir / SHOT_LAYER, "stages": txn_summaries, "stale": stale}

@@ -14,6 +14,9 @@ EPILOG = """examples:
   depthlight run samples/classroom.jpg --fov 90 --camera-height 1.2 \\
       --object samples/bunny.ply --at 0.4,0.76,2.2 --scale 1.5 --out shots/classroom
   depthlight run pano.hdr --input-kind pano-hdr --camera-height 1.6 --out shots/x
+  depthlight render shots/classroom/shot.usda --quality preview
+  depthlight comp shots/classroom/shot.usda
+  depthlight run samples/classroom.jpg ... --render --comp      # photo to composite in one go
   depthlight stage depth shots/classroom --method room-prior
   depthlight methods
 """
@@ -93,7 +96,35 @@ def _add_run_parser(sub):
     p.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
                    help="any method option, e.g. --set emitter.dome=true --set depth.wall_distance_m=4")
     p.add_argument("--force", action="store_true", help="update an existing shot folder (unchanged stages skip)")
+    p.add_argument("--render", action="store_true", help="also render the AOVs with Mitsuba (render/aovs.exr)")
+    p.add_argument("--comp", action="store_true", help="also composite into the plate (comp/; needs --render)")
+    _add_render_flags(p)
+    p.add_argument("--bleeding", action="store_true", help="comp: additive form with the catcher term")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
+
+
+def _add_render_flags(p, quality: bool = False):
+    if quality:
+        p.add_argument("--quality", choices=["draft", "preview", "final"],
+                       help="render with this preset's spp / path depth / width (default: the shot's)")
+    p.add_argument("--spp", type=int, help="samples per pixel (default: the preset's)")
+    p.add_argument("--max-depth", dest="max_depth", type=int, help="path depth (default: the preset's)")
+    p.add_argument("--width", dest="width_px", type=int, help="render width in pixels; height follows the plate")
+    p.add_argument("--variant", choices=["llvm_ad_rgb", "scalar_rgb"],
+                   help="Mitsuba variant (default: llvm_ad_rgb when an LLVM >= 17 works, else scalar_rgb)")
+    p.add_argument("--sampling", choices=["texture", "uniform"],
+                   help="light sampling: by texture radiance per texel (default) or uniformly by area (baseline)")
+    p.add_argument("--seed", type=int, help="sampler seed (default 0)")
+    p.add_argument("--full-frame", action="store_true",
+                   help="render every pixel, not only the window where objects and catchers are")
+
+
+def _render_options(args) -> dict:
+    keys = ("quality", "spp", "max_depth", "width_px", "variant", "sampling", "seed")
+    options = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
+    if getattr(args, "full_frame", False):
+        options["crop"] = False
+    return options
 
 
 def _collect_options(args) -> dict:
@@ -104,6 +135,10 @@ def _collect_options(args) -> dict:
         options.setdefault("hdr", {})["light_gain"] = args.light_gain
     if getattr(args, "ceiling_height", None) is not None:
         options.setdefault("depth", {})["ceiling_height_m"] = args.ceiling_height
+    if getattr(args, "render", False):
+        options.setdefault("render", {}).update(_render_options(args))
+    if getattr(args, "bleeding", False):
+        options.setdefault("comp", {})["bleeding"] = True
     return options
 
 
@@ -122,7 +157,7 @@ def _cmd_run(args) -> int:
     result = run_shot(args.input, out=args.out, camera_height_m=args.camera_height_m, fov_deg=args.fov_deg,
                       tilt_deg=args.tilt_deg, input_kind=args.input_kind, quality=args.quality, objects=objects,
                       methods=methods, options=_collect_options(args), depth_file=args.depth_file,
-                      force=args.force, log=log)
+                      force=args.force, render=args.render, comp=args.comp, log=log)
     _print_written(Path(args.out))
     print(f"shot: {result['shot']}")
     return 0
@@ -148,6 +183,43 @@ def _cmd_stage(args) -> int:
               f"(run 'depthlight stage NAME {args.shot}' for each, in that order)")
     print(f"shot: {result['shot']}")
     return 0
+
+
+def _shot_dir(text: str) -> Path:
+    path = Path(text).expanduser()
+    return path.parent if path.suffix in (".usda", ".usd", ".usdc") else path
+
+
+def _cmd_render(args) -> int:
+    from depthlight_usd.pipeline import run_stage
+
+    shot = _shot_dir(args.shot)
+    result = run_stage("render", shot, options=_render_options(args))
+    _print_outputs(shot, ["render/aovs.exr", "render/objects.png", "render/shadow.png"])
+    print(f"next: depthlight comp {result['shot']}")
+    return 0
+
+
+def _cmd_comp(args) -> int:
+    from depthlight_usd.pipeline import run_stage
+
+    shot = _shot_dir(args.shot)
+    if not (shot / "render" / "aovs.exr").is_file():
+        return _fail(f"{shot} has no render/aovs.exr; run 'depthlight render {shot}' first")
+    options = {"bleeding": bool(args.bleeding)}
+    if args.view:
+        options["view"] = args.view
+    run_stage("comp", shot, options=options)
+    _print_outputs(shot, ["comp/comp.exr", "comp/comp.png", "comp/comp.nk", "comp/plate.exr"])
+    return 0
+
+
+def _print_outputs(shot_dir: Path, rels) -> None:
+    print("wrote:")
+    for rel in rels:
+        path = shot_dir / rel
+        if path.is_file():
+            print(f"  {path}  ({path.stat().st_size / 1024:.0f} KiB)")
 
 
 def _cmd_methods(args) -> int:
@@ -183,16 +255,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"depthlight-usd {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run_parser(sub)
-    from depthlight_usd.stages import ORDER
+    from depthlight_usd.stages import ORDER, RENDER_ORDER
 
     s = sub.add_parser("stage", help="re-run one stage of an existing shot",
                        description="Re-run one stage of a shot with its recorded parameters (and any override); "
                                    "shot.usda records the change. Later stages are listed if now out of date.")
-    s.add_argument("name", choices=ORDER, help="the stage")
+    s.add_argument("name", choices=ORDER + RENDER_ORDER, help="the stage")
     s.add_argument("shot", help="the shot folder")
     s.add_argument("--method", help="switch the stage's method (see 'depthlight methods')")
     s.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
                    help="a method option of this stage")
+    r = sub.add_parser("render", help="render the shot's AOVs with the Mitsuba delegate",
+                       description="Render render/aovs.exr (objects, shadow, catcher, mask, depth; ACEScg) from the "
+                                   "composed shot.usda with Mitsuba 3, plus previews. Re-rendering with the same "
+                                   "options is skipped unless something changed.",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("shot", help="shot.usda or the shot folder")
+    _add_render_flags(r, quality=True)
+    c = sub.add_parser("comp", help="composite the AOVs into the plate (EXR, PNG, Nuke script)",
+                       description="comp = objects + (1 - objects.A) * plate * shadow, written as comp/comp.exr "
+                                   "(ACEScg), comp/comp.png (sRGB) and comp/comp.nk (the same graph in Nuke).")
+    c.add_argument("shot", help="shot.usda or the shot folder")
+    c.add_argument("--bleeding", action="store_true",
+                   help="additive form: objects + (1 - A) * (plate + catcher), with the objects' bounce light")
+    c.add_argument("--view", help="OCIO view of 'sRGB - Display' for comp.png (default Un-tone-mapped)")
     sub.add_parser("methods", help="list every stage and its methods",
                    description="List every stage, what it does, and the methods it can use.")
     b = sub.add_parser("bench", help="time every stage for each quality preset",
@@ -220,7 +306,8 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed its one-line usage error
         return 0 if exc.code in (0, None) else 1
-    handlers = {"run": _cmd_run, "stage": _cmd_stage, "methods": _cmd_methods, "bench": _cmd_bench}
+    handlers = {"run": _cmd_run, "stage": _cmd_stage, "render": _cmd_render, "comp": _cmd_comp,
+                "methods": _cmd_methods, "bench": _cmd_bench}
     if args.command is None:
         parser.print_help()
         return 0

@@ -17,7 +17,15 @@ from depthlight_usd.stages import (  # noqa: F401  (imported for their SPECs)
     shot,
 )
 
-ORDER = ("camera", "panorama", "hdr", "depth", "emitter", "objects", "catcher", "preview", "shot")
-STAGES = {name: globals()[name].SPEC for name in ORDER}
+from depthlight_usd.comp import stage as _comp_stage  # noqa: E402
+from depthlight_usd.render import stage as _render_stage  # noqa: E402
 
-__all__ = ["ORDER", "STAGES", *ORDER]
+ORDER = ("camera", "panorama", "hdr", "depth", "emitter", "objects", "catcher", "preview", "shot")
+#: after the shot, on request (``depthlight run --render --comp``, ``depthlight render``, ``depthlight comp``)
+RENDER_ORDER = ("render", "comp")
+STAGES = {name: globals()[name].SPEC for name in ORDER}
+STAGES.update(render=_render_stage.SPEC, comp=_comp_stage.SPEC)
+render = _render_stage
+comp = _comp_stage
+
+__all__ = ["ORDER", "RENDER_ORDER", "STAGES", *ORDER, *RENDER_ORDER]

@@ -1,0 +1,101 @@
+"""Differential compositing of the render passes into the plate.
+
+Default (ratio form, the DepthLight paper's shadow pass)::
+
+    comp = objects.rgb + (1 - objects.A) * plate_acescg * shadow
+
+``bleeding=True`` (additive form, Debevec 1998, "Rendering synthetic objects
+into real scenes", doi:10.1145/280814.280864)::
+
+    comp = objects.rgb + (1 - objects.A) * (plate_acescg + catcher)
+
+``catcher = with - without`` holds the objects' shadows *and* the light they
+bounce onto the real surfaces (colour bleeding), in absolute radiance; it
+replaces the ratio rather than multiplying on top of it, which would count
+the shadow twice. The ratio form is robust to a wrong catcher albedo (only
+relative change is applied); the additive one brings colour bleeding and
+can brighten a dark plate.
+
+The plate is read from the camera's ``depthlight:plate``: an sRGB photo is
+decoded to linear Rec.709 and converted to ACEScg, an EXR plate is already
+ACEScg; it is resized (area filter) to the render resolution and written as
+``comp/plate.exr`` so the Nuke script reads exactly what was composited.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from depthlight_usd.core import colour, image_io
+from depthlight_usd.errors import RenderError
+
+DISPLAY = "sRGB - Display"
+DEFAULT_VIEW = "Un-tone-mapped"
+AOV_CHANNELS = {
+    "objects": ("R", "G", "B", "A"),
+    "shadow": ("R", "G", "B"),
+    "catcher": ("R", "G", "B"),
+    "mask": ("A",),
+    "depth": ("Z",),
+}
+
+
+def aov_channel_names() -> list:
+    """``layer.channel`` names in file order (DESIGN.md)."""
+    return [f"{layer}.{c}" for layer, chans in AOV_CHANNELS.items() for c in chans]
+
+
+def pack_aovs(aovs: dict) -> np.ndarray:
+    """``(H, W, 14)`` array in :func:`aov_channel_names` order."""
+    return np.concatenate([np.asarray(aovs[name], np.float32).reshape(*aovs[name].shape[:2], -1)
+                           for name in AOV_CHANNELS], axis=-1)
+
+
+def read_aovs(path) -> dict:
+    """The AOVs of ``render/aovs.exr`` by layer name, from the channel names."""
+    oiio = image_io._oiio()
+    buf = oiio.ImageBuf(str(path))
+    if buf.has_error:
+        raise RenderError(f"cannot read {path}: {buf.geterror()}; run 'depthlight render' first")
+    names = list(buf.spec().channelnames)
+    pixels = buf.get_pixels(oiio.FLOAT)
+    out = {}
+    for layer, chans in AOV_CHANNELS.items():
+        try:
+            idx = [names.index(f"{layer}.{c}") for c in chans]
+        except ValueError:
+            raise RenderError(f"{path} lacks the {layer} channels ({', '.join(chans)}); re-run 'depthlight render'") from None
+        out[layer] = pixels[..., idx]
+    return out
+
+
+def plate_acescg(plate_path, width: int, height: int) -> np.ndarray:
+    """The plate in linear ACEScg at the render resolution."""
+    pixels = image_io.to_rgb(image_io.require_finite(image_io.read_image(plate_path, what="plate"), plate_path,
+                                                     what="plate"))
+    if str(plate_path).lower().endswith((".exr", ".hdr")):
+        linear = pixels
+    else:
+        linear = colour.rec709_to_acescg(colour.srgb_decode(pixels))
+    if linear.shape[:2] != (height, width):
+        linear = image_io.resize_area(linear, width, height)
+    return linear.astype(np.float32)
+
+
+def composite(aovs: dict, plate: np.ndarray, *, bleeding: bool = False) -> np.ndarray:
+    """The composite, ACEScg ``(H, W, 3)``; see the module docstring."""
+    rgb, alpha = aovs["objects"][..., :3], aovs["objects"][..., 3:4]
+    background = plate + aovs["catcher"] if bleeding else plate * aovs["shadow"]
+    return (rgb + (1.0 - alpha) * background).astype(np.float32)
+
+
+def display_srgb(rgb_acescg: np.ndarray, view: str = DEFAULT_VIEW) -> np.ndarray:
+    """ACEScg -> sRGB display values in [0, 1] through OpenImageIO's OCIO
+    config (``sRGB - Display``, view ``Un-tone-mapped`` by default: the
+    photo's pixels come back as they were)."""
+    oiio = image_io._oiio()
+    buf = oiio.ImageBuf(np.ascontiguousarray(rgb_acescg, dtype=np.float32))
+    out = oiio.ImageBufAlgo.ociodisplay(buf, DISPLAY, view, colour.ACESCG_INTEROP_ID)
+    if out.has_error:
+        raise RenderError(f"OCIO display transform failed: {out.geterror()} (view {view!r})")
+    return np.clip(out.get_pixels(oiio.FLOAT), 0.0, 1.0)

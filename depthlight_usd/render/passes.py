@@ -1,0 +1,245 @@
+"""The render passes and the AOVs they make.
+
+Passes (Mitsuba ``path`` integrator, box filter, the same seeds where two
+passes are compared, so their noise is correlated):
+
+``lighting``
+    Objects lit by the emitter groups; the emitter is hidden from camera
+    rays (``hide_emitters``) but still occludes, so real geometry in front
+    of an object hides it. Gives ``objects.rgb`` (premultiplied: a pixel
+    half covered by an object holds half its radiance).
+``coverage``
+    The same camera samples (same seeds: the same sub-pixel positions) with
+    the objects emitting exactly 1 and everything else black, path depth 1:
+    the pixel value is the fraction of the pixel's samples whose first hit
+    is an object, i.e. ``objects.A = mask.A``, coverage after occlusion.
+``without`` / ``with``
+    Catchers and emitter, without and with the objects. In ``with`` camera
+    rays start just in front of the first surface of the *without* scene
+    (:class:`HoldoutIntegrator`): objects cast shadows and bounce light onto
+    the catcher but never hide it from the camera. ``shadow = with /
+    without`` per ACEScg channel where ``without`` is well above noise (see
+    :func:`shadow_ratio`), 1 elsewhere; ``catcher = with - without``.
+``depth``
+    ``aov`` integrator ``dd.y:depth``: distance along the camera ray to the
+    first surface (objects, catchers or emitter), metres.
+
+Only what the shot needs is rendered: lighting, coverage and the catcher
+passes run inside the crop window where objects and catchers project
+(:func:`crop_window`); outside it ``objects`` is 0, ``shadow`` 1,
+``catcher`` 0. Depth covers the whole frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from depthlight_usd.core import colour
+from depthlight_usd.errors import RenderError
+from depthlight_usd.render import lights, mitsuba_scene
+from depthlight_usd.render.scene import ShotScene
+
+#: spp per mi.render call: bounds the wavefront (memory) and paces progress lines
+CHUNK_SPP = 16
+DEPTH_SPP = 4
+CROP_PAD_PX = 8
+#: ``without`` counts as "well above noise" above this fraction of its mean over catcher pixels
+SHADOW_FLOOR_REL = 1e-3
+#: ray origin of the ``with`` pass moved to this fraction of the first hit distance (just in front)
+HOLDOUT_BACKOFF = 1e-4
+
+_registered = {}
+
+
+def register_holdout():
+    """Register the ``depthlight_holdout`` integrator (once per variant)."""
+    import mitsuba as mi
+
+    if _registered.get(mi.variant()):
+        return
+
+    class HoldoutIntegrator(mi.SamplingIntegrator):
+        """Wraps a ``path`` integrator: each camera ray first meets
+        ``self.primary`` (a scene without the objects); its origin moves to
+        just in front of that hit before the wrapped integrator runs, so
+        objects never hide what is behind them from the camera but still
+        cast shadows and bounce light."""
+
+        def __init__(self, props):
+            super().__init__(props)
+            self.inner = props["inner"]
+            self.primary = None
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            import drjit as dr
+
+            si = self.primary.ray_intersect(mi.Ray3f(ray), active)
+            t = dr.select(si.is_valid(), si.t * (1.0 - HOLDOUT_BACKOFF), 0.0)
+            moved = mi.RayDifferential3f(ray)
+            moved.o = ray(t)
+            return self.inner.sample(scene, sampler, moved, medium, active)
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "DepthLightHoldout[]"
+
+    mi.register_integrator("depthlight_holdout", lambda props: HoldoutIntegrator(props))
+    _registered[mi.variant()] = True
+
+
+@dataclass
+class RenderResult:
+    """AOVs (full frame, ACEScg / metres) and how they were made."""
+
+    aovs: dict
+    crop: tuple | None
+    seconds: dict = field(default_factory=dict)
+    sampling: str = ""
+    variant: str = ""
+    notes: list = field(default_factory=list)
+
+
+def project_points(camera, points_world, resolution):
+    """Pixel coordinates ``(N, 2)`` (x right, y down, pixel units) and
+    ``in_front`` flags of world points, through ``worldToNDC``."""
+    width, height = resolution
+    h = np.concatenate([points_world, np.ones((len(points_world), 1))], axis=1) @ camera.world_to_ndc
+    w = h[:, 3]
+    in_front = w > 1e-9
+    ndc = h[:, :2] / np.where(in_front, w, 1.0)[:, None]
+    px = np.stack([(ndc[:, 0] + 1.0) * 0.5 * width, (1.0 - ndc[:, 1]) * 0.5 * height], axis=1)
+    return px, in_front
+
+
+def crop_window(shot: ShotScene, pad_px: int = CROP_PAD_PX):
+    """``(x0, y0, x1, y1)`` pixel window holding every object and catcher
+    (bounding-box corners projected, padded), the full frame when a corner is
+    behind the camera, or None when nothing is in view."""
+    width, height = shot.resolution
+    corners = []
+    bounds = shot.object_bounds()
+    if bounds is None:
+        return None
+    for box in [bounds] + [np.array([c.points.min(axis=0), c.points.max(axis=0)]) for c in shot.catchers]:
+        corners += [[box[i][0], box[j][1], box[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    px, in_front = project_points(shot.camera, np.array(corners, dtype=np.float64), shot.resolution)
+    if not in_front.all():
+        return (0, 0, width, height)
+    x0, y0 = np.floor(px.min(axis=0)) - pad_px
+    x1, y1 = np.ceil(px.max(axis=0)) + pad_px
+    x0, y0 = int(max(0, x0)), int(max(0, y0))
+    x1, y1 = int(min(width, x1)), int(min(height, y1))
+    return None if x1 <= x0 or y1 <= y0 else (x0, y0, x1, y1)
+
+
+def _render_chunks(scene, integrator, spp: int, seed: int, label: str, log, chunk_spp: int = CHUNK_SPP):
+    import mitsuba as mi
+
+    total, done, start = None, 0, time.perf_counter()
+    chunk_index = 0
+    while done < spp:
+        n = min(chunk_spp, spp - done)
+        img = np.array(mi.render(scene, integrator=integrator, spp=n, seed=seed * 100003 + chunk_index),
+                       dtype=np.float64)[..., :3]
+        total = img * n if total is None else total + img * n
+        done += n
+        chunk_index += 1
+        if spp > chunk_spp:
+            log(f"[   render] {label}: {done}/{spp} spp ({time.perf_counter() - start:.1f} s)")
+    return total / spp, time.perf_counter() - start
+
+
+def shadow_ratio(with_acescg, without_acescg, floor_rel: float = SHADOW_FLOOR_REL):
+    """``with / without`` per channel where ``without`` exceeds
+    ``floor_rel`` x its mean over the pixels that see a catcher; else the
+    luminance ratio where luminance does; else 1. Never NaN."""
+    y_without = colour.luminance_acescg(without_acescg)
+    seen = y_without > 0
+    if not seen.any():
+        return np.ones_like(with_acescg)
+    floor_y = floor_rel * float(y_without[seen].mean())
+    floor_c = floor_rel * np.maximum(without_acescg[seen].mean(axis=0), 1e-30)
+    y_with = colour.luminance_acescg(with_acescg)
+    lum_ratio = np.where(y_without > floor_y, y_with / np.where(y_without > floor_y, y_without, 1.0), 1.0)
+    ok = without_acescg > floor_c
+    ratio = np.where(ok, with_acescg / np.where(ok, without_acescg, 1.0), lum_ratio[..., None])
+    return np.nan_to_num(ratio, nan=1.0, posinf=1.0, neginf=1.0)
+
+
+def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | None = None,
+                  sampling: str | None = None, seed: int = 0, crop: bool = True, log=print) -> RenderResult:
+    """Render every pass of a described shot; see the module docstring."""
+    import mitsuba as mi
+
+    register_holdout()
+    spp = int(spp or shot.spp)
+    max_depth = int(max_depth or shot.max_depth)
+    if spp < 1 or max_depth < 1:
+        raise RenderError(f"spp ({spp}) and max depth ({max_depth}) must be at least 1")
+    width, height = shot.resolution
+    result = RenderResult(aovs={}, crop=None, variant=mi.variant(), notes=list(shot.notes))
+    t0 = time.perf_counter()
+    result.sampling = lights.METHODS.get(sampling).name
+    emitters = mitsuba_scene.emitter_shapes(shot, sampling)
+    result.seconds["scene"] = time.perf_counter() - t0
+    window = crop_window(shot) if crop else ((0, 0, width, height) if shot.objects else None)
+    result.crop = window
+
+    aovs = {
+        "objects": np.zeros((height, width, 4)),
+        "shadow": np.ones((height, width, 3)),
+        "catcher": np.zeros((height, width, 3)),
+        "mask": np.zeros((height, width, 1)),
+    }
+    if not shot.objects:
+        result.notes.append("no objects under /World/Objects: objects.A = 0, shadow = 1 everywhere")
+    path = mi.load_dict({"type": "path", "max_depth": max_depth, "hide_emitters": True})
+    if window is not None:
+        x0, y0, x1, y1 = window
+        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, spp, crop=window)
+        objects = mitsuba_scene.object_shapes(shot)
+        lit = mitsuba_scene.build_scene(shot, sensor, {**emitters, **objects})
+        rgb, result.seconds["lighting"] = _render_chunks(lit, path, spp, seed, "lighting", log)
+        cover_scene = mitsuba_scene.build_scene(
+            shot, sensor, {**mitsuba_scene.emitter_shapes(shot, emitting=False),
+                           **mitsuba_scene.object_shapes(shot, coverage=True)})
+        first_hit = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
+        cover, result.seconds["coverage"] = _render_chunks(cover_scene, first_hit, spp, seed, "coverage", log)
+        alpha = np.clip(cover[..., 0], 0.0, 1.0)
+        aovs["objects"][y0:y1, x0:x1, :3] = colour.rec709_to_acescg(rgb)
+        aovs["objects"][y0:y1, x0:x1, 3] = alpha
+        aovs["mask"][y0:y1, x0:x1, 0] = alpha
+        if shot.catchers:
+            catchers = mitsuba_scene.catcher_shapes(shot)
+            without_scene = mitsuba_scene.build_scene(shot, sensor, {**emitters, **catchers})
+            without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log)
+            with_scene = mitsuba_scene.build_scene(
+                shot, sensor, {**emitters, **mitsuba_scene.catcher_shapes(shot), **mitsuba_scene.object_shapes(shot)})
+            holdout = mi.load_dict({"type": "depthlight_holdout", "inner": path})
+            holdout.primary = without_scene
+            with_, result.seconds["with"] = _render_chunks(with_scene, holdout, spp, seed, "shadow with", log)
+            with_ap1, without_ap1 = colour.rec709_to_acescg(with_), colour.rec709_to_acescg(without)
+            aovs["shadow"][y0:y1, x0:x1] = shadow_ratio(with_ap1, without_ap1)
+            aovs["catcher"][y0:y1, x0:x1] = with_ap1 - without_ap1
+        else:
+            result.notes.append("no shadow catchers: shadow = 1, catcher = 0")
+    t = time.perf_counter()
+    depth_sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, DEPTH_SPP)
+    shapes = {**mitsuba_scene.emitter_shapes(shot, emitting=False), **mitsuba_scene.object_shapes(shot),
+              **mitsuba_scene.catcher_shapes(shot)}
+    depth_scene = mitsuba_scene.build_scene(shot, depth_sensor, shapes)
+    depth_integrator = mi.load_dict({"type": "aov", "aovs": "dd.y:depth"})
+    depth_img = np.array(mi.render(depth_scene, integrator=depth_integrator, spp=DEPTH_SPP, seed=seed), dtype=np.float64)
+    aovs["depth"] = depth_img[..., -1:]
+    result.seconds["depth"] = time.perf_counter() - t
+    for name, arr in aovs.items():
+        if not np.isfinite(arr).all():
+            raise RenderError(f"the {name} AOV has NaN/Inf values ({mi.variant()}); report this shot")
+    result.aovs = {k: v.astype(np.float32) for k, v in aovs.items()}
+    result.seconds["total"] = time.perf_counter() - t0
+    return result

@@ -1,0 +1,507 @@
+"""Reading the *composed* shot stage into a renderer-neutral description.
+
+Nothing here imports Mitsuba: :func:`describe_shot` turns a ``Usd.Stage``
+(the shot as every layer composes it) into plain numpy data, which
+:mod:`depthlight_usd.render.mitsuba_scene` turns into Mitsuba objects.
+
+What is read
+    * ``/Render/Settings`` (resolution, ``depthlight:spp``, ``depthlight:maxDepth``)
+      and the camera it targets (``/World/Camera`` if none).
+    * the emitter: the mesh with ``customData["depthlight:role"] = "emitter"``
+      (``/World/DepthLight/Emitter``), its ``UsdPreviewSurface`` ``emissiveColor``
+      texture (``UsdUVTexture`` of ``pano_hdr.exr``, ACEScg).
+    * shadow catchers: meshes with ``DepthLightShadowCatcherAPI``
+      (``depthlight:albedo``, ACEScg).
+    * objects: every visible, renderable gprim under ``/World/Objects``
+      (instance proxies included): ``Mesh`` (any polygon counts, fan
+      triangulated; ``leftHanded`` orientation honoured; ``normals`` and
+      ``primvars:st``), ``Sphere`` and ``Cube``; the material bound to each
+      (``ComputeBoundMaterial``) when its surface is a ``UsdPreviewSurface``.
+      Other prim types are skipped with a note.
+
+Colour
+    Colour values in the shot are ACEScg (the working space, DESIGN.md)
+    unless an attribute's ``colorSpace`` says otherwise. Textures are decoded
+    by their colour space (``sRGB`` / ``srgb_rec709_scene`` decoded to linear
+    Rec.709, ``lin_ap1_scene`` converted from ACEScg, ``raw`` kept), and every
+    colour is handed on in **linear Rec.709**, what Mitsuba's ``*_rgb``
+    variants assume. Reflectances are clipped to [0, 1] there; emitted
+    radiance is *not* clipped (a saturated ACEScg red is negative in green and
+    blue in Rec.709; the renderer is linear, so the round trip back to ACEScg
+    is exact).
+
+Transforms
+    USD matrices act on row vectors (``p_world = p_local @ M``); points and
+    normals are baked into world space here (``n_world = n @ inv(M3).T``),
+    spheres keep a 4x4 column-vector ``to_world``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from depthlight_usd.core import colour, image_io
+from depthlight_usd.errors import RenderError
+
+OBJECTS_ROOT = "/World/Objects"
+CAMERA_PATH = "/World/Camera"
+SETTINGS_PATH = "/Render/Settings"
+REC709_SPACES = ("lin_rec709_scene", "lin_rec709", "linear rec.709 (srgb)", "lin_srgb")
+
+
+@dataclass
+class Camera:
+    """``to_world_usd``: 4x4 USD local-to-world (row vectors; the camera looks
+    down its local -Z). ``fov_x_deg``: horizontal field of view."""
+
+    path: str
+    to_world_usd: np.ndarray
+    fov_x_deg: float
+    near_m: float
+    far_m: float
+    aperture_mm: tuple
+    focal_length_mm: float
+    plate: str | None
+    world_to_camera: np.ndarray
+    world_to_ndc: np.ndarray
+
+
+@dataclass
+class Material:
+    """A UsdPreviewSurface in renderer terms; colours linear Rec.709.
+    ``base`` is an RGB triple or an ``(H, W, 3)`` texture array (image row 0
+    = top, Mitsuba's v = 0)."""
+
+    kind: str = "diffuse"            # diffuse | plastic | conductor
+    base: object = (0.5, 0.5, 0.5)
+    roughness: float = 0.5
+    ior: float = 1.5
+    opacity: float = 1.0
+    emission: tuple | None = None
+    source: str = "default"
+
+
+@dataclass
+class MeshData:
+    """Triangles in world space, per-vertex ``uv`` (Mitsuba convention,
+    v = 1 - t) and ``normals`` when the USD mesh had them."""
+
+    path: str
+    points: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    material: Material = field(default_factory=Material)
+
+
+@dataclass
+class SphereData:
+    path: str
+    centre: np.ndarray
+    radius: float
+    material: Material = field(default_factory=Material)
+
+
+@dataclass
+class Emitter:
+    """The emissive mesh: triangles, per-vertex uv (Mitsuba convention) and
+    the radiance texture in linear Rec.709 ``(H, W, 3)``."""
+
+    path: str
+    mesh: MeshData
+    radiance_rec709: np.ndarray
+    texture_path: str
+
+
+@dataclass
+class ShotScene:
+    camera: Camera
+    resolution: tuple
+    spp: int
+    max_depth: int
+    emitter: Emitter | None
+    objects: list
+    catchers: list
+    notes: list = field(default_factory=list)
+
+    def object_bounds(self) -> np.ndarray | None:
+        """World-space (2, 3) bounds of every object, or None."""
+        boxes = []
+        for obj in self.objects:
+            if isinstance(obj, SphereData):
+                boxes += [obj.centre - obj.radius, obj.centre + obj.radius]
+            else:
+                boxes += [obj.points.min(axis=0), obj.points.max(axis=0)]
+        return None if not boxes else np.array([np.min(boxes, axis=0), np.max(boxes, axis=0)])
+
+
+def open_shot(shot_path):
+    """Open a shot stage (``shot.usda`` or its folder) composed."""
+    from pxr import Usd
+
+    path = Path(shot_path).expanduser()
+    if path.is_dir():
+        path = path / "shot.usda"
+    if not path.is_file():
+        raise RenderError(f"shot not found: {path} (give shot.usda or the shot folder made by 'depthlight run')")
+    stage = Usd.Stage.Open(str(path))
+    if stage is None:
+        raise RenderError(f"{path} cannot be opened as a USD stage")
+    return stage
+
+
+def _matrix(gf_matrix) -> np.ndarray:
+    return np.array(gf_matrix, dtype=np.float64).reshape(4, 4)
+
+
+def _transform_points(points, m):
+    return points @ m[:3, :3] + m[3, :3]
+
+
+def _transform_normals(normals, m):
+    n = normals @ np.linalg.inv(m[:3, :3]).T
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def describe_camera(stage, camera_path: str, resolution) -> Camera:
+    from pxr import Gf, Usd, UsdGeom
+
+    prim = stage.GetPrimAtPath(camera_path)
+    if not prim or not prim.IsA(UsdGeom.Camera):
+        raise RenderError(f"the shot has no camera at {camera_path}; re-run 'depthlight stage camera'")
+    gf_cam = UsdGeom.Camera(prim).GetCamera(Usd.TimeCode.Default())
+    h_ap, v_ap, focal = gf_cam.horizontalAperture, gf_cam.verticalAperture, gf_cam.focalLength
+    if focal <= 0 or h_ap <= 0:
+        raise RenderError(f"camera {camera_path} has focal length {focal} / aperture {h_ap}; both must be positive")
+    # the film's aspect is the render's: fit the vertical aperture to it
+    width, height = resolution
+    gf_cam.verticalAperture = h_ap * height / width
+    near, far = gf_cam.clippingRange.min, gf_cam.clippingRange.max
+    to_world = _matrix(gf_cam.transform)
+    world_to_camera = np.linalg.inv(to_world)
+    projection = _matrix(gf_cam.frustum.ComputeProjectionMatrix())
+    plate = None
+    attr = prim.GetAttribute("depthlight:plate")
+    if attr and attr.Get() is not None:
+        plate = attr.Get().resolvedPath or None
+    del Gf
+    return Camera(camera_path, to_world, float(np.degrees(2 * np.arctan(h_ap / (2 * focal)))), float(near), float(far),
+                  (float(h_ap), float(v_ap)), float(focal), plate, world_to_camera, world_to_camera @ projection)
+
+
+def _space_of(attr) -> str:
+    space = attr.GetColorSpace() if attr and attr.HasColorSpace() else ""
+    return str(space)
+
+
+def _colour_to_rec709(value, space: str) -> np.ndarray:
+    rgb = np.asarray(value, dtype=np.float64).reshape(3)
+    if space.lower() in REC709_SPACES:
+        return rgb
+    if space.lower() in ("srgb", "srgb_rec709_scene", "srgb_texture"):
+        return colour.srgb_decode(rgb).astype(np.float64)
+    return colour.acescg_to_rec709(rgb)
+
+
+def read_texture_rec709(shader, what: str):
+    """A ``UsdUVTexture``'s image as linear Rec.709 ``(H, W, C)`` float32 and
+    its path, decoded by its colour space (see module docstring)."""
+    file_input = shader.GetInput("file")
+    if not file_input or file_input.Get() is None:
+        raise RenderError(f"{what}: texture {shader.GetPath()} has no inputs:file")
+    asset = file_input.Get()
+    path = asset.resolvedPath
+    if not path:
+        raise RenderError(f"{what}: texture {asset.path} not found (from {shader.GetPath()}); check the shot's textures/")
+    pixels = image_io.require_finite(image_io.read_image(path, what=f"{what} texture"), path, what=f"{what} texture")
+    space = _space_of(file_input.GetAttr()).lower()
+    source = shader.GetInput("sourceColorSpace")
+    source_space = str(source.Get()) if source and source.Get() else "auto"
+    rgb = pixels[..., :3] if pixels.shape[-1] >= 3 else np.repeat(pixels[..., :1], 3, axis=-1)
+    is_8bit = Path(path).suffix.lower() in (".png", ".jpg", ".jpeg", ".tga", ".bmp")
+    if space in ("lin_ap1_scene", "acescg"):
+        rgb = colour.acescg_to_rec709(rgb)
+    elif space in ("srgb", "srgb_rec709_scene", "srgb_texture") or (source_space == "sRGB") or (
+            source_space == "auto" and not space and is_8bit):
+        rgb = colour.srgb_decode(rgb)
+    return np.ascontiguousarray(rgb, dtype=np.float32), path
+
+
+def _connected_texture(shader_input):
+    """The UsdUVTexture shader feeding an input, or None."""
+    from pxr import UsdShade
+
+    if not shader_input or not shader_input.HasConnectedSource():
+        return None
+    source, _name, _kind = shader_input.GetConnectedSource()
+    shader = UsdShade.Shader(source.GetPrim())
+    return shader if shader and shader.GetIdAttr().Get() == "UsdUVTexture" else None
+
+
+def _input_value(shader, name, default):
+    inp = shader.GetInput(name)
+    if not inp:
+        return default
+    value = inp.Get()
+    return default if value is None else value
+
+
+def describe_material(prim, notes: list) -> Material:
+    """Map the bound UsdPreviewSurface: metallic >= 0.5 -> conductor (base
+    colour as specular reflectance), no specular (specular workflow with black
+    specularColor) -> diffuse, else a rough plastic (diffuse base + GGX
+    dielectric coat of ``ior``), ``alpha = roughness ** 2``."""
+    from pxr import UsdShade
+
+    material, _rel = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    if not material:
+        return Material(base=(0.5, 0.5, 0.5), source="no material bound: grey diffuse")
+    shader = material.ComputeSurfaceSource()[0]
+    if not shader or shader.GetIdAttr().Get() != "UsdPreviewSurface":
+        notes.append(f"{prim.GetPath()}: surface of {material.GetPath()} is not a UsdPreviewSurface; grey diffuse used")
+        return Material(base=(0.5, 0.5, 0.5), source="unsupported surface: grey diffuse")
+    diffuse = shader.GetInput("diffuseColor")
+    texture = _connected_texture(diffuse)
+    if texture is not None:
+        base, _path = read_texture_rec709(texture, str(prim.GetPath()))
+        base = np.clip(base, 0.0, 1.0)
+    else:
+        value = _input_value(shader, "diffuseColor", (0.18, 0.18, 0.18))
+        base = tuple(np.clip(_colour_to_rec709(value, _space_of(diffuse.GetAttr()) if diffuse else ""), 0.0, 1.0))
+    roughness = float(_input_value(shader, "roughness", 0.5))
+    metallic = float(_input_value(shader, "metallic", 0.0))
+    for name in ("roughness", "metallic", "opacity"):
+        if _connected_texture(shader.GetInput(name)) is not None:
+            notes.append(f"{prim.GetPath()}: textured {name} is not supported; its authored value is used")
+    specular_workflow = int(_input_value(shader, "useSpecularWorkflow", 0))
+    specular = np.asarray(_input_value(shader, "specularColor", (0.0, 0.0, 0.0)), dtype=float)
+    emissive_in = shader.GetInput("emissiveColor")
+    emission = None
+    if emissive_in and _connected_texture(emissive_in) is None:
+        value = _input_value(shader, "emissiveColor", (0.0, 0.0, 0.0))
+        if np.any(np.asarray(value) != 0):
+            emission = tuple(_colour_to_rec709(value, _space_of(emissive_in.GetAttr())))
+    if metallic >= 0.5:
+        kind = "conductor"
+    elif specular_workflow and not np.any(specular > 0):
+        kind = "diffuse"
+    else:
+        kind = "plastic"
+    return Material(kind=kind, base=base, roughness=float(np.clip(roughness, 0.0, 1.0)),
+                    ior=float(_input_value(shader, "ior", 1.5)),
+                    opacity=float(np.clip(_input_value(shader, "opacity", 1.0), 0.0, 1.0)), emission=emission,
+                    source=str(material.GetPath()))
+
+
+def _primvar(geom, names):
+    from pxr import UsdGeom
+
+    api = UsdGeom.PrimvarsAPI(geom.GetPrim())
+    for name in names:
+        pv = api.GetPrimvar(name)
+        if pv and pv.HasValue():
+            return pv
+    return None
+
+
+def _corner_values(pv, counts, indices, n_points):
+    """Per face-corner values ``(N_corners, k)`` of a primvar or None."""
+    from pxr import UsdGeom
+
+    values = pv.ComputeFlattened()
+    if values is None:
+        return None
+    values = np.asarray(values, dtype=np.float64)
+    interp = pv.GetInterpolation()
+    if interp == UsdGeom.Tokens.faceVarying and len(values) == len(indices):
+        return values
+    if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(values) == n_points:
+        return values[indices]
+    if interp == UsdGeom.Tokens.uniform and len(values) == len(counts):
+        return np.repeat(values, counts, axis=0)
+    if interp == UsdGeom.Tokens.constant and len(values) >= 1:
+        return np.repeat(values[:1], len(indices), axis=0)
+    return None
+
+
+def triangulate(counts, indices):
+    """Fan triangulation: corner index triples ``(T, 3)`` into the
+    face-vertex list, and the polygon of each triangle."""
+    counts = np.asarray(counts, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    tris, owner = [], []
+    for k in range(3, int(counts.max(initial=3)) + 1):
+        polys = np.nonzero(counts >= k)[0]
+        if len(polys) == 0:
+            continue
+        s = starts[polys]
+        tris.append(np.stack([s, s + k - 2, s + k - 1], axis=1))
+        owner.append(polys)
+    if not tris:
+        return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
+    return np.concatenate(tris), np.concatenate(owner)
+
+
+def mesh_data(geom, to_world, *, uv_names=("st", "st0", "UVMap", "uv"), material=None) -> MeshData:
+    """A UsdGeom.Mesh as world-space triangles; vertices are split where a
+    face-varying st or normal differs (unique (point, st, normal) corners)."""
+    from pxr import UsdGeom
+
+    points = np.asarray(geom.GetPointsAttr().Get() or [], dtype=np.float64).reshape(-1, 3)
+    counts = np.asarray(geom.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
+    indices = np.asarray(geom.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
+    path = str(geom.GetPath())
+    if len(points) == 0 or len(counts) == 0 or counts.sum() != len(indices) or (indices >= len(points)).any():
+        raise RenderError(f"mesh {path} has no faces or inconsistent face lists; fix or remove it")
+    if not np.isfinite(points).all():
+        raise RenderError(f"mesh {path} has NaN/Inf points; fix the asset")
+    corners, _owner = triangulate(counts, indices)
+    if geom.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
+        corners = corners[:, [0, 2, 1]]
+    keys = [indices]
+    st_pv = _primvar(geom, uv_names)
+    st = _corner_values(st_pv, counts, indices, len(points)) if st_pv is not None else None
+    normals = None
+    n_attr = geom.GetNormalsAttr()
+    n_pv = _primvar(geom, ("normals",))
+    if n_pv is not None:
+        normals = _corner_values(n_pv, counts, indices, len(points))
+    elif n_attr and n_attr.HasValue():
+        values = np.asarray(n_attr.Get(), dtype=np.float64)
+        interp = geom.GetNormalsInterpolation()
+        if interp == UsdGeom.Tokens.faceVarying and len(values) == len(indices):
+            normals = values
+        elif len(values) == len(points):
+            normals = values[indices]
+    if st is not None:
+        keys.append(st[:, 0])
+        keys.append(st[:, 1])
+    if normals is not None:
+        keys += [normals[:, 0], normals[:, 1], normals[:, 2]]
+    _unique, first, inverse = np.unique(np.stack(keys, axis=1), axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    faces = inverse[corners]
+    verts = _transform_points(points[indices[first]], to_world)
+    uv = None if st is None else np.stack([st[first, 0], 1.0 - st[first, 1]], axis=1)
+    nrm = None if normals is None else _transform_normals(normals[first], to_world)
+    if nrm is not None and geom.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
+        nrm = -nrm
+    return MeshData(path, verts, faces.astype(np.int64), uv, nrm, material or Material())
+
+
+def cube_mesh(size: float):
+    """Triangles of an axis-aligned cube of edge ``size`` centred at 0
+    (outward winding)."""
+    h = size / 2.0
+    p = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)], dtype=np.float64)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = [tri for a, b, c, d in quads for tri in ((a, b, c), (a, c, d))]
+    return p, np.array(faces, dtype=np.int64)
+
+
+def _is_similarity(m3) -> bool:
+    s = np.linalg.svd(m3, compute_uv=False)
+    return bool(s.max() - s.min() <= 1e-6 * s.max())
+
+
+def describe_objects(stage, notes: list) -> list:
+    from pxr import Usd, UsdGeom
+
+    root = stage.GetPrimAtPath(OBJECTS_ROOT)
+    if not root:
+        return []
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    out = []
+    for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies()):
+        if not prim.IsA(UsdGeom.Gprim):
+            continue
+        img = UsdGeom.Imageable(prim)
+        if img.ComputeVisibility() == UsdGeom.Tokens.invisible or img.ComputePurpose() in (
+                UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
+            continue
+        to_world = _matrix(cache.GetLocalToWorldTransform(prim))
+        material = describe_material(prim, notes)
+        if prim.IsA(UsdGeom.Mesh):
+            out.append(mesh_data(UsdGeom.Mesh(prim), to_world, material=material))
+        elif prim.IsA(UsdGeom.Sphere):
+            radius = float(UsdGeom.Sphere(prim).GetRadiusAttr().Get())
+            if _is_similarity(to_world[:3, :3]):
+                scale = float(np.linalg.svd(to_world[:3, :3], compute_uv=False)[0])
+                out.append(SphereData(str(prim.GetPath()), to_world[3, :3].copy(), radius * scale, material))
+            else:
+                notes.append(f"{prim.GetPath()}: sphere with a non-uniform scale skipped (Mitsuba spheres are round)")
+        elif prim.IsA(UsdGeom.Cube):
+            pts, faces = cube_mesh(float(UsdGeom.Cube(prim).GetSizeAttr().Get()))
+            out.append(MeshData(str(prim.GetPath()), _transform_points(pts, to_world), faces, None, None, material))
+        else:
+            notes.append(f"{prim.GetPath()}: {prim.GetTypeName()} is not rendered (Mesh, Sphere and Cube are)")
+    return out
+
+
+def describe_emitter(stage, notes: list) -> Emitter | None:
+    from pxr import Usd, UsdGeom, UsdShade
+
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh) and prim.GetCustomDataByKey("depthlight:role") == "emitter":
+            break
+    else:
+        notes.append("the shot has no emitter mesh: only the objects' own emission lights them")
+        return None
+    material, _rel = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    shader = material.ComputeSurfaceSource()[0] if material else None
+    texture = _connected_texture(shader.GetInput("emissiveColor")) if shader else None
+    if texture is None:
+        raise RenderError(f"emitter {prim.GetPath()} has no emissiveColor texture; re-run 'depthlight stage emitter'")
+    radiance, path = read_texture_rec709(texture, "emitter")
+    mesh = mesh_data(UsdGeom.Mesh(prim), _matrix(cache.GetLocalToWorldTransform(prim)))
+    if mesh.uv is None:
+        raise RenderError(f"emitter {prim.GetPath()} has no primvars:st; re-run 'depthlight stage emitter'")
+    return Emitter(str(prim.GetPath()), mesh, radiance, path)
+
+
+def describe_catchers(stage) -> list:
+    from pxr import Usd, UsdGeom
+
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    out = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh) or "DepthLightShadowCatcherAPI" not in prim.GetAppliedSchemas():
+            continue
+        attr = prim.GetAttribute("depthlight:albedo")
+        albedo = attr.Get() if attr and attr.Get() is not None else (0.5, 0.5, 0.5)
+        base = tuple(np.clip(colour.acescg_to_rec709(np.asarray(albedo, dtype=np.float64)), 0.0, 1.0))
+        out.append(mesh_data(UsdGeom.Mesh(prim), _matrix(cache.GetLocalToWorldTransform(prim)),
+                             material=Material(kind="diffuse", base=base, source="depthlight:albedo")))
+    return out
+
+
+def describe_shot(stage, *, resolution=None, spp=None, max_depth=None) -> ShotScene:
+    """Everything the delegate renders, from the composed stage.
+
+    ``resolution`` / ``spp`` / ``max_depth`` override ``/Render/Settings``.
+    """
+    from pxr import UsdRender
+
+    notes: list = []
+    settings = UsdRender.Settings(stage.GetPrimAtPath(SETTINGS_PATH))
+    camera_path, res, s_spp, s_depth = CAMERA_PATH, (960, 640), 64, 4
+    if settings:
+        targets = settings.GetCameraRel().GetTargets()
+        camera_path = str(targets[0]) if targets else CAMERA_PATH
+        value = settings.GetResolutionAttr().Get()
+        res = (int(value[0]), int(value[1])) if value is not None else res
+        prim = settings.GetPrim()
+        s_spp = int(prim.GetAttribute("depthlight:spp").Get() or s_spp) if prim.HasAttribute("depthlight:spp") else s_spp
+        if prim.HasAttribute("depthlight:maxDepth"):
+            s_depth = int(prim.GetAttribute("depthlight:maxDepth").Get() or s_depth)
+    res = tuple(int(x) for x in (resolution or res))
+    if min(res) < 1:
+        raise RenderError(f"render resolution {res} must be at least 1x1")
+    camera = describe_camera(stage, camera_path, res)
+    return ShotScene(camera=camera, resolution=res, spp=int(spp or s_spp), max_depth=int(max_depth or s_depth),
+                     emitter=describe_emitter(stage, notes), objects=describe_objects(stage, notes),
+                     catchers=describe_catchers(stage), notes=notes)

@@ -1,0 +1,221 @@
+"""Physics of the Mitsuba delegate, against analytic truth (not snapshots)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from depthlight_usd.core import colour
+from depthlight_usd.render.variant import choose_variant
+
+from render_helpers import make_shot, render, sphere_pixels
+
+L_GREY = 0.5
+
+
+def _uniform(value, h=32, w=64):
+    return np.broadcast_to(np.asarray(value, np.float32), (h, w, 3)).copy()
+
+
+@pytest.mark.parametrize("variant", ["llvm_ad_rgb", "scalar_rgb"])
+def test_furnace_white_sphere_in_uniform_emitter_reads_L(tmp_path, variant):
+    if variant == "llvm_ad_rgb" and choose_variant(log=lambda *_: None) != "llvm_ad_rgb":
+        pytest.skip("no LLVM >= 17 here: llvm_ad_rgb unavailable")
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6}],
+                     resolution=(32, 32), fov_deg=40.0, max_depth=4)
+    result = render(shot, variant=variant, spp=128)
+    inside = sphere_pixels(result)
+    assert inside.sum() > 100
+    rgb = result.aovs["objects"][..., :3][inside]
+    # a convex white Lambertian sphere under uniform radiance L reflects exactly L; 2 % allows
+    # for the Monte Carlo noise of 128 spp averaged over >100 pixels (measured std ~0.3 %)
+    assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02)
+    assert result.aovs["objects"][..., 3][inside].min() == pytest.approx(1.0)
+
+
+def _irradiance_from_emitter(shot_scene, points, normals):
+    """E(x, n) = sum_f L_f A_f cos(theta_f) max(n . w, 0) / r^2 over the emitter's
+    triangles (radiance: bilinear texture at the centroid, luminance only)."""
+    em = shot_scene.emitter
+    tri = em.mesh.points[em.mesh.faces]
+    centre = tri.mean(axis=1)
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    n_f = cross / np.maximum(2 * area[:, None], 1e-30)
+    uv = em.mesh.uv[em.mesh.faces].mean(axis=1)
+    from depthlight_usd.stages.panorama import sample_panorama
+
+    radiance = sample_panorama(em.radiance_rec709, uv[:, 0], uv[:, 1]) @ np.array([0.2126, 0.7152, 0.0722])
+    bright = radiance > 0
+    out = []
+    for p, n in zip(points, normals):
+        d = centre[bright] - p
+        r2 = (d * d).sum(axis=1)
+        w = d / np.sqrt(r2)[:, None]
+        cos_f = np.maximum(-(w * n_f[bright]).sum(axis=1), 0.0)
+        out.append((radiance[bright] * area[bright] * cos_f * np.maximum(w @ n, 0.0) / r2).sum())
+    return np.array(out)
+
+
+def _sphere_truth(scene, inside, centre, radius, res, sub=3):
+    """Mean over covered pixels of E/pi at the sphere point each sub-pixel ray hits."""
+    cam = scene.camera
+    ys, xs = np.nonzero(inside)
+    offsets = (np.arange(sub) + 0.5) / sub
+    inv = np.linalg.inv(cam.world_to_ndc)
+    origin = cam.to_world_usd[3, :3]
+    values = np.zeros(len(xs))
+    for ox in offsets:
+        for oy in offsets:
+            ndc = np.stack([(xs + ox) / res * 2 - 1, 1 - (ys + oy) / res * 2, np.ones(len(xs)), np.ones(len(xs))], 1)
+            far = ndc @ inv
+            ray = far[:, :3] / far[:, 3:] - origin
+            ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+            oc = origin - centre
+            b = ray @ oc
+            t = -b - np.sqrt(np.maximum(b * b - oc @ oc + radius * radius, 0.0))
+            hit = origin + ray * t[:, None]
+            values += _irradiance_from_emitter(scene, hit, (hit - centre) / radius) / np.pi
+    return values.mean() / sub**2
+
+
+def test_distance_matters_inverse_square(tmp_path):
+    """A small bright patch on the wall 0.5 m behind the camera lights a sphere
+    1 m from it about four times more than one 2 m from it: what an infinitely
+    distant HDRI cannot do. The camera, between them, sees the lit sides whole."""
+    from depthlight_usd.core import conventions
+    from depthlight_usd.render.scene import describe_shot, open_shot
+
+    h, w = 64, 128
+    dirs = conventions.panorama_directions(w, h)
+    behind = dirs[..., 2] < 0
+    depth = np.full((h, w), 3.0, np.float32)
+    depth[behind] = np.minimum(0.5 / np.maximum(-dirs[..., 2][behind], 1e-6), 3.0)  # back wall at z = -0.5
+    tex = np.zeros((h, w, 3), np.float32)
+    tex[30:34, :2] = tex[30:34, -2:] = 1000.0   # straight behind (u = 0/1, the seam): a ~5 cm square
+    res, radius = 64, 0.12
+    results = {}
+    for d in (1.0, 2.0):
+        centre = np.array([0.0, 1.2, d - 0.5])
+        shot = make_shot(tmp_path / f"d{d}", radiance_acescg=tex, depth_m=depth, resolution=(res, res),
+                         fov_deg=40.0, face_budget=30000, max_depth=2,
+                         spheres=[{"centre": tuple(centre), "radius": radius}])
+        result = render(shot, spp=64)
+        inside = sphere_pixels(result)
+        truth = _sphere_truth(describe_shot(open_shot(shot)), inside, centre, radius, res)
+        rendered = colour.luminance_acescg(result.aovs["objects"][..., :3][inside]).mean()
+        results[d] = (float(rendered), float(truth))
+    print("inverse square: (rendered, truth)", results)
+    for d, (got, want) in results.items():
+        # 5 %: Monte Carlo noise at 64 spp, and the truth integrates the emitter per face (centroid radiance)
+        assert got == pytest.approx(want, rel=0.05), d
+    # inverse square from the patch to the lit face of each sphere (distance d - r): (1.88 / 0.88)^2 = 4.56;
+    # 10 % for the spread of sphere points and the patch's size
+    expected = ((2.0 - radius) / (1.0 - radius)) ** 2
+    assert results[1.0][0] / results[2.0][0] == pytest.approx(expected, rel=0.1)
+
+
+def test_shadow_under_a_resting_sphere(tmp_path):
+    tex = np.full((32, 64, 3), 0.2, np.float32)
+    tex[6:11, 28:37] = 20.0  # a light right above the sphere (~(0, 3.2, 2.2)): its shadow falls at its foot
+    shot = make_shot(tmp_path, radiance_acescg=tex, resolution=(64, 48), fov_deg=80.0, tilt_deg=-30.0,
+                     spheres=[{"centre": (0.0, 0.3, 2.0), "radius": 0.3}],
+                     catchers=[{"y": 0.0, "centre_xz": (0.0, 2.0), "half_size": 1.5, "albedo": (0.5, 0.5, 0.5)}])
+    result = render(shot, spp=128)
+    shadow = colour.luminance_acescg(result.aovs["shadow"])
+    assert np.isfinite(result.aovs["shadow"]).all()
+    from depthlight_usd.render.passes import project_points
+    from depthlight_usd.render.scene import describe_shot, open_shot
+
+    cam = describe_shot(open_shot(shot)).camera
+    (under, far), _ = project_points(cam, np.array([[0.0, 0.0, 1.75], [0.8, 0.0, 1.3]]), (64, 48))
+    # 0.25 m in front of the sphere's foot the sphere hides most of the light
+    x, y = int(under[0]), int(under[1])
+    assert shadow[y, x] < 0.5
+    x, y = int(far[0]), int(far[1])
+    # 1 m away nothing blocks the light; 5 % is the noise of a 128 spp ratio
+    assert shadow[y, x] == pytest.approx(1.0, abs=0.05)
+    # pixels that see no catcher (without = 0) are exactly 1, never NaN
+    top = result.aovs["shadow"][:3]
+    assert np.array_equal(top, np.ones_like(top))
+
+
+def test_object_behind_real_geometry_is_masked(tmp_path):
+    """The emitter mesh is real geometry: a pillar 1 m ahead hides a sphere 3 m ahead."""
+    h, w = 64, 128
+    depth = np.full((h, w), 5.0, np.float32)
+    depth[20:44, 56:72] = 1.0   # pillar straight ahead (u ~ 0.5)
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(1.0, h, w), depth_m=depth, resolution=(48, 32),
+                     fov_deg=60.0, spheres=[{"centre": (0.0, 1.2, 3.0), "radius": 0.4}], face_budget=20000)
+    result = render(shot, spp=16)
+    mask = result.aovs["mask"][..., 0]
+    assert mask[14:18, 22:26].max() == 0.0
+    assert np.array_equal(result.aovs["objects"][..., 3], mask)
+    assert result.aovs["depth"][16, 24, 0] == pytest.approx(1.0, abs=0.1)  # the pillar, not the sphere
+
+
+def test_acescg_red_emitter_gives_acescg_red(tmp_path):
+    shot = make_shot(tmp_path, radiance_acescg=_uniform((1.0, 0.0, 0.0)), resolution=(32, 32), fov_deg=40.0,
+                     spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6}], max_depth=4)
+    result = render(shot, spp=64)
+    rgb = result.aovs["objects"][..., :3][sphere_pixels(result)].mean(axis=0)
+    # AP1 red is outside Rec.709 (negative G, B there); the linear render keeps that sign, so the
+    # round trip returns AP1 red: 2 % on R for noise, 0.01 absolute on G and B
+    assert rgb[0] == pytest.approx(1.0, rel=0.02)
+    assert abs(rgb[1]) < 0.01 and abs(rgb[2]) < 0.01
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e6])
+def test_extreme_radiance_scales_linearly(tmp_path, scale):
+    kwargs = dict(resolution=(24, 24), fov_deg=40.0, spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6}])
+    base = render(make_shot(tmp_path / "one", radiance_acescg=_uniform(1.0), **kwargs), spp=16, seed=3)
+    scaled = render(make_shot(tmp_path / "s", radiance_acescg=_uniform(scale), **kwargs), spp=16, seed=3)
+    for aov in scaled.aovs.values():
+        assert np.isfinite(aov).all()
+    # same seed, same paths: the render is linear in radiance to float32 precision
+    assert np.allclose(scaled.aovs["objects"][..., :3], base.aovs["objects"][..., :3] * scale, rtol=1e-3,
+                       atol=1e-7 * scale)
+
+
+def test_one_pixel_wide_light_is_found_and_finite(tmp_path):
+    tex = np.full((64, 128, 3), 0.01, np.float32)
+    tex[31, 64] = 1e5  # one texel straight ahead (behind the sphere's lit side): a 1-pixel-wide light
+    shot = make_shot(tmp_path, radiance_acescg=tex, resolution=(24, 24), fov_deg=40.0, face_budget=20000,
+                     spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6}])
+    result = render(shot, spp=16)
+    assert all(np.isfinite(a).all() for a in result.aovs.values())
+
+
+def test_object_touching_the_camera_and_empty_objects(tmp_path):
+    touching = make_shot(tmp_path / "t", radiance_acescg=_uniform(1.0), resolution=(16, 16),
+                         spheres=[{"centre": (0, 1.2, 0.2), "radius": 0.3}])  # the camera is inside it
+    result = render(touching, spp=4)
+    assert all(np.isfinite(a).all() for a in result.aovs.values())
+    empty = make_shot(tmp_path / "e", radiance_acescg=_uniform(1.0), resolution=(16, 16))
+    result = render(empty, spp=4)
+    assert result.aovs["objects"].max() == 0.0 and (result.aovs["shadow"] == 1.0).all()
+    assert any("no objects" in n for n in result.notes)
+
+
+def test_texture_sampling_is_unbiased_and_less_noisy(tmp_path):
+    """Against a 1024 spp reference, sampling the emitter by texture radiance beats
+    one emitter sampled uniformly by area at equal spp by at least 3x RMSE over the
+    sphere's interior (a small bright window in a dim room), with the same mean."""
+    tex = np.full((64, 128, 3), 0.05, np.float32)
+    tex[24:28, 40:44] = 400.0
+    shot = make_shot(tmp_path, radiance_acescg=tex, resolution=(32, 24), fov_deg=60.0, face_budget=20000,
+                     spheres=[{"centre": (0.3, 1.0, 2.0), "radius": 0.5}], max_depth=2)
+    ref = render(shot, spp=1024, seed=99)
+    reference = ref.aovs["objects"][..., :3]
+    inside = sphere_pixels(ref)
+    errors, means = {}, {}
+    for method in ("texture", "uniform"):
+        img = render(shot, spp=16, sampling=method, seed=1).aovs["objects"][..., :3]
+        errors[method] = float(np.sqrt(np.mean((img - reference)[inside] ** 2)))
+        means[method] = float(render(shot, spp=256, sampling=method, seed=2).aovs["objects"][..., :3][inside].mean())
+    assert errors["uniform"] >= 3.0 * errors["texture"], errors
+    print("sampling RMSE at 16 spp", errors, "means at 256 spp", means)
+    # unbiased: at 256 spp the means agree with the reference; 3 % is texture sampling's noise there,
+    # 10 % the uniform baseline's (it finds the window by chance: ~5 % spread measured over seeds)
+    assert means["texture"] == pytest.approx(float(reference[inside].mean()), rel=0.03)
+    assert means["uniform"] == pytest.approx(float(reference[inside].mean()), rel=0.10)
