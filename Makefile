@@ -26,7 +26,7 @@ llvm:
 
 demo: $(STAMP) llvm
 	$(VENV)/bin/depthlight run samples/classroom.jpg --fov 90 --camera-height 1.2 \
-	    --object samples/bunny.ply --at 0.4,0.76,2.2 --scale 1.5 --out shots/classroom --force
+	    --object samples/bunny.ply --at 0.4,0.76,2.2 --scale 1.5 --out shots/classroom --force --render --comp
 
 test: $(STAMP) llvm
 	$(PY) -m pytest -q

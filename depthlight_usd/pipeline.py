@@ -300,12 +300,14 @@ def load_params(shot_dir: Path) -> ShotParams:
 
 
 def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: dict | None = None,
-              log: Callable = print, **param_overrides) -> dict:
+              log: Callable = print, force: bool = True, **param_overrides) -> dict:
     """Re-run one stage of an existing shot (always recomputed), e.g. from a
     pipeline hook: ``run_stage("depth", "shots/x", method="room-prior")``.
 
     The shot's recorded parameters are used, with ``method``, ``options`` and
-    any ShotParams field overridden; ``shot.usda`` records the change. Stages
+    any ShotParams field overridden; ``shot.usda`` records the change.
+    ``force=False`` skips the stage when its record shows nothing changed
+    (``depthlight render`` / ``comp`` do that: renders are expensive). Stages
     downstream are not re-run: the summary lists those now out of date.
     """
     from depthlight_usd.stages import ORDER, RENDER_ORDER, STAGES
@@ -327,7 +329,7 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
         raise InvalidParameterError(f"unknown parameters {sorted(unknown)} for stage {stage_name}")
     params = validate(replace(params, methods=methods, options=merged, **param_overrides))
     order = [stage_name] if stage_name == "shot" else [stage_name, "shot"]
-    txn_summaries = _pipeline_stage(order, params, shot_dir, log)
+    txn_summaries = _pipeline_stage(order, params, shot_dir, log, force)
     stale = []
     with_shot = {s["stage"] for s in txn_summaries}
     full = ORDER + RENDER_ORDER
@@ -348,11 +350,11 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     return {"shot": shot_dir / SHOT_LAYER, "stages": txn_summaries, "stale": stale}
 
 
-def _pipeline_stage(order, params, shot_dir, log):
-    """Re-run ``order[0]`` (forced) and refresh shot.usda's parameters."""
+def _pipeline_stage(order, params, shot_dir, log, force=True):
+    """Re-run ``order[0]`` and refresh shot.usda's parameters."""
     txn = _Transaction(shot_dir)
     try:
-        summaries = [execute(order[0], txn.work, params, log=log, force=True)]
+        summaries = [execute(order[0], txn.work, params, log=log, force=force)]
         if len(order) > 1:
             summaries.append(execute("shot", txn.work, params, log=log))
         txn.commit()

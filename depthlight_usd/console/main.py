@@ -194,7 +194,7 @@ def _cmd_render(args) -> int:
     from depthlight_usd.pipeline import run_stage
 
     shot = _shot_dir(args.shot)
-    result = run_stage("render", shot, options=_render_options(args))
+    result = run_stage("render", shot, options=_render_options(args), force=args.force)
     _print_outputs(shot, ["render/aovs.exr", "render/objects.png", "render/shadow.png"])
     print(f"next: depthlight comp {result['shot']}")
     return 0
@@ -209,7 +209,7 @@ def _cmd_comp(args) -> int:
     options = {"bleeding": bool(args.bleeding)}
     if args.view:
         options["view"] = args.view
-    run_stage("comp", shot, options=options)
+    run_stage("comp", shot, options=options, force=args.force)
     _print_outputs(shot, ["comp/comp.exr", "comp/comp.png", "comp/comp.nk", "comp/plate.exr"])
     return 0
 
@@ -236,10 +236,23 @@ def _cmd_methods(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from depthlight_usd.bench.stages import bench_stages
+    presets = args.preset or ["draft", "preview", "final"]
+    if args.render:
+        from depthlight_usd.bench.render import bench_render
 
-    bench_stages(args.input, presets=args.preset or ["draft", "preview", "final"], repeats=args.repeats,
-                 fov_deg=args.fov_deg, camera_height_m=args.camera_height_m)
+        bench_render(args.input, presets=presets, width_px=args.width_px, fov_deg=args.fov_deg,
+                     camera_height_m=args.camera_height_m, plot=args.plot)
+    if args.lights:
+        from depthlight_usd.bench.render import bench_lights
+
+        if not args.shot:
+            return _fail("--lights needs --shot SHOT (a shot made by 'depthlight run')")
+        bench_lights(_shot_dir(args.shot), spp=args.spp, width_px=args.width_px // 2)
+    if args.stages or not (args.render or args.lights):
+        from depthlight_usd.bench.stages import bench_stages
+
+        bench_stages(args.input, presets=presets, repeats=args.repeats, fov_deg=args.fov_deg,
+                     camera_height_m=args.camera_height_m)
     return 0
 
 
@@ -272,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("shot", help="shot.usda or the shot folder")
     _add_render_flags(r, quality=True)
+    r.add_argument("--force", action="store_true", help="render even when nothing changed")
     c = sub.add_parser("comp", help="composite the AOVs into the plate (EXR, PNG, Nuke script)",
                        description="comp = objects + (1 - objects.A) * plate * shadow, written as comp/comp.exr "
                                    "(ACEScg), comp/comp.png (sRGB) and comp/comp.nk (the same graph in Nuke).")
@@ -279,12 +293,22 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--bleeding", action="store_true",
                    help="additive form: objects + (1 - A) * (plate + catcher), with the objects' bounce light")
     c.add_argument("--view", help="OCIO view of 'sRGB - Display' for comp.png (default Un-tone-mapped)")
+    c.add_argument("--force", action="store_true", help="composite even when nothing changed")
     sub.add_parser("methods", help="list every stage and its methods",
                    description="List every stage, what it does, and the methods it can use.")
     b = sub.add_parser("bench", help="time every stage for each quality preset",
                        description="Run the estimation stages on a photo for each preset and print seconds per "
                                    "stage (best of --repeats).")
-    b.add_argument("--stages", action="store_true", help="per-stage timing table (the default)")
+    b.add_argument("--stages", action="store_true", help="per-stage timing table of the estimation (the default)")
+    b.add_argument("--render", action="store_true",
+                   help="photo -> composite per preset: seconds per stage, end to end, and composite RMSE against "
+                        "the final preset at 4x spp (object pixels, shadow region), with a plot")
+    b.add_argument("--lights", action="store_true",
+                   help="light sampling methods at equal spp against a 4096 spp reference (needs --shot)")
+    b.add_argument("--shot", help="shot for --lights")
+    b.add_argument("--spp", type=int, default=16, help="--lights: samples per pixel compared (default 16)")
+    b.add_argument("--width", dest="width_px", type=int, default=960, help="render width for --render (default 960)")
+    b.add_argument("--plot", default="bench/error_vs_time.png", help="--render: where the PNG plot goes")
     b.add_argument("--input", default=str(Path(__file__).resolve().parents[2] / "samples" / "classroom.jpg"))
     b.add_argument("--preset", action="append", choices=["draft", "preview", "final"])
     b.add_argument("--repeats", type=int, default=3)

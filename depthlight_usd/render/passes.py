@@ -4,7 +4,7 @@ Passes (Mitsuba ``path`` integrator, box filter, the same seeds where two
 passes are compared, so their noise is correlated):
 
 ``lighting``
-    Objects lit by the emitter groups; the emitter is hidden from camera
+    Objects lit by the emitter; the emitter is hidden from camera
     rays (``hide_emitters``) but still occludes, so real geometry in front
     of an object hides it. Gives ``objects.rgb`` (premultiplied: a pixel
     half covered by an object holds half its radiance).

@@ -167,7 +167,7 @@ def _transform_normals(normals, m):
 
 
 def describe_camera(stage, camera_path: str, resolution) -> Camera:
-    from pxr import Gf, Usd, UsdGeom
+    from pxr import Usd, UsdGeom
 
     prim = stage.GetPrimAtPath(camera_path)
     if not prim or not prim.IsA(UsdGeom.Camera):
@@ -187,7 +187,6 @@ def describe_camera(stage, camera_path: str, resolution) -> Camera:
     attr = prim.GetAttribute("depthlight:plate")
     if attr and attr.Get() is not None:
         plate = attr.Get().resolvedPath or None
-    del Gf
     return Camera(camera_path, to_world, float(np.degrees(2 * np.arctan(h_ap / (2 * focal)))), float(near), float(far),
                   (float(h_ap), float(v_ap)), float(focal), plate, world_to_camera, world_to_camera @ projection)
 
