@@ -152,7 +152,8 @@ def emitter_shapes(shot: ShotScene, sampling: str | None = None, *, emitting: bo
     return {"emitter": make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)}
 
 
-def build_scene(shot: ShotScene, sensor: dict, shapes: dict):
+def build_scene(sensor: dict, shapes: dict):
+    """A Mitsuba scene of a sensor dict and shapes (shape objects may be shared between scenes)."""
     import mitsuba as mi
 
     return mi.load_dict({"type": "scene", "sensor": sensor, **shapes})

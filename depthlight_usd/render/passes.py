@@ -203,10 +203,10 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
         x0, y0, x1, y1 = window
         sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, spp, crop=window)
         objects = mitsuba_scene.object_shapes(shot)
-        lit = mitsuba_scene.build_scene(shot, sensor, {**emitters, **objects})
+        lit = mitsuba_scene.build_scene(sensor, {**emitters, **objects})
         rgb, result.seconds["lighting"] = _render_chunks(lit, path, spp, seed, "lighting", log)
         cover_scene = mitsuba_scene.build_scene(
-            shot, sensor, {**mitsuba_scene.emitter_shapes(shot, emitting=False),
+            sensor, {**mitsuba_scene.emitter_shapes(shot, emitting=False),
                            **mitsuba_scene.object_shapes(shot, coverage=True)})
         first_hit = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
         cover, result.seconds["coverage"] = _render_chunks(cover_scene, first_hit, spp, seed, "coverage", log)
@@ -216,10 +216,9 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
         aovs["mask"][y0:y1, x0:x1, 0] = alpha
         if shot.catchers:
             catchers = mitsuba_scene.catcher_shapes(shot)
-            without_scene = mitsuba_scene.build_scene(shot, sensor, {**emitters, **catchers})
+            without_scene = mitsuba_scene.build_scene(sensor, {**emitters, **catchers})
             without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log)
-            with_scene = mitsuba_scene.build_scene(
-                shot, sensor, {**emitters, **mitsuba_scene.catcher_shapes(shot), **mitsuba_scene.object_shapes(shot)})
+            with_scene = mitsuba_scene.build_scene(sensor, {**emitters, **catchers, **objects})
             holdout = mi.load_dict({"type": "depthlight_holdout", "inner": path})
             holdout.primary = without_scene
             with_, result.seconds["with"] = _render_chunks(with_scene, holdout, spp, seed, "shadow with", log)
@@ -232,7 +231,7 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
     depth_sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, DEPTH_SPP)
     shapes = {**mitsuba_scene.emitter_shapes(shot, emitting=False), **mitsuba_scene.object_shapes(shot),
               **mitsuba_scene.catcher_shapes(shot)}
-    depth_scene = mitsuba_scene.build_scene(shot, depth_sensor, shapes)
+    depth_scene = mitsuba_scene.build_scene(depth_sensor, shapes)
     depth_integrator = mi.load_dict({"type": "aov", "aovs": "dd.y:depth"})
     depth_img = np.array(mi.render(depth_scene, integrator=depth_integrator, spp=DEPTH_SPP, seed=seed), dtype=np.float64)
     aovs["depth"] = depth_img[..., -1:]

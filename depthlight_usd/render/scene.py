@@ -328,20 +328,17 @@ def _corner_values(pv, counts, indices, n_points):
 
 def triangulate(counts, indices):
     """Fan triangulation: corner index triples ``(T, 3)`` into the
-    face-vertex list, and the polygon of each triangle."""
+    face-vertex list."""
     counts = np.asarray(counts, dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    tris, owner = [], []
+    tris = []
     for k in range(3, int(counts.max(initial=3)) + 1):
         polys = np.nonzero(counts >= k)[0]
         if len(polys) == 0:
             continue
         s = starts[polys]
         tris.append(np.stack([s, s + k - 2, s + k - 1], axis=1))
-        owner.append(polys)
-    if not tris:
-        return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
-    return np.concatenate(tris), np.concatenate(owner)
+    return np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
 
 
 def mesh_data(geom, to_world, *, uv_names=("st", "st0", "UVMap", "uv"), material=None) -> MeshData:
@@ -357,7 +354,7 @@ def mesh_data(geom, to_world, *, uv_names=("st", "st0", "UVMap", "uv"), material
         raise RenderError(f"mesh {path} has no faces or inconsistent face lists; fix or remove it")
     if not np.isfinite(points).all():
         raise RenderError(f"mesh {path} has NaN/Inf points; fix the asset")
-    corners, _owner = triangulate(counts, indices)
+    corners = triangulate(counts, indices)
     if geom.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
         corners = corners[:, [0, 2, 1]]
     keys = [indices]
