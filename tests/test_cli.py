@@ -111,7 +111,10 @@ def test_stage_command_and_pano_hdr_input(tmp_path, capsys):
                  "--out", str(out), "--quiet"]) == 0
     radiance = image_io.read_image(out / "textures" / "pano_hdr.exr")
     assert radiance.max() > 100  # the HDR input's sun survives (converted to ACEScg, resized)
-    assert main(["stage", "depth", str(out), "--method", "room-prior"]) == 0
+    capsys.readouterr()
+    assert main(["stage", "depth", str(out), "--method", "room-prior"]) == 0  # the default again
+    assert "out of date" not in capsys.readouterr().out  # same depth, same bytes: nothing stale
+    assert main(["stage", "depth", str(out), "--set", "depth.ceiling_height_m=3.2"]) == 0
     assert "out of date now: emitter" in capsys.readouterr().out
     assert main(["stage", "depth", str(out), "--method", "nope"]) == 1
 

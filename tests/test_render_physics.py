@@ -197,25 +197,133 @@ def test_object_touching_the_camera_and_empty_objects(tmp_path):
     assert any("no objects" in n for n in result.notes)
 
 
-def test_texture_sampling_is_unbiased_and_less_noisy(tmp_path):
-    """Against a 1024 spp reference, sampling the emitter by texture radiance beats
-    one emitter sampled uniformly by area at equal spp by at least 3x RMSE over the
-    sphere's interior (a small bright window in a dim room), with the same mean."""
+def llvm_available() -> bool:
+    return choose_variant(log=lambda *_: None) == "llvm_ad_rgb"
+
+
+def test_light_sampling_is_unbiased_and_less_noisy(tmp_path):
+    """Against a 1024 spp reference, sampling the emitter by texture radiance or by
+    what reaches the objects beats one emitter sampled uniformly by area at equal spp
+    by at least 3x RMSE over the sphere's interior (a small bright window in a dim
+    room), with the same mean."""
     tex = np.full((64, 128, 3), 0.05, np.float32)
     tex[24:28, 40:44] = 400.0
     shot = make_shot(tmp_path, radiance_acescg=tex, resolution=(32, 24), fov_deg=60.0, face_budget=20000,
                      spheres=[{"centre": (0.3, 1.0, 2.0), "radius": 0.5}], max_depth=2)
-    ref = render(shot, spp=1024, seed=99)
+    ref = render(shot, spp=1024, seed=99, sampling="texture", sampler="independent")
     reference = ref.aovs["objects"][..., :3]
     inside = sphere_pixels(ref)
     errors, means = {}, {}
-    for method in ("texture", "uniform"):
+    for method in ("objects", "texture", "uniform"):
         img = render(shot, spp=16, sampling=method, seed=1).aovs["objects"][..., :3]
         errors[method] = float(np.sqrt(np.mean((img - reference)[inside] ** 2)))
         means[method] = float(render(shot, spp=256, sampling=method, seed=2).aovs["objects"][..., :3][inside].mean())
-    assert errors["uniform"] >= 3.0 * errors["texture"], errors
     print("sampling RMSE at 16 spp", errors, "means at 256 spp", means)
-    # unbiased: at 256 spp the means agree with the reference; 3 % is texture sampling's noise there,
-    # 10 % the uniform baseline's (it finds the window by chance: ~5 % spread measured over seeds)
+    assert errors["uniform"] >= 3.0 * errors["texture"], errors
+    assert errors["uniform"] >= 3.0 * errors["objects"], errors
+    # unbiased: at 256 spp the means agree with the reference; 3 % is the importance-sampled
+    # methods' noise there, 10 % the uniform baseline's (it finds the window by chance:
+    # ~5 % spread measured over seeds)
+    assert means["objects"] == pytest.approx(float(reference[inside].mean()), rel=0.03)
     assert means["texture"] == pytest.approx(float(reference[inside].mean()), rel=0.03)
     assert means["uniform"] == pytest.approx(float(reference[inside].mean()), rel=0.10)
+
+
+def _lamp_room(tmp_path):
+    """A dim room (3 m sphere) with a 3x3-texel lamp on the wall beside a sphere."""
+    from depthlight_usd.core import conventions
+
+    tex = np.full((64, 128, 3), 0.02, np.float32)
+    u, v = conventions.direction_to_uv(np.array([1.0, 0.0, 0.9]))
+    x, y = int(u * 128), int(v * 64)
+    tex[y - 1:y + 2, x - 1:x + 2] = 200.0
+    return make_shot(tmp_path, radiance_acescg=tex, resolution=(32, 24), fov_deg=60.0, face_budget=20000,
+                     spheres=[{"centre": (0.8, 1.0, 1.6), "radius": 0.4}], max_depth=2)
+
+
+def _direct_light_estimates(shot_usda, method, point, normal, count=100_000):
+    """Next-event estimates ``L cos / (pi p)`` of a white diffuse point's direct light."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from depthlight_usd.render import mitsuba_scene
+    from depthlight_usd.render.scene import describe_shot, open_shot
+
+    choose_variant("llvm_ad_rgb", log=lambda *_: None)
+    shot = describe_shot(open_shot(shot_usda))
+    scene = mi.load_dict({"type": "scene", **mitsuba_scene.emitter_shapes(shot, method)})
+    it = dr.zeros(mi.SurfaceInteraction3f, count)
+    it.p = mi.Point3f(*map(float, point))
+    it.n = mi.Normal3f(*map(float, normal))
+    rng = np.random.default_rng(3)
+    ds, weight = scene.sample_emitter_direction(it, mi.Point2f(rng.random(count), rng.random(count)),
+                                                test_visibility=False)
+    cos = np.maximum(np.array(dr.dot(ds.d, it.n)), 0.0)
+    return np.array(weight)[1] * cos / np.pi
+
+
+@pytest.mark.skipif(not llvm_available(), reason="the objects light sampling needs llvm_ad_rgb")
+def test_object_sampling_favours_the_lamp_beside_the_object(tmp_path):
+    """At a point facing a small lamp 1.5 m away (3 m from the camera, so small in
+    the panorama), sampling by what reaches the objects has a lower relative spread
+    than the camera's texture distribution, and the same mean (both unbiased)."""
+    shot = _lamp_room(tmp_path)
+    normal = np.array([1.0, 0.0, 0.3]) / np.linalg.norm([1.0, 0.0, 0.3])
+    point = np.array([0.8, 1.0, 1.6]) + 0.4 * normal
+    objects = _direct_light_estimates(shot, "objects", point, normal)
+    texture = _direct_light_estimates(shot, "texture", point, normal)
+    print("mean, relative std: objects", objects.mean(), objects.std() / objects.mean(),
+          "texture", texture.mean(), texture.std() / texture.mean())
+    # 1e5 samples: each mean's standard error is < 0.5 %; 2 % allows for both
+    assert objects.mean() == pytest.approx(texture.mean(), rel=0.02)
+    # measured 0.19 against 0.34 (fixed seeds: deterministic); 1.5x keeps most of that gain
+    assert objects.std() / objects.mean() * 1.5 <= texture.std() / texture.mean()
+
+
+@pytest.mark.skipif(not llvm_available(), reason="the objects light sampling needs llvm_ad_rgb")
+def test_object_sampling_density_matches_its_samples():
+    """The ``objects`` texture's ``pdf_position`` is the density of its own
+    ``sample_position`` (histogram of 2e6 samples against the pdf integrated on a
+    fine grid, per bin) and integrates to 1, across the u seam as well."""
+    import mitsuba as mi
+
+    from depthlight_usd.render import lights
+
+    choose_variant("llvm_ad_rgb", log=lambda *_: None)
+    rng = np.random.default_rng(0)
+    height, width = 16, 32
+    lum = np.full((height, width), 0.02)
+    lum[7:10, 20:23] = 200.0
+    lum[5:12, :2] = 200.0      # a lamp across the u = 0 / 1 seam
+    lum[5:12, -1] = 200.0
+    weights = rng.random((height - 1, width)) * lights.cell_luminance(lum)
+    bitmap = mi.load_dict({"type": "bitmap", "raw": True,
+                           "bitmap": mi.Bitmap(np.repeat(lum[..., None], 3, axis=2).astype(np.float32))})
+    texture = lights.distribution_texture(bitmap, lum, weights / weights.sum())
+    count = 2_000_000
+    uv, pdf = texture.sample_position(mi.Point2f(rng.random(count), rng.random(count)))
+    uv_np = np.array(uv).T
+    assert np.all((uv_np >= 0) & (uv_np <= 1))
+    bins = (64, 32)
+    hist, _, _ = np.histogram2d(uv_np[:, 0], uv_np[:, 1], bins=bins, range=[[0, 1], [0, 1]])
+    gu, gv = np.meshgrid((np.arange(2048) + 0.5) / 2048, (np.arange(1024) + 0.5) / 1024)
+    density = np.array(texture.pdf_position(mi.Point2f(gu.ravel(), gv.ravel())))
+    integral, _, _ = np.histogram2d(gu.ravel(), gv.ravel(), bins=bins, range=[[0, 1], [0, 1]], weights=density)
+    integral /= gu.size
+    # midpoint rule, 64x32 points per bin of a piecewise-bilinear density: close to exact
+    assert integral.sum() == pytest.approx(1.0, abs=1e-3)
+    frequent = integral > 1e-3  # >= 2000 samples expected per bin: binomial spread <= 2.2 %
+    assert np.max(np.abs(hist[frequent] / count - integral[frequent]) / integral[frequent]) < 0.08
+    # the density returned with each sample is the one pdf_position gives there (but on
+    # cell edges, where floor() may pick the neighbouring cell)
+    again = np.array(texture.pdf_position(uv))
+    assert np.median(np.abs(again - np.array(pdf)) / np.array(pdf)) < 1e-5
+
+
+def test_objects_sampling_falls_back_to_texture_in_scalar(tmp_path):
+    """scalar_rgb would call the Python sampling texture once per sample: the
+    native texture sampling is used there instead, and the result says so."""
+    shot = _lamp_room(tmp_path)
+    result = render(shot, variant="scalar_rgb", spp=1, max_depth=1)
+    assert result.sampling == "texture"
+    assert any("objects light sampling" in note for note in result.notes)

@@ -112,15 +112,18 @@ def _add_render_flags(p, quality: bool = False):
     p.add_argument("--width", dest="width_px", type=int, help="render width in pixels; height follows the plate")
     p.add_argument("--variant", choices=["llvm_ad_rgb", "scalar_rgb"],
                    help="Mitsuba variant (default: llvm_ad_rgb when an LLVM >= 17 works, else scalar_rgb)")
-    p.add_argument("--sampling", choices=["texture", "uniform"],
-                   help="light sampling: by texture radiance per texel (default) or uniformly by area (baseline)")
+    p.add_argument("--sampling", choices=["objects", "texture", "uniform"],
+                   help="light sampling: by radiance x solid angle seen from the objects (default), by texture "
+                        "radiance per texel, or uniformly by area (the baseline)")
+    p.add_argument("--sampler", choices=["multijitter", "independent"],
+                   help="pixel sampler: correlated multi-jittered (default) or independent")
     p.add_argument("--seed", type=int, help="sampler seed (default 0)")
     p.add_argument("--full-frame", action="store_true",
                    help="render every pixel, not only the window where objects and catchers are")
 
 
 def _render_options(args) -> dict:
-    keys = ("quality", "spp", "max_depth", "width_px", "variant", "sampling", "seed")
+    keys = ("quality", "spp", "max_depth", "width_px", "variant", "sampling", "sampler", "seed")
     options = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     if getattr(args, "full_frame", False):
         options["crop"] = False

@@ -121,7 +121,7 @@ def _write_atomic(path: Path, spec, pixels: np.ndarray) -> Path:
 
 def write_exr(path, pixels, *, channels=None, record: dict | None = None,
               force_float: bool = False, attributes: dict | None = None) -> Path:
-    """Write an ACEScg-tagged EXR (zip compression).
+    """Write an ACEScg-tagged EXR (zip compression), byte-identical for identical inputs.
 
     Parameters
     ----------
@@ -151,6 +151,9 @@ def write_exr(path, pixels, *, channels=None, record: dict | None = None,
     spec.attribute("chromaticities", oiio.TypeDesc("float[8]"), AP1_CHROMATICITIES)
     spec.attribute("colorInteropID", ACESCG_INTEROP_ID)
     spec.attribute("oiio:ColorSpace", ACESCG_INTEROP_ID)
+    # no DateTime (OIIO writes the clock time unless told ""): the same pixels and record give
+    # the same bytes, so a re-run stage that changed nothing leaves nothing downstream stale
+    spec.attribute("DateTime", "")
     for key, value in (attributes or {}).items():
         if isinstance(value, str):
             spec.attribute(key, value)

@@ -32,7 +32,7 @@ class QualityPreset:
 
 PRESETS = {
     "draft": QualityPreset("draft", 512, 20_000, 16, 3, 480),
-    "preview": QualityPreset("preview", 1024, 100_000, 256, 4, 960),
+    "preview": QualityPreset("preview", 2048, 100_000, 256, 4, 960),
     "final": QualityPreset("final", 2048, 400_000, 256, 6, 1920),
 }
 DEFAULT_QUALITY = "preview"

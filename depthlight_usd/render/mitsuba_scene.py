@@ -29,6 +29,11 @@ import numpy as np
 from depthlight_usd.render.scene import MeshData, ShotScene, SphereData
 
 MIN_ALPHA = 1e-3
+#: Mitsuba pixel samplers offered. ``multijitter`` (default): correlated multi-jittered
+#: samples, stratified in every 2-D dimension pair (Kensler 2013, "Correlated
+#: Multi-Jittered Sampling", Pixar TM 13-01), which lowers the noise of smooth,
+#: well importance-sampled integrands at equal spp; ``independent``: i.i.d. uniform samples.
+PIXEL_SAMPLERS = ("multijitter", "independent")
 FLIP_XZ = np.diag([-1.0, 1.0, -1.0, 1.0])
 
 
@@ -37,7 +42,7 @@ def sensor_to_world(camera) -> np.ndarray:
     return camera.to_world_usd.T @ FLIP_XZ
 
 
-def sensor_dict(camera, resolution, spp: int, crop=None) -> dict:
+def sensor_dict(camera, resolution, spp: int, crop=None, sampler: str | None = None) -> dict:
     import mitsuba as mi
 
     width, height = resolution
@@ -49,7 +54,7 @@ def sensor_dict(camera, resolution, spp: int, crop=None) -> dict:
     return {"type": "perspective", "fov_axis": "x", "fov": float(camera.fov_x_deg),
             "near_clip": float(camera.near_m), "far_clip": float(camera.far_m),
             "to_world": mi.ScalarTransform4f(sensor_to_world(camera).tolist()),
-            "film": film, "sampler": {"type": "independent", "sample_count": int(spp)}}
+            "film": film, "sampler": {"type": sampler or PIXEL_SAMPLERS[0], "sample_count": int(spp)}}
 
 
 def _texture(value):
@@ -148,7 +153,9 @@ def emitter_shapes(shot: ShotScene, sampling: str | None = None, *, emitting: bo
     if not emitting:
         return {"emitter_occluder": make_mesh("emitter_occluder", mesh.points, mesh.faces)}
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "clamp"})
-    emitter = mi.load_dict({"type": "area", "radiance": lights.radiance_texture(bitmap, sampling)})
+    parameterization = make_mesh("emitter_uv", mesh.points, mesh.faces, mesh.uv)
+    radiance = lights.radiance_texture(bitmap, shot, parameterization, sampling)
+    emitter = mi.load_dict({"type": "area", "radiance": radiance})
     return {"emitter": make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)}
 
 

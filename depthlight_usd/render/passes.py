@@ -100,6 +100,7 @@ class RenderResult:
     crop: tuple | None
     seconds: dict = field(default_factory=dict)
     sampling: str = ""
+    sampler: str = ""
     variant: str = ""
     notes: list = field(default_factory=list)
 
@@ -172,7 +173,8 @@ def shadow_ratio(with_acescg, without_acescg, floor_rel: float = SHADOW_FLOOR_RE
 
 
 def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | None = None,
-                  sampling: str | None = None, seed: int = 0, crop: bool = True, log=print) -> RenderResult:
+                  sampling: str | None = None, sampler: str | None = None, seed: int = 0, crop: bool = True,
+                  log=print) -> RenderResult:
     """Render every pass of a described shot; see the module docstring."""
     import mitsuba as mi
 
@@ -184,11 +186,18 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
     width, height = shot.resolution
     result = RenderResult(aovs={}, crop=None, variant=mi.variant(), notes=list(shot.notes))
     t0 = time.perf_counter()
-    result.sampling = lights.METHODS.get(sampling).name
-    emitters = mitsuba_scene.emitter_shapes(shot, sampling)
-    result.seconds["scene"] = time.perf_counter() - t0
+    result.sampling, note = lights.resolve(sampling)
+    if note:
+        result.notes.append(note)
+    if sampler is not None and sampler not in mitsuba_scene.PIXEL_SAMPLERS:
+        raise RenderError(f"unknown pixel sampler {sampler!r}: use one of {', '.join(mitsuba_scene.PIXEL_SAMPLERS)}")
+    result.sampler = sampler or mitsuba_scene.PIXEL_SAMPLERS[0]
     window = crop_window(shot) if crop else ((0, 0, width, height) if shot.objects else None)
     result.crop = window
+    objects = mitsuba_scene.object_shapes(shot)
+    catchers = mitsuba_scene.catcher_shapes(shot)
+    emitters = mitsuba_scene.emitter_shapes(shot, sampling)
+    result.seconds["scene"] = time.perf_counter() - t0
 
     aovs = {
         "objects": np.zeros((height, width, 4)),
@@ -201,8 +210,8 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
     path = mi.load_dict({"type": "path", "max_depth": max_depth, "hide_emitters": True})
     if window is not None:
         x0, y0, x1, y1 = window
-        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, spp, crop=window)
-        objects = mitsuba_scene.object_shapes(shot)
+        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, min(spp, CHUNK_SPP), crop=window,
+                                           sampler=sampler)
         lit = mitsuba_scene.build_scene(sensor, {**emitters, **objects})
         rgb, result.seconds["lighting"] = _render_chunks(lit, path, spp, seed, "lighting", log)
         cover_scene = mitsuba_scene.build_scene(
@@ -215,7 +224,6 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
         aovs["objects"][y0:y1, x0:x1, 3] = alpha
         aovs["mask"][y0:y1, x0:x1, 0] = alpha
         if shot.catchers:
-            catchers = mitsuba_scene.catcher_shapes(shot)
             without_scene = mitsuba_scene.build_scene(sensor, {**emitters, **catchers})
             without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log)
             with_scene = mitsuba_scene.build_scene(sensor, {**emitters, **catchers, **objects})
@@ -229,8 +237,7 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
             result.notes.append("no shadow catchers: shadow = 1, catcher = 0")
     t = time.perf_counter()
     depth_sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, DEPTH_SPP)
-    shapes = {**mitsuba_scene.emitter_shapes(shot, emitting=False), **mitsuba_scene.object_shapes(shot),
-              **mitsuba_scene.catcher_shapes(shot)}
+    shapes = {**mitsuba_scene.emitter_shapes(shot, emitting=False), **objects, **catchers}
     depth_scene = mitsuba_scene.build_scene(depth_sensor, shapes)
     depth_integrator = mi.load_dict({"type": "aov", "aovs": "dd.y:depth"})
     depth_img = np.array(mi.render(depth_scene, integrator=depth_integrator, spp=DEPTH_SPP, seed=seed), dtype=np.float64)

@@ -11,7 +11,7 @@ Options (``--set render.KEY=VALUE`` or ``depthlight render`` flags):
 shot's), ``spp``, ``max_depth``, ``width_px`` (height follows the plate),
 ``variant`` (``llvm_ad_rgb`` / ``scalar_rgb``; default: the best that works),
 ``sampling`` (light sampling method, :mod:`depthlight_usd.render.lights`),
-``seed``, ``crop`` (render only where objects and catchers are; default true).
+``sampler`` (pixel sampler, ``multijitter`` or ``independent``), ``seed``, ``crop`` (render only where objects and catchers are; default true).
 
 Header matrices follow OpenEXR / Imath: row vectors, ``p_camera = p_world @
 worldToCamera`` with the USD camera space (looking down -Z, +Y up);
@@ -31,7 +31,7 @@ from depthlight_usd.errors import InvalidParameterError
 AOVS = "render/aovs.exr"
 OBJECTS_PREVIEW = "render/objects.png"
 SHADOW_PREVIEW = "render/shadow.png"
-OPTIONS = {"quality", "spp", "max_depth", "width_px", "variant", "sampling", "seed", "crop"}
+OPTIONS = {"quality", "spp", "max_depth", "width_px", "variant", "sampling", "sampler", "seed", "crop"}
 
 
 def render_options(params) -> dict:
@@ -81,14 +81,15 @@ def _compute(ctx):
     variant = choose_variant(options.get("variant"), log=ctx.log)
     shot = describe_shot(open_shot(ctx.path("shot.usda")), resolution=settings["resolution"], spp=settings["spp"],
                          max_depth=settings["max_depth"])
-    result = render_passes(shot, sampling=options.get("sampling"), seed=int(options.get("seed", 0)),
+    result = render_passes(shot, sampling=options.get("sampling"), sampler=options.get("sampler"),
+                           seed=int(options.get("seed", 0)),
                            crop=bool(options.get("crop", True)), log=ctx.log)
     cam = shot.camera
     attributes = {"worldToCamera": cam.world_to_camera.astype(np.float32).ravel(),
                   "worldToNDC": cam.world_to_ndc.astype(np.float32).ravel(),
                   "depthlight:variant": variant, "depthlight:spp": settings["spp"],
                   "depthlight:maxDepth": settings["max_depth"], "depthlight:quality": settings["quality"],
-                  "depthlight:lightSampling": result.sampling}
+                  "depthlight:lightSampling": result.sampling, "depthlight:pixelSampler": result.sampler}
     ctx.write_exr(AOVS, pack_aovs(result.aovs), channels=aov_channel_names(), force_float=True, attributes=attributes)
     ctx.write_png(OBJECTS_PREVIEW, display_srgb(result.aovs["objects"][..., :3]))
     ctx.write_png(SHADOW_PREVIEW, colour.srgb_encode(np.clip(result.aovs["shadow"], 0.0, 1.0)))
@@ -96,6 +97,7 @@ def _compute(ctx):
     crop = "full frame" if result.crop is None or result.crop == (0, 0, w, h) else f"crop {result.crop}"
     seconds = ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items() if k != "total")
     return [f"{w}x{h}, {settings['spp']} spp, depth {settings['max_depth']}, {variant}, {result.sampling} light sampling, "
+            f"{result.sampler} pixel samples, "
             f"{crop}", seconds, *result.notes]
 
 
