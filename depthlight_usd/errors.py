@@ -41,3 +41,15 @@ class SchemaError(DepthLightError):
 
 class RenderError(DepthLightError):
     """The render delegate cannot render this shot as asked."""
+
+
+class ModelError(DepthLightError):
+    """A learned backend (ONNX model or external command) cannot be used as given.
+
+    The message names the stage and the method, what is wrong and the fix:
+    ``"depth onnx: model input 'x' is 1x1xHxW, expected 1x3xHxW (export the model with RGB input)"``.
+    """
+
+    def __init__(self, stage: str, method: str, problem: str, fix: str):
+        super().__init__(f"{stage} {method}: {problem} ({fix})")
+        self.stage, self.method = stage, method

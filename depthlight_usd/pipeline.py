@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Callable
 
 from depthlight_usd.core.image_io import HDR_EXTENSIONS, image_size
-from depthlight_usd.core.presets import get_preset
+from depthlight_usd.core.presets import DEFAULT_QUALITY, get_preset
 from depthlight_usd.core.records import file_digest, make_record
 from depthlight_usd.core.stage import StageContext, stored_record
 from depthlight_usd.errors import (
@@ -252,20 +252,40 @@ def _pipeline(order, params: ShotParams, out: Path, log: Callable, force_stages:
         raise
 
 
-def run_shot(input_path, *, out, camera_height_m: float, fov_deg: float = 90.0, tilt_deg: float = 0.0,
-             input_kind: str = "auto", quality: str = "preview", objects=(), methods=None, options=None,
-             depth_file=None, force: bool = False, render: bool = False, comp: bool = False,
-             log: Callable = print) -> dict:
+def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: float | None = None,
+             tilt_deg: float | None = None, input_kind: str | None = None, quality: str | None = None, objects=(),
+             methods=None, options=None, depth_file=None, config=None, force: bool = False, render: bool = False,
+             comp: bool = False, log: Callable = print) -> dict:
     """Run every stage from one photo or panorama to ``out/shot.usda``, then
     (``render`` / ``comp``) the Mitsuba render and the composite.
 
     Parameters mirror ``depthlight run`` (see ``depthlight run --help``);
-    render and comp options go in ``options["render"]`` / ``options["comp"]``.
+    methods per stage go in ``methods={"depth": "onnx"}``, their options in
+    ``options={"depth": {"model": "da2.onnx"}}``; render and comp options in
+    ``options["render"]`` / ``options["comp"]``. ``config``: a TOML file of
+    defaults (:mod:`depthlight_usd.core.config`); explicit arguments win.
     ``objects`` is a sequence of :class:`ObjectSpec`. Returns
     ``{"shot": path, "stages": [summaries]}``.
     """
+    from depthlight_usd.core.config import Config, load_config, merge_options
     from depthlight_usd.stages import ORDER
 
+    cfg = load_config(config) if config else Config()
+
+    def pick(value, key, default):
+        return value if value is not None else cfg.run.get(key, default)
+
+    camera_height_m = pick(camera_height_m, "camera_height_m", None)
+    if camera_height_m is None:
+        raise InvalidParameterError("the camera height is needed: --camera-height METRES "
+                                    "(or camera_height_m under [run] in the config)")
+    fov_deg, tilt_deg = pick(fov_deg, "fov_deg", 90.0), pick(tilt_deg, "tilt_deg", 0.0)
+    input_kind, quality = pick(input_kind, "input_kind", "auto"), pick(quality, "quality", DEFAULT_QUALITY)
+    # a stage whose method is switched away from the config's drops the config's options for it
+    switched = {k for k, v in (methods or {}).items() if cfg.methods.get(k, v) != v}
+    methods = {**cfg.methods, **(methods or {})}
+    options = merge_options({k: v for k, v in cfg.options.items() if k not in switched}, options)
+    depth_file = depth_file or cfg.depth_file
     if comp and not render and not (Path(out).expanduser() / "render" / "aovs.exr").is_file():
         raise InvalidParameterError("--comp needs the render passes: add --render")
 

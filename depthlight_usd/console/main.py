@@ -70,15 +70,18 @@ def _add_run_parser(sub):
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", help="the photo (JPEG/PNG/TIFF) or a 2:1 panorama (.hdr/.exr for HDR)")
     p.add_argument("--out", required=True, help="shot folder to create (refused if it exists, unless --force)")
-    p.add_argument("--input-kind", default="auto", choices=["auto", "photo", "pano-ldr", "pano-hdr"],
-                   help="auto: .hdr/.exr are HDR panoramas, 2:1 images LDR panoramas, else a photo")
-    p.add_argument("--fov", dest="fov_deg", type=float, default=90.0,
+    p.add_argument("--config", help="a TOML file of defaults: [run] and a table per stage (docs/config.md); "
+                                    "flags given here win")
+    p.add_argument("--input-kind", choices=["auto", "photo", "pano-ldr", "pano-hdr"],
+                   help="auto (default): .hdr/.exr are HDR panoramas, 2:1 images LDR panoramas, else a photo")
+    p.add_argument("--fov", dest="fov_deg", type=float,
                    help="horizontal field of view of the photo in degrees, 0 < fov < 180 (default 90)")
-    p.add_argument("--tilt", dest="tilt_deg", type=float, default=0.0,
+    p.add_argument("--tilt", dest="tilt_deg", type=float,
                    help="camera pitch in degrees, positive looks up, -90 < tilt < 90 (default 0)")
-    p.add_argument("--camera-height", dest="camera_height_m", type=float, required=True,
-                   help="height of the lens above the floor in metres (gives the scene its scale)")
-    p.add_argument("--quality", default="preview", choices=["draft", "preview", "final"],
+    p.add_argument("--camera-height", dest="camera_height_m", type=float,
+                   help="height of the lens above the floor in metres (gives the scene its scale; required "
+                        "unless the config has it)")
+    p.add_argument("--quality", choices=["draft", "preview", "final"],
                    help="panorama size / mesh budget / render samples preset (default preview)")
     p.add_argument("--object", dest="object", action=_ObjectAction, metavar="FILE",
                    help="a USD, PLY or OBJ object to insert (repeatable; --at/--scale/--rotate-y follow it)")
@@ -91,6 +94,14 @@ def _add_run_parser(sub):
     p.add_argument("--hdr-method", help="LDR -> HDR method")
     p.add_argument("--depth-method", help="depth method")
     p.add_argument("--depth-file", help="depth EXR for --depth-method file (lat-long, metres)")
+    p.add_argument("--panorama-model", help="ONNX inpainting model for --panorama-method onnx (docs/models.md)")
+    p.add_argument("--panorama-command", metavar="'PROGRAM ARGS'",
+                   help="outpainter for --panorama-method command, with {input} {mask} {output} {fov} "
+                        "placeholders; split like a shell would, run without one")
+    p.add_argument("--hdr-model", help="ONNX LDR->HDR model for --hdr-method onnx")
+    p.add_argument("--hdr-input-encoding", choices=["srgb", "linear"],
+                   help="what the HDR model takes (default: its metadata, else srgb)")
+    p.add_argument("--depth-model", help="ONNX depth model for --depth-method onnx (Depth Anything V2 contract)")
     p.add_argument("--light-gain", type=float, help="hdr: peak gain of a clipped light of 0.01 sr (default 20)")
     p.add_argument("--ceiling-height", type=float, help="depth: ceiling height in metres (default 2.7)")
     p.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
@@ -130,10 +141,20 @@ def _render_options(args) -> dict:
     return options
 
 
+#: flags that set a stage option: (attribute, stage, option key, is a path)
+MODEL_FLAGS = (("panorama_model", "panorama", "model", True), ("panorama_command", "panorama", "command", False),
+               ("hdr_model", "hdr", "model", True), ("hdr_input_encoding", "hdr", "input_encoding", False),
+               ("depth_model", "depth", "model", True))
+
+
 def _collect_options(args) -> dict:
     options: dict = {}
     for stage, key, value in args.options:
         options.setdefault(stage, {})[key] = value
+    for attribute, stage, key, is_path in MODEL_FLAGS:
+        value = getattr(args, attribute, None)
+        if value is not None:
+            options.setdefault(stage, {})[key] = str(Path(value).expanduser().resolve()) if is_path else value
     if getattr(args, "light_gain", None) is not None:
         options.setdefault("hdr", {})["light_gain"] = args.light_gain
     if getattr(args, "ceiling_height", None) is not None:
@@ -152,6 +173,11 @@ def _cmd_run(args) -> int:
                                   ("depth", args.depth_method)) if v}
     if args.depth_file and "depth" not in methods:
         methods["depth"] = "file"
+    for stage, flag in (("panorama", "panorama_model"), ("hdr", "hdr_model"), ("depth", "depth_model")):
+        if getattr(args, flag) and stage not in methods:
+            methods[stage] = "onnx"  # a model given means its method
+    if args.panorama_command and "panorama" not in methods:
+        methods["panorama"] = "command"
     objects = []
     for o in getattr(args, "objects", None) or []:
         objects.append(ObjectSpec(path=o["path"], at_m=o.get("at_m", (0.0, 0.0, 2.0)), scale=o.get("scale", 1.0),
@@ -160,7 +186,7 @@ def _cmd_run(args) -> int:
     result = run_shot(args.input, out=args.out, camera_height_m=args.camera_height_m, fov_deg=args.fov_deg,
                       tilt_deg=args.tilt_deg, input_kind=args.input_kind, quality=args.quality, objects=objects,
                       methods=methods, options=_collect_options(args), depth_file=args.depth_file,
-                      force=args.force, render=args.render, comp=args.comp, log=log)
+                      config=args.config, force=args.force, render=args.render, comp=args.comp, log=log)
     _print_written(Path(args.out))
     print(f"shot: {result['shot']}")
     return 0
@@ -175,12 +201,21 @@ def _print_written(shot_dir: Path) -> None:
 def _cmd_stage(args) -> int:
     from depthlight_usd.pipeline import run_stage
 
-    options = {}
+    from depthlight_usd.core.config import load_config
+
+    options, method = {}, args.method
+    if args.config:
+        cfg = load_config(args.config)
+        options.update(cfg.options.get(args.name, {}))
+        method = method or cfg.methods.get(args.name)
     for stage, key, value in args.options:
         if stage != args.name:
             raise SystemExit(_fail(f"--set {stage}.{key}: this command runs stage {args.name!r} only"))
         options[key] = value
-    result = run_stage(args.name, args.shot, method=args.method, options=options)
+    if args.model:
+        options["model"] = str(Path(args.model).expanduser().resolve())
+        method = method or "onnx"
+    result = run_stage(args.name, args.shot, method=method, options=options)
     if result["stale"]:
         print(f"out of date now: {', '.join(result['stale'])} "
               f"(run 'depthlight stage NAME {args.shot}' for each, in that order)")
@@ -281,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", help="switch the stage's method (see 'depthlight methods')")
     s.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
                    help="a method option of this stage")
+    s.add_argument("--model", help="ONNX model for the stage's onnx method (implies --method onnx)")
+    s.add_argument("--config", help="take this stage's method and options from a TOML config ([NAME] table)")
     r = sub.add_parser("render", help="render the shot's AOVs with the Mitsuba delegate",
                        description="Render render/aovs.exr (objects, shadow, catcher, mask, depth; ACEScg) from the "
                                    "composed shot.usda with Mitsuba 3, plus previews. Re-rendering with the same "

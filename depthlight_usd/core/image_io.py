@@ -172,8 +172,9 @@ def write_png(path, rgb_encoded, *, record: dict | None = None) -> Path:
     """Write an 8-bit PNG of display-encoded values in [0, 1]."""
     oiio = _oiio()
     arr = np.clip(np.nan_to_num(np.asarray(rgb_encoded, dtype=np.float32)), 0.0, 1.0)
-    height, width = arr.shape[:2]
-    nch = 1 if arr.ndim == 2 else arr.shape[2]
+    if arr.ndim == 2:
+        arr = arr[:, :, None]  # OIIO takes (H, W, C): a flat array is written with the wrong stride
+    height, width, nch = arr.shape
     spec = oiio.ImageSpec(width, height, nch, oiio.UINT8)
     if record is not None:
         spec.attribute(RECORD_ATTRIBUTE, json.dumps(record, sort_keys=True))

@@ -117,3 +117,11 @@ def stage_runner(name: str) -> Callable:
 
     run.__doc__ = f"Re-run stage ``{name}`` alone on an existing shot; keywords as :func:`depthlight_usd.run_stage`."
     return run
+
+
+def model_inputs(params, stage: str) -> list:
+    """The model file named by ``stage``'s ``model`` option, when it exists: an
+    input of the stage, so a changed model re-runs it (a missing one is
+    reported by the method itself, naming the fix)."""
+    model = params.stage_options(stage).get("model")
+    return [str(model)] if model and Path(model).is_file() else []

@@ -27,6 +27,13 @@ Method ``file``
     A user depth EXR (metres along the ray, lat-long, channel Z or the
     first one), resized to the panorama. NaN, Inf or non-positive values are
     refused.
+Method ``onnx``
+    A monocular depth network (Depth Anything V2 contract) run on
+    overlapping perspective tiles, aligned, blended and made metric with the
+    floor prior: :mod:`depthlight_usd.models.depth`. Options ``model``
+    (``--depth-model``), ``tiles`` (``cube`` / ``dense``), ``tile_fov_deg``,
+    ``input_size_px`` (518), ``floor_below_deg`` (35), ``far_m`` (100),
+    ``work_width_px`` (1024).
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ from scipy import ndimage
 from depthlight_usd.core import image_io
 from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.core.stage import StageSpec, model_inputs, stage_runner
 from depthlight_usd.errors import InputFileError, InvalidParameterError
 
 DEPTH = "textures/depth.exr"
@@ -161,13 +168,25 @@ def depth_from_file(pano_ldr, mask, camera_height_m, *, depth_file=None, far_m: 
     return np.clip(depth, 1e-4, far_m).astype(np.float32)
 
 
+@METHODS.register("onnx", "monocular depth network (Depth Anything V2 ONNX) on aligned perspective tiles")
+def depth_onnx(pano_ldr, mask, camera_height_m, *, depth_file=None, model=None, tiles: str = "cube",
+               tile_fov_deg: float | None = None, input_size_px: int = 518, floor_below_deg: float = 35.0,
+               far_m: float = 100.0, work_width_px: int = 1024):
+    from depthlight_usd.models import depth, runtime
+
+    network = runtime.load_model(model, "depth", "onnx")
+    return depth.panorama_distance(pano_ldr, camera_height_m, network, tiles=tiles, tile_fov_deg=tile_fov_deg,
+                                   input_size_px=int(input_size_px), floor_below_deg=float(floor_below_deg),
+                                   far_m=float(far_m), work_width_px=int(work_width_px))
+
+
 def _inputs(params):
     from depthlight_usd.stages.panorama import LDR, MASK
 
     files = [LDR, MASK]
     if params.depth_file and params.method("depth") == "file":
         files.append(params.depth_file)
-    return files
+    return files + model_inputs(params, "depth")
 
 
 def _parameters(params, preset):

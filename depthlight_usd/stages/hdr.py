@@ -35,7 +35,7 @@ from scipy import ndimage
 from depthlight_usd.core import conventions, image_io
 from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_encode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.core.stage import StageSpec, model_inputs, stage_runner
 from depthlight_usd.errors import InvalidParameterError
 
 HDR = "textures/pano_hdr.exr"
@@ -122,6 +122,16 @@ def inverse_tone_map(pano_ldr_acescg: np.ndarray, *, clip_threshold: float = 0.9
     return (np.asarray(pano_ldr_acescg, np.float64) * gain_map[:, :, None]).astype(np.float32)
 
 
+@METHODS.register("onnx", "LDR -> HDR network (LANet-style ONNX), rescaled to the unsaturated input")
+def hdr_onnx(pano_ldr_acescg: np.ndarray, *, model=None, input_encoding: str | None = None,
+             saturation: float = 0.95):
+    """See :mod:`depthlight_usd.models.hdr`; returns ``(radiance, notes)``."""
+    from depthlight_usd.models import hdr, runtime
+
+    network = runtime.load_model(model, "hdr", "onnx")
+    return hdr.ldr_to_hdr(pano_ldr_acescg, network, encoding=input_encoding, saturation=float(saturation))
+
+
 def hdr_from_file(path, pano_width_px: int) -> np.ndarray:
     """An HDR panorama file (linear Rec.709) as ACEScg at the preset size."""
     pixels = image_io.to_rgb(image_io.require_finite(image_io.read_image(path, what="HDR panorama"), path))
@@ -133,7 +143,8 @@ def _inputs(params):
     from depthlight_usd.stages.camera import source_relpath
     from depthlight_usd.stages.panorama import LDR
 
-    return [source_relpath(params)] if params.input_kind == "pano-hdr" else [LDR]
+
+    return [source_relpath(params)] if params.input_kind == "pano-hdr" else [LDR, *model_inputs(params, "hdr")]
 
 
 def _parameters(params, preset):
@@ -156,7 +167,10 @@ def _compute(ctx):
             radiance = method.function(ldr, **params.stage_options("hdr"))
         except TypeError as exc:
             raise InvalidParameterError(f"hdr method {method.name!r} options not accepted: {exc}") from None
-        notes = [f"peak radiance {float(radiance.max()):.3g}"]
+        notes = []
+        if isinstance(radiance, tuple):  # (radiance, notes) from methods that have something to say
+            radiance, notes = radiance
+        notes = [*notes, f"peak radiance {float(radiance.max()):.3g}"]
     radiance = np.nan_to_num(radiance, nan=0.0, posinf=0.0, neginf=0.0)
     ctx.write_exr(HDR, radiance, force_float=True)
     return notes

@@ -28,6 +28,15 @@ Methods (``--panorama-method``):
     the photo is stretched over the front hemisphere (camera azimuth and
     elevation map linearly to the image) and mirrored onto the back one. The
     baseline of the DepthLight paper's tables.
+``onnx``
+    An inpainting network (LaMa-style contract) on the wrap-padded
+    equirectangular panorama: :mod:`depthlight_usd.models.inpaint`. Options
+    ``model`` (``--panorama-model``), ``pad_frac``.
+``command``
+    A studio's own outpainter run as an argument list with ``{input}``,
+    ``{mask}``, ``{output}``, ``{fov}`` placeholders, no shell, with a
+    timeout: :mod:`depthlight_usd.models.command`. Options ``command``
+    (``--panorama-command``), ``timeout_s``.
 """
 
 from __future__ import annotations
@@ -39,7 +48,7 @@ from scipy.sparse.linalg import spsolve
 from depthlight_usd.core import conventions, image_io
 from depthlight_usd.core.colour import rec709_to_acescg, srgb_decode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.core.stage import StageSpec, model_inputs, stage_runner
 
 LDR = "textures/pano_ldr.exr"
 MASK = "textures/pano_mask.exr"
@@ -248,6 +257,22 @@ def fill_classical(photo, seen_pano, mask, fov_deg, tilt_deg, pano_width_px, low
     return np.where(unseen[:, :, None], fill, seen_pano).astype(np.float32)
 
 
+@METHODS.register("onnx", "inpainting network (LaMa-style ONNX) on the wrap-padded panorama")
+def fill_onnx(photo, seen_pano, mask, fov_deg, tilt_deg, pano_width_px, *, model=None, pad_frac: float = 0.125):
+    from depthlight_usd.models import inpaint, runtime
+
+    network = runtime.load_model(model, "panorama", "onnx")
+    return inpaint.inpaint_panorama(seen_pano, mask, network, pad_frac=float(pad_frac))
+
+
+@METHODS.register("command", "a studio's own outpainter, run as a command with {input} {mask} {output} {fov}")
+def fill_command(photo, seen_pano, mask, fov_deg, tilt_deg, pano_width_px, *, command=None,
+                 timeout_s: float = 600.0):
+    from depthlight_usd.models.command import run_outpainter
+
+    return run_outpainter(seen_pano, mask, fov_deg, command, timeout_s=float(timeout_s))
+
+
 # -------------------------------------------------------------------- stage
 def photo_acescg(path) -> np.ndarray:
     """A photo file as linear ACEScg (sRGB-decoded, Rec.709 -> AP1)."""
@@ -273,7 +298,7 @@ def panorama_from_inputs(params, source, pano_width_px):
 def _inputs(params):
     from depthlight_usd.stages.camera import source_relpath
 
-    return [source_relpath(params)]
+    return [source_relpath(params), *model_inputs(params, "panorama")]
 
 
 def _parameters(params, preset):
