@@ -143,17 +143,3 @@ def inpaint_model(path, *, blur_px=0, size=None) -> Path:
                               [helper.make_tensor_value_info("inpainted", TensorProto.FLOAT, [1, 3, h, w])],
                               init)
     return _save(graph, path)
-
-
-def box_room_distance(dirs, *, camera_height_m=1.5, ceiling_m=1.3, x_m=(-3.0, 2.5), z_m=(-4.0, 3.5)):
-    """Distance along unit ``dirs (..., 3)`` from the camera to a box room: floor
-    ``camera_height_m`` below, ceiling ``ceiling_m`` above, walls at ``x_m``, ``z_m``."""
-    d = np.asarray(dirs, dtype=np.float64)
-    big = np.full(d.shape[:-1], np.inf)
-    hits = []
-    for axis, (lo, hi) in ((0, x_m), (1, (-camera_height_m, ceiling_m)), (2, z_m)):
-        comp = d[..., axis]
-        with np.errstate(divide="ignore"):
-            t = np.where(comp > 0, hi / np.where(comp > 0, comp, 1), np.where(comp < 0, lo / np.where(comp < 0, comp, 1), big))
-        hits.append(t)
-    return np.min(hits, axis=0)

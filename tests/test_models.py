@@ -13,6 +13,7 @@ pytest.importorskip("onnx")
 
 import onnx_models as om  # noqa: E402
 
+from depthlight_usd.bench.rooms import box_room_distance, box_room_panorama  # noqa: E402
 from depthlight_usd.core import conventions  # noqa: E402
 from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_decode  # noqa: E402
 from depthlight_usd.errors import ModelError  # noqa: E402
@@ -22,19 +23,11 @@ from depthlight_usd.models.command import run_outpainter  # noqa: E402
 CAMERA_HEIGHT_M = 1.5
 
 
-def _box_room_panorama(width=512):
-    """A panorama whose red channel (sRGB) is 1/r of a box room and whose green
-    is a pattern (the test model's per-tile shift); its true distance r."""
-    u, v = conventions.pixel_centres_uv(width, width // 2)
-    r = om.box_room_distance(conventions.uv_to_direction(u, v), camera_height_m=CAMERA_HEIGHT_M)
-    green = 0.5 + 0.3 * np.sin(6 * np.pi * u) * np.cos(2 * np.pi * v)
-    srgb = np.stack([1.0 / r, green, np.full_like(r, 0.5)], axis=-1)
-    return rec709_to_acescg(srgb_decode(srgb)).astype(np.float32), r
-
-
 @pytest.fixture
 def box_room():
-    return _box_room_panorama()
+    """A panorama whose red channel (sRGB) is 1/r of a box room and whose green
+    is a pattern (the test model's per-tile shift); its true distance r."""
+    return box_room_panorama(512, CAMERA_HEIGHT_M)
 
 
 def _load(path, stage="depth"):
@@ -110,7 +103,7 @@ def test_alignment_undoes_random_scales_and_shifts():
     width = 256
     u, v = conventions.pixel_centres_uv(width, width // 2)
     dirs = conventions.uv_to_direction(u, v).reshape(-1, 3)
-    truth = 1.0 / om.box_room_distance(dirs)
+    truth = 1.0 / box_room_distance(dirs)
     rotations = depth.tile_rotations("cube")
     values, weights = np.zeros((6, dirs.shape[0])), np.zeros((6, dirs.shape[0]))
     for k, rotation in enumerate(rotations):

@@ -286,7 +286,11 @@ def _cmd_bench(args) -> int:
         if not args.shot:
             return _fail("--lights needs --shot SHOT (a shot made by 'depthlight run')")
         bench_lights(_shot_dir(args.shot), spp=args.spp, width_px=args.width_px // 2)
-    if args.stages or not (args.render or args.lights):
+    if args.onnx:
+        from depthlight_usd.bench.models import bench_models
+
+        bench_models(args.input, preset=(args.preset or ["preview"])[0], repeats=args.repeats, fov_deg=args.fov_deg)
+    if args.stages or not (args.render or args.lights or args.onnx):
         from depthlight_usd.bench.stages import bench_stages
 
         bench_stages(args.input, presets=presets, repeats=args.repeats, fov_deg=args.fov_deg,
@@ -345,6 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "the final preset at 4x spp (object pixels, shadow region), with a plot")
     b.add_argument("--lights", action="store_true",
                    help="light sampling methods at equal spp against a 4096 spp reference (needs --shot)")
+    b.add_argument("--onnx", action="store_true",
+                   help="seconds per stage of the ONNX path, with stand-in models of realistic size built here")
     b.add_argument("--shot", help="shot for --lights")
     b.add_argument("--spp", type=int, default=16, help="--lights: samples per pixel compared (default 16)")
     b.add_argument("--width", dest="width_px", type=int, default=960, help="render width for --render (default 960)")

@@ -4,7 +4,8 @@ A session is created once per model file (keyed by resolved path, size and
 modification time) and reused by every later call in the process. Threads:
 ``intra_op_num_threads`` = the CPUs this process may run on. Execution
 providers: every provider onnxruntime reports available, in its own
-priority order, with ``CPUExecutionProvider`` last (it always works); if a
+priority order (but ``AzureExecutionProvider``, a remote-inference
+shim, not a device), with ``CPUExecutionProvider`` last (it always works); if a
 session cannot be created with them it is created on the CPU alone.
 ``DEPTHLIGHT_ORT_PROVIDERS`` (comma-separated names) restricts the list.
 """
@@ -105,7 +106,8 @@ def providers() -> list:
     if wanted:
         names = [n.strip() for n in wanted.split(",") if n.strip()]
         available = [p for p in available if p in names]
-    return [p for p in available if p != "CPUExecutionProvider"] + ["CPUExecutionProvider"]
+    skip = ("CPUExecutionProvider", "AzureExecutionProvider")
+    return [p for p in available if p not in skip] + ["CPUExecutionProvider"]
 
 
 def load_model(path, stage: str, method: str, option: str = "model") -> Model:
