@@ -95,6 +95,22 @@ def test_tiles_recover_the_metric_distance_of_a_box_room(tmp_path, box_room, til
     assert seam.max() <= np.percentile(inner, 99) + 1e-6
     # the poles are as right as the rest (one ring of pixels round each pole)
     assert rel[[0, -1]].max() < 0.01
+    # no step where a tile ends: across any tile's border, neighbouring pixels differ from
+    # the true distance's own step no more than anywhere else (the largest such excess is at
+    # the room's corner edges, ~1 %, wherever tiles are)
+    height, width = est.shape
+    u, v = conventions.pixel_centres_uv(width, height)
+    dirs = conventions.uv_to_direction(u, v).reshape(-1, 3)
+    fov = depth.LAYOUT_FOV_DEG[tiles]
+    crossing = np.zeros((height, width - 1), bool)
+    for rotation in depth.tile_rotations(tiles):
+        inside = depth.project_to_tile(dirs, rotation, fov)[2].reshape(height, width)
+        crossing |= inside[:, 1:] != inside[:, :-1]
+    assert crossing.sum() > 100
+    excess = np.abs(np.diff(est, axis=1) - np.diff(truth, axis=1)) / truth[:, 1:]
+    print("largest excess step: across tile borders", excess[crossing].max(), "elsewhere", excess[~crossing].max())
+    assert excess[crossing].max() <= excess[~crossing].max()
+    assert np.percentile(excess[crossing], 99) < 0.005  # measured 0.2-0.3 %
 
 
 def test_alignment_undoes_random_scales_and_shifts():
