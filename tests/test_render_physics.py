@@ -327,3 +327,20 @@ def test_objects_sampling_falls_back_to_texture_in_scalar(tmp_path):
     result = render(shot, variant="scalar_rgb", spp=1, max_depth=1)
     assert result.sampling == "texture"
     assert any("objects light sampling" in note for note in result.notes)
+
+
+@pytest.mark.skipif(not llvm_available(), reason="the objects light sampling needs llvm_ad_rgb")
+def test_emitter_points_hidden_by_the_room_get_no_focus_weight():
+    """A panel between the object and part of the room hides that part: its
+    cells are invisible from the focus point, the rest visible."""
+    from depthlight_usd.render import lights, mitsuba_scene
+
+    choose_variant("llvm_ad_rgb", log=lambda *_: None)
+    panel = mitsuba_scene.make_mesh("panel", np.array([[-0.5, -0.5, 1.0], [0.5, -0.5, 1.0], [0.5, 0.5, 1.0],
+                                                       [-0.5, 0.5, 1.0]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    targets = {"p": np.array([[0.0, 0.0, 2.0], [0.2, -0.1, 3.0], [3.0, 0.0, 2.0], [0.0, 0.0, 0.5]])}
+    visible = lights.emitter_visibility(panel, np.zeros((1, 3)), targets)
+    assert visible.tolist() == [[False, False, True, True]]
+    # the panel's own points are seen (the shadow ray stops just short of its target)
+    on_panel = {"p": np.array([[0.1, 0.1, 1.0]])}
+    assert lights.emitter_visibility(panel, np.zeros((1, 3)), on_panel).tolist() == [[True]]

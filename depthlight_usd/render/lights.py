@@ -12,8 +12,9 @@ change the noise, never the expected image. Methods:
 
 ``objects`` (default)
     Sample texels by the light they send to the objects. For focus points
-    ``o_k``, the centre and eight corners of the objects' bounding box, the
-    probability of the uv cell ``c`` between four texel centres is
+    ``o_k``, the centre and eight corners of the objects' bounding box (the
+    corners moved a tenth of the way in, off the surface the objects rest
+    on), the probability of the uv cell ``c`` between four texel centres is
 
     .. math::
 
@@ -21,27 +22,28 @@ change the noise, never the expected image. Methods:
               \frac{Y_c\,\Omega_c(o_k)}{\sum_{c'} Y_{c'}\,\Omega_{c'}(o_k)}
               + \alpha \frac{Y_c}{\sum_{c'} Y_{c'}},
         \qquad
-        \Omega_c(o) = \frac{|J_c|\,|\cos\theta_c(o)|}{|p_c - o|^2 + s^2}
+        \Omega_c(o) = V_c(o)\,\frac{|J_c|\,|\cos\theta_c(o)|}{|p_c - o|^2 + s^2}
 
     the mean over focus points of each point's distribution of radiance x
-    solid angle, with ``Y_c`` the mean luminance of the bilinear texture over
-    the cell (inside it, points are drawn in proportion to the bilinear
-    luminance, as Mitsuba's own bitmap sampling does; u wraps round the
-    panorama), ``p_c``, ``|J_c| = |dp/du x dp/dv|`` and ``theta_c`` the
+    visible solid angle, with ``Y_c`` the mean luminance of the bilinear
+    texture over the cell (inside it, points are drawn in proportion to the
+    bilinear luminance, as Mitsuba's own bitmap sampling does; u wraps round
+    the panorama), ``p_c``, ``|J_c| = |dp/du x dp/dv|`` and ``theta_c`` the
     emitter point, area element and obliquity (from Mitsuba's own
-    ``eval_parameterization``, on a coarser grid of cells), ``s`` a softening
-    length (0.1 x the box's half diagonal) for emitter points touching the
-    objects, and a defensive share ``alpha = 0.2`` of the ``texture``
-    distribution so that no emitting texel has probability 0 (T. Hesterberg,
-    "Weighted average importance sampling and defensive mixture
-    distributions", Technometrics 37(2), 1995). The texture distribution is
-    the camera's view of the light; objects a metre or two away see the room
-    from elsewhere: a lamp beside the object matters more, and the floor
-    under the camera less, than the panorama says. Neither the cosine at
-    the object nor visibility is modelled: weighting by the cosine at
-    camera-visible object points was tried and was noisier on the sample
-    shot (RMSE 0.026 against 0.019 at 16 spp). Without objects it is
-    ``texture``.
+    ``eval_parameterization``, on a coarser grid of cells), ``V_c(o)`` 1 when
+    the emitter point is seen from ``o`` past the rest of the emitter mesh
+    (a shadow ray: the floor under a table is hidden from a cup on it),
+    ``s`` a softening length (0.1 x the box's half diagonal) for emitter
+    points touching the objects, and a defensive share ``alpha = 0.2`` of
+    the ``texture`` distribution so that no emitting texel has probability 0
+    (T. Hesterberg, "Weighted average importance sampling and defensive
+    mixture distributions", Technometrics 37(2), 1995). The texture
+    distribution is the camera's view of the light; objects a metre or two
+    away see the room from elsewhere: a lamp beside the object matters more,
+    and the floor under the camera less, than the panorama says. The cosine
+    at the object is not modelled: weighting by it at camera-visible object
+    points was tried and was noisier on the sample shot (RMSE 0.026 against
+    0.019 at 16 spp). Without objects it is ``texture``.
 ``texture``
     Mitsuba's bitmap importance sampling: a texel is drawn with probability
     proportional to its luminance (a 2-D discrete distribution over the
@@ -214,7 +216,7 @@ def emitter_geometry(mesh, grid: tuple) -> dict:
 
 
 def focus_weights(luminance: np.ndarray, geometry: dict, grid: tuple, points: np.ndarray, soft_m2: float,
-                  defensive_share: float = DEFENSIVE_SHARE) -> np.ndarray:
+                  visible: np.ndarray | None = None, defensive_share: float = DEFENSIVE_SHARE) -> np.ndarray:
     """Probabilities ``P_c`` of the ``objects`` method (module docstring) for
     the cells between texel centres of ``luminance`` ``(H, W)``; ``(H-1, W)``, sum 1.
 
@@ -236,11 +238,12 @@ def focus_weights(luminance: np.ndarray, geometry: dict, grid: tuple, points: np
     np.add.at(lum_cell, (cell_row[:, None], cell_col[None, :]), lum)
     lum_cell = lum_cell.ravel()
     mixture = np.zeros(cols * rows)
-    for point in points:
+    for k, point in enumerate(points):
         to_point = point - geometry["p"]
         dist2 = np.sum(to_point * to_point, axis=1)
         cos_emitter = np.abs(np.sum(geometry["n"] * to_point, axis=1)) / np.sqrt(np.maximum(dist2, 1e-12))
-        power = np.where(geometry["valid"], lum_cell * geometry["area"] * cos_emitter / (dist2 + soft_m2), 0.0)
+        seen = geometry["valid"] if visible is None else geometry["valid"] & visible[k]
+        power = np.where(seen, lum_cell * geometry["area"] * cos_emitter / (dist2 + soft_m2), 0.0)
         if power.sum() > 0:
             mixture += power / power.sum()
     if mixture.sum() <= 0:
@@ -250,11 +253,34 @@ def focus_weights(luminance: np.ndarray, geometry: dict, grid: tuple, points: np
     return (1 - defensive_share) * towards / towards.sum() + defensive_share * texture
 
 
-def bounding_box_points(bounds: np.ndarray) -> np.ndarray:
-    """The focus points: centre and eight corners of a ``(2, 3)`` box, ``(9, 3)``."""
+def bounding_box_points(bounds: np.ndarray, inset: float = 0.1) -> np.ndarray:
+    """The focus points: centre and eight corners of a ``(2, 3)`` box, the corners
+    moved ``inset`` of the way to the centre (off the surface the objects rest on), ``(9, 3)``."""
     lo, hi = np.asarray(bounds, dtype=np.float64)
+    centre = (lo + hi) / 2
     corners = [[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
-    return np.array([(lo + hi) / 2] + corners)
+    return np.array([centre] + [np.array(c) + inset * (centre - np.array(c)) for c in corners])
+
+
+def emitter_visibility(emitter_mesh, points: np.ndarray, geometry: dict) -> np.ndarray:
+    """``(K, cells)``: whether each geometry cell's emitter point is seen from each
+    focus point past the rest of the emitter mesh (the room hides parts of
+    itself: the floor under a table from a cup on it). One vectorised
+    ``ray_test`` per point, stopping just short of the target."""
+    import mitsuba as mi
+
+    scene = mi.load_dict({"type": "scene", "room": emitter_mesh})
+    targets = geometry["p"]
+    visible = np.zeros((len(points), len(targets)), bool)
+    for k, point in enumerate(points):
+        offset = targets - point
+        dist = np.linalg.norm(offset, axis=1)
+        dirs = offset / np.maximum(dist, 1e-12)[:, None]
+        ray = mi.Ray3f(mi.Point3f(*[np.full(len(targets), c) for c in point]),
+                       mi.Vector3f(dirs[:, 0], dirs[:, 1], dirs[:, 2]))
+        ray.maxt = mi.Float(np.maximum(dist * (1 - 1e-3) - 1e-4, 0.0))
+        visible[k] = ~np.array(scene.ray_test(ray), dtype=bool)
+    return visible
 
 
 @METHODS.register("objects", "importance-sample radiance x solid angle seen from the objects (default)")
@@ -265,8 +291,10 @@ def object_sampled(bitmap_texture, shot, emitter_mesh):
     half_diagonal2_m2 = float(np.sum((bounds[1] - bounds[0]) ** 2)) / 4.0
     grid = GEOMETRY_GRID
     luminance = np.nan_to_num(np.maximum(luminance_rec709(shot.emitter.radiance_rec709), 0.0))
-    weights = focus_weights(luminance, emitter_geometry(emitter_mesh, grid), grid, bounding_box_points(bounds),
-                            soft_m2=SOFTENING_SHARE ** 2 * half_diagonal2_m2 + 1e-8)
+    geometry = emitter_geometry(emitter_mesh, grid)
+    points = bounding_box_points(bounds)
+    weights = focus_weights(luminance, geometry, grid, points, soft_m2=SOFTENING_SHARE ** 2 * half_diagonal2_m2 + 1e-8,
+                            visible=emitter_visibility(emitter_mesh, points, geometry))
     return distribution_texture(bitmap_texture, luminance, weights)
 
 
