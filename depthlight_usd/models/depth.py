@@ -192,8 +192,7 @@ def predict_disparity(model: runtime.Model, tile_srgb: np.ndarray) -> np.ndarray
 
 def panorama_distance(pano_ldr_acescg: np.ndarray, camera_height_m: float, model: runtime.Model, *,
                       tiles: str = "cube", tile_fov_deg: float | None = None, input_size_px: int = 518,
-                      floor_below_deg: float = 35.0, far_m: float = 100.0, work_width_px: int = 1024,
-                      report=None) -> np.ndarray:
+                      floor_below_deg: float = 35.0, far_m: float = 100.0, work_width_px: int = 1024) -> np.ndarray:
     """Metric distance ``(H, W)`` of every panorama pixel (module docstring)."""
     from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
     from depthlight_usd.stages.panorama import sample_bilinear, sample_panorama
@@ -224,8 +223,6 @@ def panorama_distance(pano_ldr_acescg: np.ndarray, camera_height_m: float, model
         row = (1 - y[inside]) / 2 * side - 0.5
         values[k, inside] = sample_bilinear(disparity[:, :, None], col, row)[:, 0]
         weights[k, inside] = ((1 - x[inside] ** 2) * (1 - y[inside] ** 2)) ** 2
-        if report:
-            report(k + 1, len(rotations))
     scales, shifts = align_tiles(values, weights)
     aligned = scales[:, None] * values + shifts[:, None]
     total = weights.sum(axis=0)

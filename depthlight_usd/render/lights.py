@@ -284,10 +284,14 @@ def emitter_visibility(emitter_mesh, points: np.ndarray, geometry: dict) -> np.n
 
 
 @METHODS.register("objects", "importance-sample radiance x solid angle seen from the objects (default)")
-def object_sampled(bitmap_texture, shot, emitter_mesh):
+def object_sampled(bitmap_texture, shot):
+    from depthlight_usd.render.mitsuba_scene import make_mesh
+
     bounds = shot.object_bounds()
     if bounds is None:
         return bitmap_texture
+    mesh = shot.emitter.mesh
+    emitter_mesh = make_mesh("emitter_uv", mesh.points, mesh.faces, mesh.uv)  # its uv parameterization
     half_diagonal2_m2 = float(np.sum((bounds[1] - bounds[0]) ** 2)) / 4.0
     grid = GEOMETRY_GRID
     luminance = np.nan_to_num(np.maximum(luminance_rec709(shot.emitter.radiance_rec709), 0.0))
@@ -299,16 +303,15 @@ def object_sampled(bitmap_texture, shot, emitter_mesh):
 
 
 @METHODS.register("texture", "importance-sample the radiance texture per texel (the camera's view)")
-def texture_sampled(bitmap_texture, shot, emitter_mesh):
+def texture_sampled(bitmap_texture, shot):
     return bitmap_texture
 
 
 @METHODS.register("uniform", "sample the emitter uniformly by area (the baseline)")
-def area_sampled(bitmap_texture, shot, emitter_mesh):
+def area_sampled(bitmap_texture, shot):
     return _texture_classes()["area"](bitmap_texture)
 
 
-def radiance_texture(bitmap_texture, shot, emitter_mesh, method: str | None = None):
-    """The emitter's radiance texture for light-sampling ``method``; ``emitter_mesh``
-    is a Mitsuba mesh with the emitter's uv (its parameterization is evaluated)."""
-    return METHODS.get(resolve(method)[0]).function(bitmap_texture, shot, emitter_mesh)
+def radiance_texture(bitmap_texture, shot, method: str | None = None):
+    """The emitter's radiance texture for light-sampling ``method`` in ``shot``."""
+    return METHODS.get(resolve(method)[0]).function(bitmap_texture, shot)

@@ -153,8 +153,7 @@ def emitter_shapes(shot: ShotScene, sampling: str | None = None, *, emitting: bo
     if not emitting:
         return {"emitter_occluder": make_mesh("emitter_occluder", mesh.points, mesh.faces)}
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "clamp"})
-    parameterization = make_mesh("emitter_uv", mesh.points, mesh.faces, mesh.uv)
-    radiance = lights.radiance_texture(bitmap, shot, parameterization, sampling)
+    radiance = lights.radiance_texture(bitmap, shot, sampling)
     emitter = mi.load_dict({"type": "area", "radiance": radiance})
     return {"emitter": make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)}
 
