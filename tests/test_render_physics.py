@@ -344,3 +344,35 @@ def test_emitter_points_hidden_by_the_room_get_no_focus_weight():
     # the panel's own points are seen (the shadow ray stops just short of its target)
     on_panel = {"p": np.array([[0.1, 0.1, 1.0]])}
     assert lights.emitter_visibility(panel, np.zeros((1, 3)), on_panel).tolist() == [[True]]
+
+
+def test_envmap_is_the_emissive_mesh_at_infinity(tmp_path):
+    """The same HDR panorama as an emissive mesh 1 km away and as an infinitely
+    distant envmap lights a sphere the same (a bright patch to one side, so the
+    orientation of the two mappings is checked too); under a constant
+    environment L a white sphere reads L."""
+    from depthlight_usd.core import conventions
+
+    tex = np.full((32, 64, 3), 0.2, np.float32)
+    u, v = conventions.direction_to_uv(np.array([1.0, 0.6, 0.3]))
+    tex[int(v * 32) - 3:int(v * 32) + 3, int(u * 64) - 3:int(u * 64) + 3] = [30.0, 20.0, 10.0]
+    shot = make_shot(tmp_path / "far", radiance_acescg=tex, depth_m=1000.0, resolution=(32, 24), fov_deg=60.0,
+                     spheres=[{"centre": (0.0, 1.2, 2.0), "radius": 0.5}], max_depth=2)
+    mesh = render(shot, spp=256, seed=3)
+    env = render(shot, spp=256, seed=4, representation="envmap")
+    inside = sphere_pixels(mesh)
+    a, b = mesh.aovs["objects"][..., :3][inside], env.aovs["objects"][..., :3][inside]
+    assert any("infinitely distant" in n for n in env.notes)
+    # same light: the means agree within 3 % (Monte Carlo at 256 spp), per pixel within 10 % RMS
+    assert np.allclose(a.mean(axis=0), b.mean(axis=0), rtol=0.03)
+    assert np.sqrt(np.mean((a - b) ** 2)) < 0.1 * float(a.mean())
+    # and the lit side is where the patch is: +X (the image's left, USD camera looking down +Z)
+    rgb = mesh.aovs["objects"][..., 0]
+    cols = np.where(inside.any(axis=0))[0]
+    left, right = rgb[:, cols[: len(cols) // 2]], rgb[:, cols[len(cols) // 2:]]
+    assert left[inside[:, cols[: len(cols) // 2]]].mean() > 1.5 * right[inside[:, cols[len(cols) // 2:]]].mean()
+    furnace = make_shot(tmp_path / "furnace", radiance_acescg=_uniform(L_GREY), resolution=(32, 32), fov_deg=40.0,
+                        spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6}], max_depth=4)
+    lit = render(furnace, spp=128, representation="envmap")
+    # a white Lambertian sphere under uniform radiance L reflects L; 2 % as in the mesh furnace test
+    assert np.allclose(lit.aovs["objects"][..., :3][sphere_pixels(lit)].mean(axis=0), L_GREY, rtol=0.02)

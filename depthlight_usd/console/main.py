@@ -126,6 +126,9 @@ def _add_render_flags(p, quality: bool = False):
     p.add_argument("--sampling", choices=["objects", "texture", "uniform"],
                    help="light sampling: by radiance x solid angle seen from the objects (default), by texture "
                         "radiance per texel, or uniformly by area (the baseline)")
+    p.add_argument("--light", choices=["mesh", "envmap"],
+                   help="the room's light as the emissive mesh (default) or the same HDR panorama infinitely far "
+                        "(envmap: the regular HDRI approach, for comparison)")
     p.add_argument("--sampler", choices=["multijitter", "independent"],
                    help="pixel sampler: correlated multi-jittered (default) or independent")
     p.add_argument("--seed", type=int, help="sampler seed (default 0)")
@@ -134,7 +137,7 @@ def _add_render_flags(p, quality: bool = False):
 
 
 def _render_options(args) -> dict:
-    keys = ("quality", "spp", "max_depth", "width_px", "variant", "sampling", "sampler", "seed")
+    keys = ("quality", "spp", "max_depth", "width_px", "variant", "sampling", "sampler", "light", "seed")
     options = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     if getattr(args, "full_frame", False):
         options["crop"] = False

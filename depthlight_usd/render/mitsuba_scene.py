@@ -139,16 +139,31 @@ def catcher_shapes(shot: ShotScene) -> dict:
             for i, c in enumerate(shot.catchers)}
 
 
-def emitter_shapes(shot: ShotScene, sampling: str | None = None, *, emitting: bool = True) -> dict:
+#: how the room's light is represented: ``mesh`` (DepthLight: the emissive mesh at its depth) or
+#: ``envmap`` (the same HDR panorama infinitely far: the regular HDRI approach, a baseline)
+LIGHT_REPRESENTATIONS = ("mesh", "envmap")
+
+
+def emitter_shapes(shot: ShotScene, sampling: str | None = None, *, emitting: bool = True,
+                   representation: str = "mesh") -> dict:
     """The emitter mesh with its area light (radiance texture sampled as
     ``sampling`` says, see :mod:`depthlight_usd.render.lights`);
-    ``emitting=False``: a black occluder only."""
+    ``emitting=False``: a black occluder only. ``representation="envmap"``:
+    the HDR panorama as an infinitely distant ``envmap`` instead (nothing
+    occludes: there is no room geometry)."""
     import mitsuba as mi
 
     from depthlight_usd.render import lights
 
     if shot.emitter is None:
         return {}
+    if representation == "envmap":
+        if not emitting:
+            return {}
+        # Mitsuba's envmap lat-long mapping is ours (docs/conventions.md) with the identity to_world:
+        # checked against the emissive mesh 1 km away (tests/test_render_physics.py)
+        bitmap = mi.Bitmap(np.ascontiguousarray(shot.emitter.radiance_rec709, dtype=np.float32))
+        return {"environment": {"type": "envmap", "bitmap": bitmap}}
     mesh: MeshData = shot.emitter.mesh
     if not emitting:
         return {"emitter_occluder": make_mesh("emitter_occluder", mesh.points, mesh.faces)}

@@ -24,6 +24,11 @@ passes are compared, so their noise is correlated):
     ``aov`` integrator ``dd.y:depth``: distance along the camera ray to the
     first surface (objects, catchers or emitter), metres.
 
+``representation="envmap"`` replaces the emissive mesh by the same HDR
+panorama as an infinitely distant ``envmap`` (the regular HDRI approach the
+DepthLight paper compares against): light without position, and no room
+geometry to occlude.
+
 Only what the shot needs is rendered: lighting, coverage and the catcher
 passes run inside the crop window where objects and catchers project
 (:func:`crop_window`); outside it ``objects`` is 0, ``shadow`` 1,
@@ -174,7 +179,7 @@ def shadow_ratio(with_acescg, without_acescg, floor_rel: float = SHADOW_FLOOR_RE
 
 def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | None = None,
                   sampling: str | None = None, sampler: str | None = None, seed: int = 0, crop: bool = True,
-                  log=print) -> RenderResult:
+                  representation: str = "mesh", log=print) -> RenderResult:
     """Render every pass of a described shot; see the module docstring."""
     import mitsuba as mi
 
@@ -192,11 +197,16 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
     if sampler is not None and sampler not in mitsuba_scene.PIXEL_SAMPLERS:
         raise RenderError(f"unknown pixel sampler {sampler!r}: use one of {', '.join(mitsuba_scene.PIXEL_SAMPLERS)}")
     result.sampler = sampler or mitsuba_scene.PIXEL_SAMPLERS[0]
+    if representation not in mitsuba_scene.LIGHT_REPRESENTATIONS:
+        raise RenderError(f"unknown light representation {representation!r}: use one of "
+                          f"{', '.join(mitsuba_scene.LIGHT_REPRESENTATIONS)}")
+    if representation == "envmap":
+        result.notes.append("light: the HDR panorama as an infinitely distant environment (baseline)")
     window = crop_window(shot) if crop else ((0, 0, width, height) if shot.objects else None)
     result.crop = window
     objects = mitsuba_scene.object_shapes(shot)
     catchers = mitsuba_scene.catcher_shapes(shot)
-    emitters = mitsuba_scene.emitter_shapes(shot, sampling)
+    emitters = mitsuba_scene.emitter_shapes(shot, sampling, representation=representation)
     result.seconds["scene"] = time.perf_counter() - t0
 
     aovs = {
@@ -215,7 +225,7 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
         lit = mitsuba_scene.build_scene(sensor, {**emitters, **objects})
         rgb, result.seconds["lighting"] = _render_chunks(lit, path, spp, seed, "lighting", log)
         cover_scene = mitsuba_scene.build_scene(
-            sensor, {**mitsuba_scene.emitter_shapes(shot, emitting=False),
+            sensor, {**mitsuba_scene.emitter_shapes(shot, emitting=False, representation=representation),
                            **mitsuba_scene.object_shapes(shot, coverage=True)})
         first_hit = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
         cover, result.seconds["coverage"] = _render_chunks(cover_scene, first_hit, spp, seed, "coverage", log)
@@ -237,7 +247,8 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
             result.notes.append("no shadow catchers: shadow = 1, catcher = 0")
     t = time.perf_counter()
     depth_sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, DEPTH_SPP)
-    shapes = {**mitsuba_scene.emitter_shapes(shot, emitting=False), **objects, **catchers}
+    shapes = {**mitsuba_scene.emitter_shapes(shot, emitting=False, representation=representation), **objects,
+              **catchers}
     depth_scene = mitsuba_scene.build_scene(depth_sensor, shapes)
     depth_integrator = mi.load_dict({"type": "aov", "aovs": "dd.y:depth"})
     depth_img = np.array(mi.render(depth_scene, integrator=depth_integrator, spp=DEPTH_SPP, seed=seed), dtype=np.float64)

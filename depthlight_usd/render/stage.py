@@ -11,7 +11,9 @@ Options (``--set render.KEY=VALUE`` or ``depthlight render`` flags):
 shot's), ``spp``, ``max_depth``, ``width_px`` (height follows the plate),
 ``variant`` (``llvm_ad_rgb`` / ``scalar_rgb``; default: the best that works),
 ``sampling`` (light sampling method, :mod:`depthlight_usd.render.lights`),
-``sampler`` (pixel sampler, ``multijitter`` or ``independent``), ``seed``, ``crop`` (render only where objects and catchers are; default true).
+``sampler`` (pixel sampler, ``multijitter`` or ``independent``), ``light``
+(``mesh``, the emissive mesh, or ``envmap``: the same panorama infinitely far,
+the regular HDRI baseline), ``seed``, ``crop`` (render only where objects and catchers are; default true).
 
 Header matrices follow OpenEXR / Imath: row vectors, ``p_camera = p_world @
 worldToCamera`` with the USD camera space (looking down -Z, +Y up);
@@ -31,7 +33,7 @@ from depthlight_usd.errors import InvalidParameterError
 AOVS = "render/aovs.exr"
 OBJECTS_PREVIEW = "render/objects.png"
 SHADOW_PREVIEW = "render/shadow.png"
-OPTIONS = {"quality", "spp", "max_depth", "width_px", "variant", "sampling", "sampler", "seed", "crop"}
+OPTIONS = {"quality", "spp", "max_depth", "width_px", "variant", "sampling", "sampler", "seed", "crop", "light"}
 
 
 def render_options(params) -> dict:
@@ -82,6 +84,7 @@ def _compute(ctx):
     shot = describe_shot(open_shot(ctx.path("shot.usda")), resolution=settings["resolution"], spp=settings["spp"],
                          max_depth=settings["max_depth"])
     result = render_passes(shot, sampling=options.get("sampling"), sampler=options.get("sampler"),
+                           representation=options.get("light", "mesh"),
                            seed=int(options.get("seed", 0)),
                            crop=bool(options.get("crop", True)), log=ctx.log)
     cam = shot.camera
