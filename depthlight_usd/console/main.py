@@ -301,6 +301,14 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_eval(args) -> int:
+    from depthlight_usd.eval.suite import eval_scenes
+
+    seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else None
+    eval_scenes(args.out, size=args.size, seeds=seeds)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from depthlight_usd import __version__
 
@@ -352,6 +360,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "the final preset at 4x spp (object pixels, shadow region), with a plot")
     b.add_argument("--lights", action="store_true",
                    help="light sampling methods at equal spp against a 4096 spp reference (needs --shot)")
+    e = sub.add_parser("eval", help="compare composites with ground truth (procedural rooms rendered in Mitsuba)",
+                       description="Render procedural rooms (plate, true insertion), run the pipeline from the "
+                                   "plate, and compare depthlight, hdri-infinite (the same panorama infinitely far) "
+                                   "and mirror (Khan et al. 2006) composites with the truth. Writes results.json, "
+                                   "summary.md and contact sheets.")
+    e.add_argument("--suite", default="scenes", choices=["scenes"], help="the synthetic rooms (default)")
+    e.add_argument("--out", required=True, help="report folder (results.json, summary.md, cases/)")
+    e.add_argument("--size", default="small", choices=["small", "full"],
+                   help="small: 2 rooms at 160 px, draft (about a minute); full: 6 rooms at 480 px, preview")
+    e.add_argument("--seeds", help="room seeds, comma-separated (default: the size's)")
     b.add_argument("--onnx", action="store_true",
                    help="seconds per stage of the ONNX path, with stand-in models of realistic size built here")
     b.add_argument("--shot", help="shot for --lights")
@@ -380,7 +398,7 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # argparse already printed its one-line usage error
         return 0 if exc.code in (0, None) else 1
     handlers = {"run": _cmd_run, "stage": _cmd_stage, "render": _cmd_render, "comp": _cmd_comp,
-                "methods": _cmd_methods, "bench": _cmd_bench}
+                "methods": _cmd_methods, "bench": _cmd_bench, "eval": _cmd_eval}
     if args.command is None:
         parser.print_help()
         return 0

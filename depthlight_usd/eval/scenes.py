@@ -1,0 +1,208 @@
+"""Procedural rooms with exact ground truth, rendered with Mitsuba 3.
+
+A room is a box (floor at y = 0, the camera at ``(0, h, 0)`` looking along
++Z, world +X on the image's left: the project's conventions) with diffuse
+walls, a floor and a ceiling of their own colours, a window (an emissive
+rectangle in the front wall, seen by the camera as the paper's inputs see
+their light), a ceiling lamp ahead (a small emissive rectangle) and a table
+(a box). ``room(seed)`` draws their sizes, colours and places.
+
+From it this module renders what the evaluation needs: the **plate** (the
+camera's HDR view, then a phone's LDR: auto exposure, clipping, sRGB,
+8 bits), the **true panorama** (HDR radiance) and **true depth** (metres)
+at the camera, by tracing camera rays in every panorama direction, and the
+**true insertion** of objects (the room with them, same camera, same seed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Room:
+    """Sizes in metres (camera-relative in x/z, floor at y = 0)."""
+
+    seed: int
+    half_width_m: float
+    back_m: float
+    front_m: float
+    height_m: float
+    camera_height_m: float
+    colours: dict
+    window: dict
+    lamp: dict
+    table: dict
+
+
+def room(seed: int) -> Room:
+    rng = np.random.default_rng(seed)
+    half_w, back, front, height = rng.uniform(2.0, 3.0), rng.uniform(1.5, 3.0), rng.uniform(4.0, 6.0), rng.uniform(2.5, 3.0)
+    side = float(rng.choice([-1.0, 1.0]))
+    colours = {"floor": rng.uniform(0.15, 0.35, 3), "ceiling": np.full(3, rng.uniform(0.6, 0.8)),
+               "walls": rng.uniform(0.4, 0.7, 3)}
+    # the light is in the photo (as in the paper's inputs): a window in the front wall to one side,
+    # a ceiling lamp ahead
+    window = {"side": side, "x_m": side * rng.uniform(0.6, 1.2), "y_m": rng.uniform(1.3, 1.7),
+              "half_size_m": (rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.5)),
+              "radiance": rng.uniform(15.0, 30.0) * np.array([1.0, 0.97, 0.9])}
+    lamp = {"x_m": -side * rng.uniform(0.3, 1.0), "z_m": rng.uniform(2.5, 3.5), "half_size_m": 0.2,
+            "radiance": rng.uniform(30.0, 60.0) * np.array([1.0, 0.85, 0.65])}
+    table = {"x_m": side * rng.uniform(0.8, half_w - 0.6), "z_m": rng.uniform(2.0, front - 1.0),
+             "half_size_m": (0.5, 0.37, 0.35), "colour": rng.uniform(0.3, 0.6, 3)}
+    return Room(seed, half_w, back, front, height, rng.uniform(1.2, 1.6), colours, window, lamp, table)
+
+
+def _rect(centre, u_half, v_half, normal, bsdf=None, radiance=None):
+    """A Mitsuba rectangle spanning ``centre +- u_half +- v_half`` facing ``normal``."""
+    import mitsuba as mi
+
+    u, v, n = (np.asarray(a, float) for a in (u_half, v_half, normal))
+    if np.dot(np.cross(u, v), n) < 0:
+        v = -v
+    matrix = np.eye(4)
+    matrix[:3, 0], matrix[:3, 1], matrix[:3, 2], matrix[:3, 3] = u, v, n / np.linalg.norm(n), centre
+    shape = {"type": "rectangle", "to_world": mi.ScalarTransform4f(matrix.tolist())}
+    if bsdf is not None:
+        shape["bsdf"] = bsdf
+    if radiance is not None:
+        shape["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": [float(x) for x in radiance]}}
+        shape.setdefault("bsdf", {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}})
+    return shape
+
+
+def _diffuse(colour):
+    return {"type": "twosided", "bsdf": {"type": "diffuse",
+                                         "reflectance": {"type": "rgb", "value": [float(c) for c in colour]}}}
+
+
+def room_shapes(r: Room) -> dict:
+    """The room's Mitsuba shapes (dicts) in world metres."""
+    import mitsuba as mi
+
+    from depthlight_usd.render.variant import choose_variant
+
+    choose_variant(log=lambda *_: None)
+    w, b, f, h = r.half_width_m, r.back_m, r.front_m, r.height_m
+    cz = (f - b) / 2
+    half_d = (f + b) / 2
+    walls = _diffuse(r.colours["walls"])
+    shapes = {
+        "floor": _rect([0, 0, cz], [w, 0, 0], [0, 0, half_d], [0, 1, 0], _diffuse(r.colours["floor"])),
+        "ceiling": _rect([0, h, cz], [w, 0, 0], [0, 0, half_d], [0, -1, 0], _diffuse(r.colours["ceiling"])),
+        "wall_front": _rect([0, h / 2, f], [w, 0, 0], [0, h / 2, 0], [0, 0, -1], walls),
+        "wall_back": _rect([0, h / 2, -b], [w, 0, 0], [0, h / 2, 0], [0, 0, 1], walls),
+        "wall_left": _rect([w, h / 2, cz], [0, 0, half_d], [0, h / 2, 0], [-1, 0, 0], walls),
+        "wall_right": _rect([-w, h / 2, cz], [0, 0, half_d], [0, h / 2, 0], [1, 0, 0], walls),
+    }
+    win = r.window
+    hw, hh = win["half_size_m"]
+    shapes["window"] = _rect([win["x_m"], win["y_m"], f - 1e-3], [hw, 0, 0], [0, hh, 0], [0, 0, -1],
+                             radiance=win["radiance"])
+    lamp = r.lamp
+    s = lamp["half_size_m"]
+    shapes["lamp"] = _rect([lamp["x_m"], h - 1e-3, lamp["z_m"]], [s, 0, 0], [0, 0, s], [0, -1, 0],
+                           radiance=lamp["radiance"])
+    t = r.table
+    tx, ty, tz = t["half_size_m"]
+    shapes["table"] = {"type": "cube", "bsdf": _diffuse(t["colour"]),
+                       "to_world": mi.ScalarTransform4f().translate([t["x_m"], ty, t["z_m"]]).scale([tx, ty, tz])}
+    return shapes
+
+
+def camera_sensor(camera_height_m: float, fov_deg: float, resolution, spp: int) -> dict:
+    import mitsuba as mi
+
+    width, height = resolution
+    return {"type": "perspective", "fov_axis": "x", "fov": float(fov_deg), "near_clip": 0.01, "far_clip": 1000.0,
+            "to_world": mi.ScalarTransform4f().look_at(origin=[0, camera_height_m, 0], target=[0, camera_height_m, 1],
+                                                       up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": int(width), "height": int(height), "rfilter": {"type": "box"},
+                     "pixel_format": "rgb"},
+            "sampler": {"type": "multijitter", "sample_count": int(spp)}}
+
+
+def render_view(shapes: dict, camera_height_m: float, fov_deg: float, resolution, spp: int, seed: int = 0,
+                max_depth: int = 6) -> np.ndarray:
+    """HDR linear Rec.709 ``(H, W, 3)`` of the camera's view of ``shapes``."""
+    import mitsuba as mi
+
+    from depthlight_usd.render.variant import choose_variant
+
+    choose_variant(log=lambda *_: None)
+    scene = mi.load_dict({"type": "scene", "sensor": camera_sensor(camera_height_m, fov_deg, resolution, spp),
+                          **shapes, "integrator": {"type": "path", "max_depth": max_depth}})
+    return np.array(mi.render(scene, spp=spp, seed=seed), dtype=np.float64)[..., :3]
+
+
+def render_panorama(shapes: dict, camera_height_m: float, width_px: int, spp: int, seed: int = 0,
+                    max_depth: int = 6) -> tuple:
+    """``(radiance (H, W, 3) linear Rec.709, distance_m (H, W))`` at the camera,
+    in the project's lat-long mapping; one ray per pixel centre per sample
+    (jittered inside the pixel)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from depthlight_usd.core import conventions
+    from depthlight_usd.render.variant import choose_variant
+
+    choose_variant(log=lambda *_: None)
+    scene = mi.load_dict({"type": "scene", **shapes})
+    integrator = mi.load_dict({"type": "path", "max_depth": max_depth})
+    height_px = width_px // 2
+    n = width_px * height_px
+    cols, rows = np.meshgrid(np.arange(width_px), np.arange(height_px))
+    origin = mi.Point3f(np.zeros(n), np.full(n, camera_height_m), np.zeros(n))
+    rng = np.random.default_rng(seed)
+    total = np.zeros((n, 3))
+    for k in range(spp):
+        u = (cols.ravel() + rng.random(n)) / width_px
+        v = (rows.ravel() + rng.random(n)) / height_px
+        d = conventions.uv_to_direction(u, v)
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(seed * 1000 + k, n)
+        ray = mi.Ray3f(origin, mi.Vector3f(d[:, 0], d[:, 1], d[:, 2]))
+        value, _, _ = integrator.sample(scene, sampler, ray)
+        total += np.array(value, dtype=np.float64).T
+    u, v = conventions.pixel_centres_uv(width_px, height_px)
+    d = conventions.uv_to_direction(u, v).reshape(-1, 3)
+    si = scene.ray_intersect(mi.Ray3f(origin, mi.Vector3f(d[:, 0], d[:, 1], d[:, 2])))
+    distance = np.where(np.array(si.is_valid()), np.array(si.t), 1000.0)
+    dr.eval()
+    return (total / spp).reshape(height_px, width_px, 3), distance.reshape(height_px, width_px)
+
+
+def phone_exposure(hdr_rec709: np.ndarray, key: float = 0.18) -> float:
+    """Auto exposure: the image's geometric-mean luminance maps to ``key``
+    (the photographic zone-V convention, Reinhard et al. 2002)."""
+    lum = hdr_rec709 @ np.array([0.2126, 0.7152, 0.0722])
+    return float(key / np.exp(np.mean(np.log(np.maximum(lum, 1e-6)))))
+
+
+def phone_ldr(hdr_rec709: np.ndarray, exposure: float) -> np.ndarray:
+    """What a phone stores: ``srgb(clip(exposure x HDR, 0, 1))`` quantised to 8 bits."""
+    from depthlight_usd.core.colour import srgb_encode
+
+    return np.round(srgb_encode(np.clip(exposure * hdr_rec709, 0.0, 1.0)) * 255.0) / 255.0
+
+
+def sphere_obj(path, radius_m: float = 0.25, segments: int = 48) -> None:
+    """A UV sphere of ``radius_m`` as an OBJ (the object file the pipeline inserts)."""
+    lat = np.linspace(0, np.pi, segments // 2 + 1)
+    lon = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    verts = [(radius_m * np.sin(a) * np.cos(b), radius_m * np.cos(a), radius_m * np.sin(a) * np.sin(b))
+             for a in lat for b in lon]
+    faces = []
+    for i in range(len(lat) - 1):
+        for j in range(segments):
+            a, b = i * segments + j, i * segments + (j + 1) % segments
+            c, d = a + segments, b + segments
+            if i > 0:
+                faces.append((a, b, d))
+            if i < len(lat) - 2:
+                faces.append((a, d, c))
+    with open(path, "w") as out:
+        out.writelines(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in verts)
+        out.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)

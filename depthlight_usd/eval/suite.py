@@ -1,0 +1,199 @@
+"""``depthlight eval --suite scenes``: composites against ground truth.
+
+For each procedural room (:mod:`depthlight_usd.eval.scenes`, one per seed)
+and each object position on its floor (``near`` the window, ``far`` from it,
+on the other side of the view), the truth is rendered with Mitsuba: the
+plate (a phone's LDR of the camera's view) and the same view with the
+object. The pipeline then runs from the plate alone, and each method's
+composite is compared with the truth, in the plate's exposed linear space
+clipped to [0, 1] (where a composite lives):
+
+``depthlight``
+    the default pipeline (emissive mesh);
+``hdri-infinite``
+    the same shot and HDR panorama rendered as an infinitely distant
+    environment (``--light envmap``): the regular HDRI approach;
+``mirror``
+    Khan et al. 2006's panorama (``--panorama-method mirror``), the paper's
+    weakest baseline, otherwise the default pipeline.
+
+Per case and method: RMSE over the object's pixels (coverage 1 in the
+render), RMSE over the shadow region (truth with / without objects < 0.97,
+off the object), the shadow direction error in degrees
+(:func:`~depthlight_usd.eval.metrics.shadow_direction_error_deg`, the
+truth's shadow being that ratio) and the seconds. Writes ``results.json``
+(every number), ``summary.md`` (mean and worst per method, ours against
+hdri-infinite) and one contact sheet per case (plate | truth | depthlight |
+hdri-infinite | 4x error of each).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+METHODS = ("depthlight", "hdri-infinite", "mirror")
+SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; photo field of view
+    "small": {"width_px": 160, "spp": 64, "render_spp": 64, "seeds": (1, 2), "quality": "draft", "fov_deg": 80.0},
+    "full": {"width_px": 480, "spp": 256, "render_spp": 256, "seeds": (1, 2, 3, 4, 5, 6), "quality": "preview",
+             "fov_deg": 80.0},
+}
+SHADOW_RATIO = 0.97
+
+
+def object_positions(r, fov_deg: float) -> dict:
+    """Floor positions in view: ``near`` the window's side, ``far`` on the other."""
+    z = 2.8
+    x = 0.45 * z * np.tan(np.radians(fov_deg) / 2)
+    side = r.window["side"]
+    return {"near": (side * x, 0.0, z), "far": (-side * x, 0.0, z)}
+
+
+def _comp_rec709(shot_dir: Path) -> np.ndarray:
+    from depthlight_usd.core import image_io
+    from depthlight_usd.core.colour import acescg_to_rec709
+
+    return np.clip(acescg_to_rec709(image_io.read_image(shot_dir / "comp" / "comp.exr")[..., :3]), 0.0, 1.0)
+
+
+def _errors(comp, truth, object_px, shadow_px, shadow_est, shadow_true, contact_px) -> dict:
+    from depthlight_usd.eval import metrics
+
+    return {"objects_rmse": metrics.rmse(comp, truth, object_px),
+            "shadow_rmse": metrics.rmse(comp, truth, shadow_px),
+            "shadow_direction_deg": metrics.shadow_direction_error_deg(shadow_est, shadow_true, contact_px)}
+
+
+def run_case(seed: int, position: str, size: dict, work: Path, log=print) -> dict:
+    """One room and object position: truth, the three methods, their errors."""
+    from depthlight_usd.comp.composite import read_aovs
+    from depthlight_usd.core import image_io
+    from depthlight_usd.eval import scenes
+    from depthlight_usd.pipeline import ObjectSpec, run_shot, run_stage
+    from depthlight_usd.render.mitsuba_scene import object_shapes
+    from depthlight_usd.render.passes import project_points
+    from depthlight_usd.render.scene import describe_shot, open_shot
+
+    r = scenes.room(seed)
+    width = size["width_px"]
+    resolution = (width, width * 3 // 4)
+    fov = size["fov_deg"]
+    shapes = scenes.room_shapes(r)
+    case = work / f"room{seed}_{position}"
+    case.mkdir(parents=True, exist_ok=True)
+    plate_hdr = scenes.render_view(shapes, r.camera_height_m, fov, resolution, size["spp"], seed=seed)
+    exposure = scenes.phone_exposure(plate_hdr)
+    plate = case / "plate.png"
+    image_io.write_png(plate, scenes.phone_ldr(plate_hdr, exposure))
+    sphere = case / "sphere.obj"
+    scenes.sphere_obj(sphere)
+    at = object_positions(r, fov)[position]
+    result = {"seed": seed, "position": position, "at_m": list(at), "exposure": exposure, "methods": {}}
+    comps, aovs, seconds = {}, {}, {}
+    for method in METHODS:
+        shot = case / ("mirror" if method == "mirror" else "shot")
+        start = time.perf_counter()
+        if method == "hdri-infinite":
+            run_stage("render", shot, options={"light": "envmap"}, log=lambda *_: None)
+            run_stage("comp", shot, log=lambda *_: None)
+        else:
+            run_shot(plate, out=shot, camera_height_m=r.camera_height_m, fov_deg=fov, quality=size["quality"],
+                     objects=[ObjectSpec(str(sphere), at, 1.0)],
+                     options={"render": {"width_px": width, "spp": size["render_spp"]}},
+                     methods={"panorama": "mirror"} if method == "mirror" else None, render=True, comp=True,
+                     force=True, log=lambda *_: None)
+        seconds[method] = time.perf_counter() - start
+        comps[method] = _comp_rec709(shot)
+        aovs[method] = read_aovs(shot / "render" / "aovs.exr")
+    described = describe_shot(open_shot(case / "shot"))
+    with_objects = scenes.render_view({**shapes, **object_shapes(described)}, r.camera_height_m, fov, resolution,
+                                      size["spp"], seed=seed)
+    truth = np.clip(exposure * with_objects, 0.0, 1.0)
+    object_px = aovs["depthlight"]["mask"][..., 0] >= 0.999
+    ratio = with_objects.mean(axis=-1) / np.maximum(plate_hdr.mean(axis=-1), 1e-9)
+    shadow_px = (ratio < SHADOW_RATIO) & (aovs["depthlight"]["mask"][..., 0] <= 0)
+    base = np.array([at[0], 0.0, at[2]])
+    contact = project_points(described.camera, base[None], resolution)[0][0]
+    # shadows for the direction metric: below the threshold only (render noise is no shadow)
+    true_shadow = np.where(shadow_px, ratio, 1.0)
+    for method in METHODS:
+        est = aovs[method]["shadow"].mean(axis=-1)
+        est_shadow = np.where((aovs[method]["mask"][..., 0] <= 0) & (est < SHADOW_RATIO), est, 1.0)
+        result["methods"][method] = {**_errors(comps[method], truth, object_px, shadow_px, est_shadow, true_shadow,
+                                               contact), "seconds": seconds[method]}
+    result["object_px"], result["shadow_px"] = int(object_px.sum()), int(shadow_px.sum())
+    _contact_sheet(case / "contact.png", np.clip(exposure * plate_hdr, 0, 1), truth, comps)
+    row = result["methods"]
+    log(f"room {seed} {position:<4}: object RMSE " + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in METHODS))
+    return result
+
+
+def _contact_sheet(path, plate, truth, comps) -> None:
+    from depthlight_usd.core import image_io
+    from depthlight_usd.core.colour import srgb_encode
+
+    tiles = [plate, truth, comps["depthlight"], comps["hdri-infinite"],
+             np.clip(4 * np.abs(comps["depthlight"] - truth), 0, 1), np.clip(4 * np.abs(comps["hdri-infinite"] - truth), 0, 1)]
+    image_io.write_png(path, srgb_encode(np.concatenate(tiles, axis=1)))
+
+
+def summarise(cases: list) -> dict:
+    summary = {}
+    for method in METHODS:
+        for key in ("objects_rmse", "shadow_rmse", "shadow_direction_deg", "seconds"):
+            values = np.array([c["methods"][method][key] for c in cases], dtype=float)
+            finite = values[np.isfinite(values)]
+            summary.setdefault(method, {})[key] = {"mean": float(finite.mean()) if finite.size else None,
+                                                   "worst": float(finite.max()) if finite.size else None}
+    ours, hdri = summary["depthlight"]["objects_rmse"]["mean"], summary["hdri-infinite"]["objects_rmse"]["mean"]
+    summary["objects_rmse_ratio_vs_hdri_infinite"] = ours / hdri if hdri else None
+    return summary
+
+
+def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps({"suite": "scenes", "size": size_name, "cases": cases,
+                                                  "summary": summary}, indent=2, default=float))
+    lines = [f"# Synthetic rooms ({size_name}): {len(cases)} cases", "",
+             "| method | object RMSE mean | worst | shadow RMSE mean | worst | shadow direction deg mean | "
+             "worst | seconds mean |", "|---|---|---|---|---|---|---|---|"]
+
+    def cell(v):
+        return "-" if v is None else f"{v:.4g}"
+
+    for method in METHODS:
+        m = summary[method]
+        lines.append(f"| {method} | {cell(m['objects_rmse']['mean'])} | {cell(m['objects_rmse']['worst'])} | "
+                     f"{cell(m['shadow_rmse']['mean'])} | {cell(m['shadow_rmse']['worst'])} | "
+                     f"{cell(m['shadow_direction_deg']['mean'])} | {cell(m['shadow_direction_deg']['worst'])} | "
+                     f"{cell(m['seconds']['mean'])} |")
+    ratio = summary["objects_rmse_ratio_vs_hdri_infinite"]
+    lines += ["", f"depthlight / hdri-infinite object RMSE: {cell(ratio)} (target <= 0.7)", "",
+              "| case | " + " | ".join(f"{m} obj RMSE" for m in METHODS) + " |",
+              "|---|" + "---|" * len(METHODS)]
+    for c in cases:
+        lines.append(f"| room {c['seed']} {c['position']} | "
+                     + " | ".join(cell(c["methods"][m]["objects_rmse"]) for m in METHODS) + " |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+
+
+def eval_scenes(out, *, size: str = "small", seeds=None, log=print) -> dict:
+    from depthlight_usd.errors import InvalidParameterError
+
+    if size not in SIZES:
+        raise InvalidParameterError(f"unknown suite size {size!r}: use {', '.join(SIZES)}")
+    settings = dict(SIZES[size])
+    out = Path(out)
+    work = out / "cases"
+    cases = []
+    todo = [(seed, pos) for seed in (seeds or settings["seeds"]) for pos in ("near", "far")]
+    for i, (seed, position) in enumerate(todo):
+        log(f"[eval] case {i + 1}/{len(todo)}: room {seed}, object {position}")
+        cases.append(run_case(seed, position, settings, work, log=log))
+    summary = summarise(cases)
+    write_report(out, cases, summary, size)
+    log(f"wrote {out / 'results.json'}, {out / 'summary.md'}, {len(cases)} contact sheets in {work}")
+    return {"cases": cases, "summary": summary}

@@ -1,0 +1,42 @@
+"""The synthetic-room suite end to end (small size): truth renders, the three
+methods, the report; and the paper's claim in its weakest form, asserted:
+on the averaged suite the emissive mesh beats the same panorama at infinity."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from depthlight_usd.console.main import main
+from depthlight_usd.eval import scenes
+from depthlight_usd.render.variant import choose_variant
+
+
+def test_rooms_render_plate_panorama_and_depth():
+    r = scenes.room(3)
+    shapes = scenes.room_shapes(r)
+    pano, distance = scenes.render_panorama(shapes, r.camera_height_m, 64, 4)
+    assert pano.shape == (32, 64, 3) and np.isfinite(pano).all()
+    # straight down the floor is the camera height away; straight up the ceiling
+    assert distance[-1].mean() == pytest.approx(r.camera_height_m, rel=0.02)
+    assert distance[0].mean() == pytest.approx(r.height_m - r.camera_height_m, rel=0.02)
+    plate = scenes.phone_ldr(scenes.render_view(shapes, r.camera_height_m, 80.0, (40, 30), 8), 1.0)
+    assert plate.min() >= 0 and plate.max() <= 1 and np.allclose(plate * 255, np.round(plate * 255))
+
+
+@pytest.mark.skipif(choose_variant(log=lambda *_: None) != "llvm_ad_rgb", reason="the suite needs llvm_ad_rgb")
+def test_small_suite_report_and_direction(tmp_path, capsys):
+    out = tmp_path / "report"
+    assert main(["eval", "--suite", "scenes", "--out", str(out), "--seeds", "1"]) == 0
+    assert "case 2/2" in capsys.readouterr().out  # progress
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["cases"]) == 2
+    for case in results["cases"]:
+        assert case["object_px"] > 20 and set(case["methods"]) == {"depthlight", "hdri-infinite", "mirror"}
+        assert (out / "cases" / f"room1_{case['position']}" / "contact.png").is_file()
+    summary = results["summary"]
+    # measured on this room: 0.081 / 0.108 far, 0.107 / 0.127 near (ratio ~0.8)
+    assert summary["depthlight"]["objects_rmse"]["mean"] < summary["hdri-infinite"]["objects_rmse"]["mean"]
+    assert "depthlight / hdri-infinite object RMSE" in (out / "summary.md").read_text()
