@@ -34,9 +34,12 @@ def test_small_suite_report_and_direction(tmp_path, capsys):
     results = json.loads((out / "results.json").read_text())
     assert len(results["cases"]) == 2
     for case in results["cases"]:
-        assert case["object_px"] > 20 and set(case["methods"]) == {"depthlight", "hdri-infinite", "mirror"}
+        assert case["object_px"] > 20 and set(case["methods"]) == {"depthlight", "hdri-infinite", "mirror",
+                                                                    "depthlight-oracle", "hdri-infinite-oracle"}
         assert (out / "cases" / f"room1_{case['position']}" / "contact.png").is_file()
     summary = results["summary"]
-    # measured on this room: 0.081 / 0.108 far, 0.107 / 0.127 near (ratio ~0.8)
+    # measured on this room: 0.080 / 0.107 far, 0.107 / 0.127 near (ratio ~0.8); with the true
+    # panorama and depth 0.013 / 0.136 and 0.046 / 0.144: the gap is the representation's
     assert summary["depthlight"]["objects_rmse"]["mean"] < summary["hdri-infinite"]["objects_rmse"]["mean"]
+    assert summary["oracle_objects_rmse_ratio_vs_hdri_infinite"] < 0.5
     assert "depthlight / hdri-infinite object RMSE" in (out / "summary.md").read_text()

@@ -30,7 +30,7 @@ from depthlight_usd.errors import InputFileError, InvalidParameterError
 
 RUN_KEYS = ("quality", "camera_height_m", "fov_deg", "tilt_deg", "input_kind")
 #: option keys holding file paths, resolved from the config file's folder
-PATH_KEYS = ("model", "depth_file")
+PATH_KEYS = ("model", "path", "depth_file")
 
 
 @dataclass

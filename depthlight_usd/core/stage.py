@@ -119,9 +119,9 @@ def stage_runner(name: str) -> Callable:
     return run
 
 
-def model_inputs(params, stage: str) -> list:
-    """The model file named by ``stage``'s ``model`` option, when it exists: an
-    input of the stage, so a changed model re-runs it (a missing one is
+def model_inputs(params, stage: str, keys=("model", "path")) -> list:
+    """The files named by ``stage``'s ``model`` / ``path`` options, when they
+    exist: inputs of the stage, so a changed file re-runs it (a missing one is
     reported by the method itself, naming the fix)."""
-    model = params.stage_options(stage).get("model")
-    return [str(model)] if model and Path(model).is_file() else []
+    options = params.stage_options(stage)
+    return [str(options[k]) for k in keys if options.get(k) and Path(options[k]).is_file()]

@@ -13,6 +13,10 @@ clipped to [0, 1] (where a composite lives):
 ``hdri-infinite``
     the same shot and HDR panorama rendered as an infinitely distant
     environment (``--light envmap``): the regular HDRI approach;
+``depthlight-oracle`` / ``hdri-infinite-oracle``
+    the same two with the true HDR panorama (in the plate's exposure) and
+    the true depth at the camera (``--hdr-method file``, ``--depth-method
+    file``): what is left is the representation's error, not the estimate's;
 ``mirror``
     Khan et al. 2006's panorama (``--panorama-method mirror``), the paper's
     weakest baseline, otherwise the default pipeline.
@@ -35,11 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("depthlight", "hdri-infinite", "mirror")
+METHODS = ("depthlight", "hdri-infinite", "depthlight-oracle", "hdri-infinite-oracle", "mirror")
 SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; photo field of view
-    "small": {"width_px": 160, "spp": 64, "render_spp": 64, "seeds": (1, 2), "quality": "draft", "fov_deg": 80.0},
+    "small": {"width_px": 160, "spp": 64, "render_spp": 64, "seeds": (1, 2), "quality": "draft", "fov_deg": 80.0,
+              "pano_px": 512, "pano_spp": 32},
     "full": {"width_px": 480, "spp": 256, "render_spp": 256, "seeds": (1, 2, 3, 4, 5, 6), "quality": "preview",
-             "fov_deg": 80.0},
+             "fov_deg": 80.0, "pano_px": 1024, "pano_spp": 128},
 }
 SHADOW_RATIO = 0.97
 
@@ -91,20 +96,28 @@ def run_case(seed: int, position: str, size: dict, work: Path, log=print) -> dic
     sphere = case / "sphere.obj"
     scenes.sphere_obj(sphere)
     at = object_positions(r, fov)[position]
+    pano, distance = scenes.render_panorama(shapes, r.camera_height_m, size["pano_px"], size["pano_spp"], seed=seed)
+    image_io.write_exr(case / "true_pano.exr", exposure * pano, force_float=True)
+    image_io.write_exr(case / "true_depth.exr", distance, channels=["Z"], force_float=True)
     result = {"seed": seed, "position": position, "at_m": list(at), "exposure": exposure, "methods": {}}
     comps, aovs, seconds = {}, {}, {}
+    render_options = {"width_px": width, "spp": size["render_spp"]}
+    runs = {"depthlight": ("shot", {}, {}, None), "mirror": ("mirror", {"panorama": "mirror"}, {}, None),
+            "depthlight-oracle": ("oracle", {"hdr": "file", "depth": "file"},
+                                  {"hdr": {"path": str(case / "true_pano.exr")}}, case / "true_depth.exr")}
     for method in METHODS:
-        shot = case / ("mirror" if method == "mirror" else "shot")
         start = time.perf_counter()
-        if method == "hdri-infinite":
+        if method.startswith("hdri-infinite"):
+            shot = case / ("oracle" if method.endswith("oracle") else "shot")
             run_stage("render", shot, options={"light": "envmap"}, log=lambda *_: None)
             run_stage("comp", shot, log=lambda *_: None)
         else:
+            folder, methods, options, depth_file = runs[method]
+            shot = case / folder
             run_shot(plate, out=shot, camera_height_m=r.camera_height_m, fov_deg=fov, quality=size["quality"],
-                     objects=[ObjectSpec(str(sphere), at, 1.0)],
-                     options={"render": {"width_px": width, "spp": size["render_spp"]}},
-                     methods={"panorama": "mirror"} if method == "mirror" else None, render=True, comp=True,
-                     force=True, log=lambda *_: None)
+                     objects=[ObjectSpec(str(sphere), at, 1.0)], options={**options, "render": render_options},
+                     methods=methods, depth_file=depth_file, render=True, comp=True, force=True,
+                     log=lambda *_: None)
         seconds[method] = time.perf_counter() - start
         comps[method] = _comp_rec709(shot)
         aovs[method] = read_aovs(shot / "render" / "aovs.exr")
@@ -148,8 +161,10 @@ def summarise(cases: list) -> dict:
             finite = values[np.isfinite(values)]
             summary.setdefault(method, {})[key] = {"mean": float(finite.mean()) if finite.size else None,
                                                    "worst": float(finite.max()) if finite.size else None}
-    ours, hdri = summary["depthlight"]["objects_rmse"]["mean"], summary["hdri-infinite"]["objects_rmse"]["mean"]
-    summary["objects_rmse_ratio_vs_hdri_infinite"] = ours / hdri if hdri else None
+    for ours, theirs, key in (("depthlight", "hdri-infinite", "objects_rmse_ratio_vs_hdri_infinite"),
+                              ("depthlight-oracle", "hdri-infinite-oracle", "oracle_objects_rmse_ratio_vs_hdri_infinite")):
+        a, b = summary[ours]["objects_rmse"]["mean"], summary[theirs]["objects_rmse"]["mean"]
+        summary[key] = a / b if a is not None and b else None
     return summary
 
 
@@ -171,7 +186,9 @@ def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
                      f"{cell(m['shadow_direction_deg']['mean'])} | {cell(m['shadow_direction_deg']['worst'])} | "
                      f"{cell(m['seconds']['mean'])} |")
     ratio = summary["objects_rmse_ratio_vs_hdri_infinite"]
-    lines += ["", f"depthlight / hdri-infinite object RMSE: {cell(ratio)} (target <= 0.7)", "",
+    oracle = summary["oracle_objects_rmse_ratio_vs_hdri_infinite"]
+    lines += ["", f"depthlight / hdri-infinite object RMSE: {cell(ratio)} (target <= 0.7)",
+              f"with oracle panorama and depth, depthlight / hdri-infinite: {cell(oracle)} (target <= 0.5)", "",
               "| case | " + " | ".join(f"{m} obj RMSE" for m in METHODS) + " |",
               "|---|" + "---|" * len(METHODS)]
     for c in cases:

@@ -23,6 +23,11 @@ classification of Didyk et al. 2008 ("Enhancement of bright video features
 for HDR displays", doi:10.1111/j.1467-8659.2008.01265.x), simplified to one
 gain law per region.
 
+Method ``file``: an HDR panorama you supply for the photo (``--set
+hdr.path=FILE``: a lat-long .hdr/.exr, linear Rec.709, e.g. captured on set
+with the plate, in the plate's exposure), converted to ACEScg and resized to
+the panorama; NaN/Inf are refused.
+
 For ``pano-hdr`` inputs the input radiance is used as it is (converted from
 linear Rec.709 to ACEScg), resized to the preset's panorama size.
 """
@@ -130,6 +135,13 @@ def hdr_onnx(pano_ldr_acescg: np.ndarray, *, model=None, input_encoding: str | N
 
     network = runtime.load_model(model, "hdr", "onnx")
     return hdr.ldr_to_hdr(pano_ldr_acescg, network, encoding=input_encoding, saturation=float(saturation))
+
+
+@METHODS.register("file", "an HDR panorama you supply for the photo (lat-long, linear Rec.709)")
+def hdr_file(pano_ldr_acescg: np.ndarray, *, path=None):
+    if not path:
+        raise InvalidParameterError("hdr method 'file' needs --set hdr.path=FILE (a lat-long .hdr/.exr panorama)")
+    return hdr_from_file(path, pano_ldr_acescg.shape[1])
 
 
 def hdr_from_file(path, pano_width_px: int) -> np.ndarray:
