@@ -302,9 +302,17 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_eval(args) -> int:
+    if args.suite == "hdri":
+        from depthlight_usd.eval.hdri import eval_hdri
+
+        eval_hdri(args.out, size=args.size, panoramas=args.panorama)
+        return 0
     from depthlight_usd.eval.suite import eval_scenes
 
-    seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else None
+    try:
+        seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else None
+    except ValueError:
+        return _fail(f"--seeds {args.seeds!r}: give whole numbers separated by commas, e.g. --seeds 1,2,3")
     eval_scenes(args.out, size=args.size, seeds=seeds)
     return 0
 
@@ -365,10 +373,15 @@ def build_parser() -> argparse.ArgumentParser:
                                    "plate, and compare depthlight, hdri-infinite (the same panorama infinitely far) "
                                    "and mirror (Khan et al. 2006) composites with the truth. Writes results.json, "
                                    "summary.md and contact sheets.")
-    e.add_argument("--suite", default="scenes", choices=["scenes"], help="the synthetic rooms (default)")
+    e.add_argument("--suite", default="scenes", choices=["scenes", "hdri"],
+                   help="scenes: procedural rooms with exact truth (default); hdri: crops of real HDR panoramas, "
+                        "lighting compared on probe spheres")
+    e.add_argument("--panorama", action="append", help="hdri: an HDR panorama (repeatable; default the CC0 ones "
+                                                       "in ../shared/data/hdri)")
     e.add_argument("--out", required=True, help="report folder (results.json, summary.md, cases/)")
     e.add_argument("--size", default="small", choices=["small", "full"],
-                   help="small: 2 rooms at 160 px, draft (about a minute); full: 6 rooms at 480 px, preview")
+                   help="scenes small: 2 rooms at 160 px (about a minute), full: 6 rooms at 480 px; hdri small: "
+                        "3 headings at 75 degrees, full: 8 headings x 60/75/90 degrees")
     e.add_argument("--seeds", help="room seeds, comma-separated (default: the size's)")
     b.add_argument("--onnx", action="store_true",
                    help="seconds per stage of the ONNX path, with stand-in models of realistic size built here")

@@ -27,8 +27,9 @@ off the object), the shadow direction error in degrees
 (:func:`~depthlight_usd.eval.metrics.shadow_direction_error_deg`, the
 truth's shadow being that ratio) and the seconds. Writes ``results.json``
 (every number), ``summary.md`` (mean and worst per method, ours against
-hdri-infinite) and one contact sheet per case (plate | truth | depthlight |
-hdri-infinite | 4x error of each).
+hdri-infinite), one contact sheet per case (plate | truth | depthlight |
+hdri-infinite | 4x error of each) and ``error_vs_time.png`` (depthlight's
+object error against its end-to-end time at each quality preset).
 """
 
 from __future__ import annotations
@@ -42,9 +43,9 @@ import numpy as np
 METHODS = ("depthlight", "hdri-infinite", "depthlight-oracle", "hdri-infinite-oracle", "mirror")
 SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; photo field of view
     "small": {"width_px": 160, "spp": 64, "render_spp": 64, "seeds": (1, 2), "quality": "draft", "fov_deg": 80.0,
-              "pano_px": 512, "pano_spp": 32},
+              "pano_px": 512, "pano_spp": 32, "presets": ("draft", "preview")},
     "full": {"width_px": 480, "spp": 256, "render_spp": 256, "seeds": (1, 2, 3, 4, 5, 6), "quality": "preview",
-             "fov_deg": 80.0, "pano_px": 1024, "pano_spp": 128},
+             "fov_deg": 80.0, "pano_px": 1024, "pano_spp": 128, "presets": ("draft", "preview", "final")},
 }
 SHADOW_RATIO = 0.97
 
@@ -138,6 +139,15 @@ def run_case(seed: int, position: str, size: dict, work: Path, log=print) -> dic
         result["methods"][method] = {**_errors(comps[method], truth, object_px, shadow_px, est_shadow, true_shadow,
                                                contact), "seconds": seconds[method]}
     result["object_px"], result["shadow_px"] = int(object_px.sum()), int(shadow_px.sum())
+    result["presets"] = {}
+    for preset in size["presets"]:  # the speed / accuracy trade: depthlight at each preset's own spp
+        shot = case / f"preset_{preset}"
+        start = time.perf_counter()
+        run_shot(plate, out=shot, camera_height_m=r.camera_height_m, fov_deg=fov, quality=preset,
+                 objects=[ObjectSpec(str(sphere), at, 1.0)], options={"render": {"width_px": width}},
+                 render=True, comp=True, force=True, log=lambda *_: None)
+        error = float(np.sqrt(np.mean((_comp_rec709(shot) - truth)[object_px] ** 2)))
+        result["presets"][preset] = {"seconds": time.perf_counter() - start, "objects_rmse": error}
     _contact_sheet(case / "contact.png", np.clip(exposure * plate_hdr, 0, 1), truth, comps)
     row = result["methods"]
     log(f"room {seed} {position:<4}: object RMSE " + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in METHODS))
@@ -194,7 +204,31 @@ def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
     for c in cases:
         lines.append(f"| room {c['seed']} {c['position']} | "
                      + " | ".join(cell(c["methods"][m]["objects_rmse"]) for m in METHODS) + " |")
+    lines += ["", "| preset | seconds per case | object RMSE |", "|---|---|---|"]
+    lines += [f"| {p} | {cell(v['seconds'])} | {cell(v['objects_rmse'])} |" for p, v in summary["presets"].items()]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
+
+
+def plot_presets(path: Path, cases: list) -> None:
+    """Mean object RMSE against mean end-to-end seconds, one point per preset."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    presets = list(cases[0]["presets"])
+    seconds = [np.mean([c["presets"][p]["seconds"] for c in cases]) for p in presets]
+    errors = [np.mean([c["presets"][p]["objects_rmse"] for c in cases]) for p in presets]
+    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
+    ax.plot(seconds, errors, "o-")
+    for name, x, y in zip(presets, seconds, errors):
+        ax.annotate(name, (x, y), textcoords="offset points", xytext=(4, 4))
+    ax.set_xlabel("end-to-end seconds per case")
+    ax.set_ylabel("object RMSE against the truth")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def eval_scenes(out, *, size: str = "small", seeds=None, log=print) -> dict:
@@ -211,6 +245,9 @@ def eval_scenes(out, *, size: str = "small", seeds=None, log=print) -> dict:
         log(f"[eval] case {i + 1}/{len(todo)}: room {seed}, object {position}")
         cases.append(run_case(seed, position, settings, work, log=log))
     summary = summarise(cases)
+    summary["presets"] = {p: {k: float(np.mean([c["presets"][p][k] for c in cases])) for k in ("seconds", "objects_rmse")}
+                          for p in settings["presets"]}
     write_report(out, cases, summary, size)
+    plot_presets(out / "error_vs_time.png", cases)
     log(f"wrote {out / 'results.json'}, {out / 'summary.md'}, {len(cases)} contact sheets in {work}")
     return {"cases": cases, "summary": summary}
