@@ -188,21 +188,45 @@ def phone_ldr(hdr_rec709: np.ndarray, exposure: float) -> np.ndarray:
     return np.round(srgb_encode(np.clip(exposure * hdr_rec709, 0.0, 1.0)) * 255.0) / 255.0
 
 
-def sphere_obj(path, radius_m: float = 0.25, segments: int = 48) -> None:
-    """A UV sphere of ``radius_m`` as an OBJ (the object file the pipeline inserts)."""
-    lat = np.linspace(0, np.pi, segments // 2 + 1)
-    lon = np.linspace(0, 2 * np.pi, segments, endpoint=False)
-    verts = [(radius_m * np.sin(a) * np.cos(b), radius_m * np.cos(a), radius_m * np.sin(a) * np.sin(b))
-             for a in lat for b in lon]
-    faces = []
-    for i in range(len(lat) - 1):
-        for j in range(segments):
-            a, b = i * segments + j, i * segments + (j + 1) % segments
-            c, d = a + segments, b + segments
-            if i > 0:
-                faces.append((a, b, d))
-            if i < len(lat) - 2:
-                faces.append((a, d, c))
-    with open(path, "w") as out:
-        out.writelines(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in verts)
-        out.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+def sphere_usd(path, *, radius_m: float = 0.25, roughness: float = 1.0, diffuse: bool = True,
+               colour=(0.8, 0.8, 0.8)):
+    """A USD sphere with a UsdPreviewSurface: ``diffuse`` (no specular lobe) or
+    glossy plastic of ``roughness``. Returns the path (an object file the
+    pipeline inserts)."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    root = UsdGeom.Xform.Define(stage, "/probe")
+    stage.SetDefaultPrim(root.GetPrim())
+    sphere = UsdGeom.Sphere.Define(stage, "/probe/Geom")
+    sphere.CreateRadiusAttr(float(radius_m))
+    sphere.CreateExtentAttr([Gf.Vec3f(-radius_m), Gf.Vec3f(radius_m)])
+    material = UsdShade.Material.Define(stage, "/probe/Looks/Surface")
+    shader = UsdShade.Shader.Define(stage, "/probe/Looks/Surface/PreviewSurface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*map(float, colour)))
+    shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
+    if diffuse:
+        shader.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+        shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(sphere.GetPrim()).Bind(material)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def test_objects(folder) -> dict:
+    """The inserted objects: name -> (file, scale). A diffuse and a glossy sphere,
+    and the Stanford bunny of the samples when it is there."""
+    from pathlib import Path
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    objects = {"diffuse-sphere": (sphere_usd(folder / "diffuse_sphere.usda"), 1.0),
+               "glossy-sphere": (sphere_usd(folder / "glossy_sphere.usda", roughness=0.15, diffuse=False), 1.0)}
+    bunny = Path(__file__).resolve().parents[2] / "samples" / "bunny.ply"
+    if bunny.is_file():
+        objects["bunny"] = (bunny, 2.5)
+    return objects

@@ -43,9 +43,10 @@ import numpy as np
 METHODS = ("depthlight", "hdri-infinite", "depthlight-oracle", "hdri-infinite-oracle", "mirror")
 SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; photo field of view
     "small": {"width_px": 160, "spp": 64, "render_spp": 64, "seeds": (1, 2), "quality": "draft", "fov_deg": 80.0,
-              "pano_px": 512, "pano_spp": 32, "presets": ("draft", "preview")},
+              "pano_px": 512, "pano_spp": 32, "presets": ("draft", "preview"), "objects": ("diffuse-sphere",)},
     "full": {"width_px": 480, "spp": 256, "render_spp": 256, "seeds": (1, 2, 3, 4, 5, 6), "quality": "preview",
-             "fov_deg": 80.0, "pano_px": 1024, "pano_spp": 128, "presets": ("draft", "preview", "final")},
+             "fov_deg": 80.0, "pano_px": 1024, "pano_spp": 128, "presets": ("draft", "preview", "final"),
+             "objects": ("diffuse-sphere", "glossy-sphere", "bunny")},
 }
 SHADOW_RATIO = 0.97
 
@@ -73,8 +74,8 @@ def _errors(comp, truth, object_px, shadow_px, shadow_est, shadow_true, contact_
             "shadow_direction_deg": metrics.shadow_direction_error_deg(shadow_est, shadow_true, contact_px)}
 
 
-def run_case(seed: int, position: str, size: dict, work: Path, log=print) -> dict:
-    """One room and object position: truth, the three methods, their errors."""
+def run_case(seed: int, position: str, obj: str, size: dict, work: Path, log=print) -> dict:
+    """One room, object and position: truth, every method, their errors."""
     from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.core import image_io
     from depthlight_usd.eval import scenes
@@ -88,19 +89,19 @@ def run_case(seed: int, position: str, size: dict, work: Path, log=print) -> dic
     resolution = (width, width * 3 // 4)
     fov = size["fov_deg"]
     shapes = scenes.room_shapes(r)
-    case = work / f"room{seed}_{position}"
+    case = work / f"room{seed}_{obj}_{position}"
     case.mkdir(parents=True, exist_ok=True)
     plate_hdr = scenes.render_view(shapes, r.camera_height_m, fov, resolution, size["spp"], seed=seed)
     exposure = scenes.phone_exposure(plate_hdr)
     plate = case / "plate.png"
     image_io.write_png(plate, scenes.phone_ldr(plate_hdr, exposure))
-    sphere = case / "sphere.obj"
-    scenes.sphere_obj(sphere)
+    obj_file, obj_scale = scenes.test_objects(work / "objects")[obj]
     at = object_positions(r, fov)[position]
     pano, distance = scenes.render_panorama(shapes, r.camera_height_m, size["pano_px"], size["pano_spp"], seed=seed)
     image_io.write_exr(case / "true_pano.exr", exposure * pano, force_float=True)
     image_io.write_exr(case / "true_depth.exr", distance, channels=["Z"], force_float=True)
-    result = {"seed": seed, "position": position, "at_m": list(at), "exposure": exposure, "methods": {}}
+    result = {"seed": seed, "object": obj, "position": position, "at_m": list(at), "exposure": exposure,
+              "methods": {}}
     comps, aovs, seconds = {}, {}, {}
     render_options = {"width_px": width, "spp": size["render_spp"]}
     runs = {"depthlight": ("shot", {}, {}, None), "mirror": ("mirror", {"panorama": "mirror"}, {}, None),
@@ -116,7 +117,7 @@ def run_case(seed: int, position: str, size: dict, work: Path, log=print) -> dic
             folder, methods, options, depth_file = runs[method]
             shot = case / folder
             run_shot(plate, out=shot, camera_height_m=r.camera_height_m, fov_deg=fov, quality=size["quality"],
-                     objects=[ObjectSpec(str(sphere), at, 1.0)], options={**options, "render": render_options},
+                     objects=[ObjectSpec(str(obj_file), at, obj_scale)], options={**options, "render": render_options},
                      methods=methods, depth_file=depth_file, render=True, comp=True, force=True,
                      log=lambda *_: None)
         seconds[method] = time.perf_counter() - start
@@ -144,13 +145,13 @@ def run_case(seed: int, position: str, size: dict, work: Path, log=print) -> dic
         shot = case / f"preset_{preset}"
         start = time.perf_counter()
         run_shot(plate, out=shot, camera_height_m=r.camera_height_m, fov_deg=fov, quality=preset,
-                 objects=[ObjectSpec(str(sphere), at, 1.0)], options={"render": {"width_px": width}},
+                 objects=[ObjectSpec(str(obj_file), at, obj_scale)], options={"render": {"width_px": width}},
                  render=True, comp=True, force=True, log=lambda *_: None)
         error = float(np.sqrt(np.mean((_comp_rec709(shot) - truth)[object_px] ** 2)))
         result["presets"][preset] = {"seconds": time.perf_counter() - start, "objects_rmse": error}
     _contact_sheet(case / "contact.png", np.clip(exposure * plate_hdr, 0, 1), truth, comps)
     row = result["methods"]
-    log(f"room {seed} {position:<4}: object RMSE " + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in METHODS))
+    log(f"room {seed} {obj} {position:<4}: object RMSE " + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in METHODS))
     return result
 
 
@@ -202,7 +203,7 @@ def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
               "| case | " + " | ".join(f"{m} obj RMSE" for m in METHODS) + " |",
               "|---|" + "---|" * len(METHODS)]
     for c in cases:
-        lines.append(f"| room {c['seed']} {c['position']} | "
+        lines.append(f"| room {c['seed']} {c['object']} {c['position']} | "
                      + " | ".join(cell(c["methods"][m]["objects_rmse"]) for m in METHODS) + " |")
     lines += ["", "| preset | seconds per case | object RMSE |", "|---|---|---|"]
     lines += [f"| {p} | {cell(v['seconds'])} | {cell(v['objects_rmse'])} |" for p, v in summary["presets"].items()]
@@ -240,10 +241,11 @@ def eval_scenes(out, *, size: str = "small", seeds=None, log=print) -> dict:
     out = Path(out)
     work = out / "cases"
     cases = []
-    todo = [(seed, pos) for seed in (seeds or settings["seeds"]) for pos in ("near", "far")]
-    for i, (seed, position) in enumerate(todo):
-        log(f"[eval] case {i + 1}/{len(todo)}: room {seed}, object {position}")
-        cases.append(run_case(seed, position, settings, work, log=log))
+    todo = [(seed, obj, pos) for seed in (seeds or settings["seeds"]) for obj in settings["objects"]
+            for pos in ("near", "far")]
+    for i, (seed, obj, position) in enumerate(todo):
+        log(f"[eval] case {i + 1}/{len(todo)}: room {seed}, {obj} {position}")
+        cases.append(run_case(seed, position, obj, settings, work, log=log))
     summary = summarise(cases)
     summary["presets"] = {p: {k: float(np.mean([c["presets"][p][k] for c in cases])) for k in ("seconds", "objects_rmse")}
                           for p in settings["presets"]}
