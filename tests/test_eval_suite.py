@@ -36,7 +36,7 @@ def test_small_suite_report_and_direction(tmp_path, capsys):
     for case in results["cases"]:
         assert case["object_px"] > 20 and set(case["methods"]) == {"depthlight", "hdri-infinite", "mirror",
                                                                     "depthlight-oracle", "hdri-infinite-oracle"}
-        assert (out / "cases" / f"room1_diffuse-sphere_{case["position"]}" / "contact.png").is_file()
+        assert (out / "cases" / f"room1_diffuse-sphere_{case['position']}" / "contact.png").is_file()
     summary = results["summary"]
     # measured on this room: 0.080 / 0.107 far, 0.107 / 0.127 near (ratio ~0.8); with the true
     # panorama and depth 0.013 / 0.136 and 0.046 / 0.144: the gap is the representation's

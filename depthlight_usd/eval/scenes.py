@@ -217,7 +217,7 @@ def sphere_usd(path, *, radius_m: float = 0.25, roughness: float = 1.0, diffuse:
     return path
 
 
-def test_objects(folder) -> dict:
+def evaluation_objects(folder) -> dict:
     """The inserted objects: name -> (file, scale). A diffuse and a glossy sphere,
     and the Stanford bunny of the samples when it is there."""
     from pathlib import Path

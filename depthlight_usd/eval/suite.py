@@ -95,7 +95,7 @@ def run_case(seed: int, position: str, obj: str, size: dict, work: Path, log=pri
     exposure = scenes.phone_exposure(plate_hdr)
     plate = case / "plate.png"
     image_io.write_png(plate, scenes.phone_ldr(plate_hdr, exposure))
-    obj_file, obj_scale = scenes.test_objects(work / "objects")[obj]
+    obj_file, obj_scale = scenes.evaluation_objects(work / "objects")[obj]
     at = object_positions(r, fov)[position]
     pano, distance = scenes.render_panorama(shapes, r.camera_height_m, size["pano_px"], size["pano_spp"], seed=seed)
     image_io.write_exr(case / "true_pano.exr", exposure * pano, force_float=True)
