@@ -5,6 +5,7 @@ on the averaged suite the emissive mesh beats the same panorama at infinity."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,12 +18,13 @@ from depthlight_usd.render.variant import choose_variant
 def test_rooms_render_plate_panorama_and_depth():
     r = scenes.room(3)
     shapes = scenes.room_shapes(r)
-    pano, distance = scenes.render_panorama(shapes, r.camera_height_m, 64, 4)
+    frame = scenes.Frame.level(r.camera_height_m)
+    pano, distance = scenes.render_panorama(shapes, frame, 64, 4)
     assert pano.shape == (32, 64, 3) and np.isfinite(pano).all()
     # straight down the floor is the camera height away; straight up the ceiling
     assert distance[-1].mean() == pytest.approx(r.camera_height_m, rel=0.02)
     assert distance[0].mean() == pytest.approx(r.height_m - r.camera_height_m, rel=0.02)
-    plate = scenes.phone_ldr(scenes.render_view(shapes, r.camera_height_m, 80.0, (40, 30), 8), 1.0)
+    plate = scenes.phone_ldr(scenes.render_view(shapes, frame, 80.0, (40, 30), 8), 1.0)
     assert plate.min() >= 0 and plate.max() <= 1 and np.allclose(plate * 255, np.round(plate * 255))
 
 
@@ -37,9 +39,26 @@ def test_small_suite_report_and_direction(tmp_path, capsys):
         assert case["object_px"] > 20 and set(case["methods"]) == {"depthlight", "hdri-infinite", "mirror",
                                                                     "depthlight-oracle", "hdri-infinite-oracle"}
         assert (out / "cases" / f"room1_diffuse-sphere_{case['position']}" / "contact.png").is_file()
+        assert case["world"] == "room1"
     summary = results["summary"]
     # measured on this room: 0.080 / 0.107 far, 0.107 / 0.127 near (ratio ~0.8); with the true
     # panorama and depth 0.013 / 0.136 and 0.046 / 0.144: the gap is the representation's
     assert summary["depthlight"]["objects_rmse"]["mean"] < summary["hdri-infinite"]["objects_rmse"]["mean"]
     assert summary["oracle_objects_rmse_ratio_vs_hdri_infinite"] < 0.5
     assert "depthlight / hdri-infinite object RMSE" in (out / "summary.md").read_text()
+
+
+SHARED_SCENES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "scenes"
+
+
+@pytest.mark.skipif(not (SHARED_SCENES / "cornell-box").is_dir(), reason="../shared/data/scenes is not here")
+def test_a_mitsuba_xml_scene_by_path(tmp_path):
+    """The Cornell box (camera outside the box, 19.5 degrees): levelled camera,
+    floor found in view, the object inserted into the true scene."""
+    from depthlight_usd.eval import worlds
+
+    world = worlds.from_xml(SHARED_SCENES / "cornell-box")
+    assert world.frame.camera_height_m == pytest.approx(1.0, abs=0.01) and world.aspect == 1.0
+    assert main(["eval", "--scene", str(SHARED_SCENES / "cornell-box"), "--out", str(tmp_path / "r")]) == 0
+    results = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert results["cases"] and all(c["world"] == "cornell-box" and c["object_px"] > 0 for c in results["cases"])

@@ -313,7 +313,9 @@ def _cmd_eval(args) -> int:
         seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else None
     except ValueError:
         return _fail(f"--seeds {args.seeds!r}: give whole numbers separated by commas, e.g. --seeds 1,2,3")
-    eval_scenes(args.out, size=args.size, seeds=seeds)
+    if args.scene and seeds is None:
+        seeds = []  # only the scenes asked for
+    eval_scenes(args.out, size=args.size, seeds=seeds, xml_scenes=args.scene or ())
     return 0
 
 
@@ -382,7 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--size", default="small", choices=["small", "full"],
                    help="scenes small: 2 rooms at 160 px (about a minute), full: 6 rooms at 480 px; hdri small: "
                         "3 headings at 75 degrees, full: 8 headings x 60/75/90 degrees")
-    e.add_argument("--seeds", help="room seeds, comma-separated (default: the size's)")
+    e.add_argument("--seeds", help="scenes: procedural room seeds, comma-separated (default: the size's)")
+    e.add_argument("--scene", action="append", help="scenes: a Mitsuba XML scene (file or folder, repeatable), "
+                                                    "e.g. ../shared/data/scenes/cornell-box")
     b.add_argument("--onnx", action="store_true",
                    help="seconds per stage of the ONNX path, with stand-in models of realistic size built here")
     b.add_argument("--shot", help="shot for --lights")

@@ -112,19 +112,43 @@ def room_shapes(r: Room) -> dict:
     return shapes
 
 
-def camera_sensor(camera_height_m: float, fov_deg: float, resolution, spp: int) -> dict:
+@dataclass
+class Frame:
+    """Where the project's camera frame lies in a scene's world:
+    ``p_scene = origin_m + R (p_ours - (0, h, 0))``; ours has the camera at
+    ``(0, h, 0)`` looking along +Z with +Y up (a procedural room: ``R = I``)."""
+
+    origin_m: np.ndarray
+    rotation: np.ndarray
+    camera_height_m: float
+
+    @classmethod
+    def level(cls, camera_height_m: float) -> "Frame":
+        return cls(np.array([0.0, camera_height_m, 0.0]), np.eye(3), float(camera_height_m))
+
+    def points_to_scene(self, points_ours) -> np.ndarray:
+        offset = np.asarray(points_ours, dtype=np.float64) - np.array([0.0, self.camera_height_m, 0.0])
+        return self.origin_m + offset @ self.rotation.T
+
+    def directions_to_scene(self, dirs_ours) -> np.ndarray:
+        return np.asarray(dirs_ours, dtype=np.float64) @ self.rotation.T
+
+
+def camera_sensor(frame: Frame, fov_deg: float, resolution, spp: int) -> dict:
     import mitsuba as mi
 
     width, height = resolution
+    origin = frame.origin_m
     return {"type": "perspective", "fov_axis": "x", "fov": float(fov_deg), "near_clip": 0.01, "far_clip": 1000.0,
-            "to_world": mi.ScalarTransform4f().look_at(origin=[0, camera_height_m, 0], target=[0, camera_height_m, 1],
-                                                       up=[0, 1, 0]),
+            "to_world": mi.ScalarTransform4f().look_at(origin=origin.tolist(),
+                                                       target=(origin + frame.rotation[:, 2]).tolist(),
+                                                       up=frame.rotation[:, 1].tolist()),
             "film": {"type": "hdrfilm", "width": int(width), "height": int(height), "rfilter": {"type": "box"},
                      "pixel_format": "rgb"},
             "sampler": {"type": "multijitter", "sample_count": int(spp)}}
 
 
-def render_view(shapes: dict, camera_height_m: float, fov_deg: float, resolution, spp: int, seed: int = 0,
+def render_view(shapes: dict, frame: Frame, fov_deg: float, resolution, spp: int, seed: int = 0,
                 max_depth: int = 6) -> np.ndarray:
     """HDR linear Rec.709 ``(H, W, 3)`` of the camera's view of ``shapes``."""
     import mitsuba as mi
@@ -132,16 +156,16 @@ def render_view(shapes: dict, camera_height_m: float, fov_deg: float, resolution
     from depthlight_usd.render.variant import choose_variant
 
     choose_variant(log=lambda *_: None)
-    scene = mi.load_dict({"type": "scene", "sensor": camera_sensor(camera_height_m, fov_deg, resolution, spp),
+    scene = mi.load_dict({"type": "scene", "sensor": camera_sensor(frame, fov_deg, resolution, spp),
                           **shapes, "integrator": {"type": "path", "max_depth": max_depth}})
     return np.array(mi.render(scene, spp=spp, seed=seed), dtype=np.float64)[..., :3]
 
 
-def render_panorama(shapes: dict, camera_height_m: float, width_px: int, spp: int, seed: int = 0,
+def render_panorama(shapes: dict, frame: Frame, width_px: int, spp: int, seed: int = 0,
                     max_depth: int = 6) -> tuple:
     """``(radiance (H, W, 3) linear Rec.709, distance_m (H, W))`` at the camera,
-    in the project's lat-long mapping; one ray per pixel centre per sample
-    (jittered inside the pixel)."""
+    in the project's lat-long mapping; one ray per pixel per sample, jittered
+    inside the pixel."""
     import drjit as dr
     import mitsuba as mi
 
@@ -154,20 +178,20 @@ def render_panorama(shapes: dict, camera_height_m: float, width_px: int, spp: in
     height_px = width_px // 2
     n = width_px * height_px
     cols, rows = np.meshgrid(np.arange(width_px), np.arange(height_px))
-    origin = mi.Point3f(np.zeros(n), np.full(n, camera_height_m), np.zeros(n))
+    origin = mi.Point3f(*[np.full(n, c) for c in frame.origin_m])
     rng = np.random.default_rng(seed)
     total = np.zeros((n, 3))
     for k in range(spp):
         u = (cols.ravel() + rng.random(n)) / width_px
         v = (rows.ravel() + rng.random(n)) / height_px
-        d = conventions.uv_to_direction(u, v)
+        d = frame.directions_to_scene(conventions.uv_to_direction(u, v))
         sampler = mi.load_dict({"type": "independent"})
         sampler.seed(seed * 1000 + k, n)
         ray = mi.Ray3f(origin, mi.Vector3f(d[:, 0], d[:, 1], d[:, 2]))
         value, _, _ = integrator.sample(scene, sampler, ray)
         total += np.array(value, dtype=np.float64).T
     u, v = conventions.pixel_centres_uv(width_px, height_px)
-    d = conventions.uv_to_direction(u, v).reshape(-1, 3)
+    d = frame.directions_to_scene(conventions.uv_to_direction(u, v).reshape(-1, 3))
     si = scene.ray_intersect(mi.Ray3f(origin, mi.Vector3f(d[:, 0], d[:, 1], d[:, 2])))
     distance = np.where(np.array(si.is_valid()), np.array(si.t), 1000.0)
     dr.eval()

@@ -51,14 +51,6 @@ SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; ph
 SHADOW_RATIO = 0.97
 
 
-def object_positions(r, fov_deg: float) -> dict:
-    """Floor positions in view: ``near`` the window's side, ``far`` on the other."""
-    z = 2.8
-    x = 0.45 * z * np.tan(np.radians(fov_deg) / 2)
-    side = r.window["side"]
-    return {"near": (side * x, 0.0, z), "far": (-side * x, 0.0, z)}
-
-
 def _comp_rec709(shot_dir: Path) -> np.ndarray:
     from depthlight_usd.core import image_io
     from depthlight_usd.core.colour import acescg_to_rec709
@@ -74,33 +66,48 @@ def _errors(comp, truth, object_px, shadow_px, shadow_est, shadow_true, contact_
             "shadow_direction_deg": metrics.shadow_direction_error_deg(shadow_est, shadow_true, contact_px)}
 
 
-def run_case(seed: int, position: str, obj: str, size: dict, work: Path, log=print) -> dict:
-    """One room, object and position: truth, every method, their errors."""
+def scene_frame_objects(described, frame):
+    """The shot's objects (project frame) moved into the world's frame, as Mitsuba shapes."""
+    from dataclasses import replace
+
+    from depthlight_usd.render.mitsuba_scene import object_shapes
+    from depthlight_usd.render.scene import SphereData
+
+    moved = []
+    for obj in described.objects:
+        if isinstance(obj, SphereData):
+            moved.append(replace(obj, centre=frame.points_to_scene(obj.centre[None])[0]))
+        else:
+            normals = None if obj.normals is None else frame.directions_to_scene(obj.normals)
+            moved.append(replace(obj, points=frame.points_to_scene(obj.points), normals=normals))
+    return object_shapes(replace(described, objects=moved))
+
+
+def run_case(world, position: str, obj: str, size: dict, work: Path, log=print) -> dict:
+    """One world, object and position: truth, every method, their errors."""
     from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.core import image_io
     from depthlight_usd.eval import scenes
     from depthlight_usd.pipeline import ObjectSpec, run_shot, run_stage
-    from depthlight_usd.render.mitsuba_scene import object_shapes
     from depthlight_usd.render.passes import project_points
     from depthlight_usd.render.scene import describe_shot, open_shot
 
-    r = scenes.room(seed)
     width = size["width_px"]
-    resolution = (width, width * 3 // 4)
-    fov = size["fov_deg"]
-    shapes = scenes.room_shapes(r)
-    case = work / f"room{seed}_{obj}_{position}"
+    resolution = (width, int(round(width * world.aspect)))
+    fov, frame, shapes, seed = world.fov_deg, world.frame, world.shapes, world.seed
+    camera_height_m = frame.camera_height_m
+    case = work / f"{world.name}_{obj}_{position}"
     case.mkdir(parents=True, exist_ok=True)
-    plate_hdr = scenes.render_view(shapes, r.camera_height_m, fov, resolution, size["spp"], seed=seed)
+    plate_hdr = scenes.render_view(shapes, frame, fov, resolution, size["spp"], seed=seed)
     exposure = scenes.phone_exposure(plate_hdr)
     plate = case / "plate.png"
     image_io.write_png(plate, scenes.phone_ldr(plate_hdr, exposure))
     obj_file, obj_scale = scenes.evaluation_objects(work / "objects")[obj]
-    at = object_positions(r, fov)[position]
-    pano, distance = scenes.render_panorama(shapes, r.camera_height_m, size["pano_px"], size["pano_spp"], seed=seed)
+    at = world.positions[position]
+    pano, distance = scenes.render_panorama(shapes, frame, size["pano_px"], size["pano_spp"], seed=seed)
     image_io.write_exr(case / "true_pano.exr", exposure * pano, force_float=True)
     image_io.write_exr(case / "true_depth.exr", distance, channels=["Z"], force_float=True)
-    result = {"seed": seed, "object": obj, "position": position, "at_m": list(at), "exposure": exposure,
+    result = {"world": world.name, "object": obj, "position": position, "at_m": list(at), "exposure": exposure,
               "methods": {}}
     comps, aovs, seconds = {}, {}, {}
     render_options = {"width_px": width, "spp": size["render_spp"]}
@@ -116,7 +123,7 @@ def run_case(seed: int, position: str, obj: str, size: dict, work: Path, log=pri
         else:
             folder, methods, options, depth_file = runs[method]
             shot = case / folder
-            run_shot(plate, out=shot, camera_height_m=r.camera_height_m, fov_deg=fov, quality=size["quality"],
+            run_shot(plate, out=shot, camera_height_m=camera_height_m, fov_deg=fov, quality=size["quality"],
                      objects=[ObjectSpec(str(obj_file), at, obj_scale)], options={**options, "render": render_options},
                      methods=methods, depth_file=depth_file, render=True, comp=True, force=True,
                      log=lambda *_: None)
@@ -124,7 +131,7 @@ def run_case(seed: int, position: str, obj: str, size: dict, work: Path, log=pri
         comps[method] = _comp_rec709(shot)
         aovs[method] = read_aovs(shot / "render" / "aovs.exr")
     described = describe_shot(open_shot(case / "shot"))
-    with_objects = scenes.render_view({**shapes, **object_shapes(described)}, r.camera_height_m, fov, resolution,
+    with_objects = scenes.render_view({**shapes, **scene_frame_objects(described, frame)}, frame, fov, resolution,
                                       size["spp"], seed=seed)
     truth = np.clip(exposure * with_objects, 0.0, 1.0)
     object_px = aovs["depthlight"]["mask"][..., 0] >= 0.999
@@ -144,14 +151,14 @@ def run_case(seed: int, position: str, obj: str, size: dict, work: Path, log=pri
     for preset in size["presets"]:  # the speed / accuracy trade: depthlight at each preset's own spp
         shot = case / f"preset_{preset}"
         start = time.perf_counter()
-        run_shot(plate, out=shot, camera_height_m=r.camera_height_m, fov_deg=fov, quality=preset,
+        run_shot(plate, out=shot, camera_height_m=camera_height_m, fov_deg=fov, quality=preset,
                  objects=[ObjectSpec(str(obj_file), at, obj_scale)], options={"render": {"width_px": width}},
                  render=True, comp=True, force=True, log=lambda *_: None)
         error = float(np.sqrt(np.mean((_comp_rec709(shot) - truth)[object_px] ** 2)))
         result["presets"][preset] = {"seconds": time.perf_counter() - start, "objects_rmse": error}
     _contact_sheet(case / "contact.png", np.clip(exposure * plate_hdr, 0, 1), truth, comps)
     row = result["methods"]
-    log(f"room {seed} {obj} {position:<4}: object RMSE " + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in METHODS))
+    log(f"{world.name} {obj} {position:<5}: object RMSE " + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in METHODS))
     return result
 
 
@@ -203,7 +210,7 @@ def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
               "| case | " + " | ".join(f"{m} obj RMSE" for m in METHODS) + " |",
               "|---|" + "---|" * len(METHODS)]
     for c in cases:
-        lines.append(f"| room {c['seed']} {c['object']} {c['position']} | "
+        lines.append(f"| {c['world']} {c['object']} {c['position']} | "
                      + " | ".join(cell(c["methods"][m]["objects_rmse"]) for m in METHODS) + " |")
     lines += ["", "| preset | seconds per case | object RMSE |", "|---|---|---|"]
     lines += [f"| {p} | {cell(v['seconds'])} | {cell(v['objects_rmse'])} |" for p, v in summary["presets"].items()]
@@ -232,20 +239,27 @@ def plot_presets(path: Path, cases: list) -> None:
     plt.close(fig)
 
 
-def eval_scenes(out, *, size: str = "small", seeds=None, log=print) -> dict:
+def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), log=print) -> dict:
+    """The suite over procedural rooms (``seeds``) and Mitsuba XML scenes
+    (``xml_scenes``, paths); see the module docstring."""
     from depthlight_usd.errors import InvalidParameterError
+    from depthlight_usd.eval import worlds as world_kinds
 
     if size not in SIZES:
         raise InvalidParameterError(f"unknown suite size {size!r}: use {', '.join(SIZES)}")
     settings = dict(SIZES[size])
     out = Path(out)
     work = out / "cases"
+    worlds = [world_kinds.procedural(seed, settings["fov_deg"]) for seed in (settings["seeds"] if seeds is None
+                                                                             else seeds)]
+    worlds += [world_kinds.from_xml(path) for path in xml_scenes]
+    if not worlds:
+        raise InvalidParameterError("nothing to evaluate: give room seeds or --scene FILE")
+    todo = [(w, obj, pos) for w in worlds for obj in settings["objects"] for pos in w.positions]
     cases = []
-    todo = [(seed, obj, pos) for seed in (seeds or settings["seeds"]) for obj in settings["objects"]
-            for pos in ("near", "far")]
-    for i, (seed, obj, position) in enumerate(todo):
-        log(f"[eval] case {i + 1}/{len(todo)}: room {seed}, {obj} {position}")
-        cases.append(run_case(seed, position, obj, settings, work, log=log))
+    for i, (world, obj, position) in enumerate(todo):
+        log(f"[eval] case {i + 1}/{len(todo)}: {world.name}, {obj} {position}")
+        cases.append(run_case(world, position, obj, settings, work, log=log))
     summary = summarise(cases)
     summary["presets"] = {p: {k: float(np.mean([c["presets"][p][k] for c in cases])) for k in ("seconds", "objects_rmse")}
                           for p in settings["presets"]}

@@ -1,0 +1,107 @@
+"""The scenes the synthetic suite evaluates in: procedural rooms and Mitsuba
+XML scenes passed by path (e.g. ``../shared/data/scenes/cornell-box``).
+
+A :class:`World` holds the scene's Mitsuba shapes, the :class:`~depthlight_usd.eval.scenes.Frame`
+that puts the project's camera frame into it, the photo's field of view,
+and named floor positions for the objects (the project's coordinates: the
+camera at ``(0, h, 0)`` looking along +Z).
+
+An XML scene's camera is its first sensor, levelled: its forward direction
+projected on the horizontal plane (+Y up), its field of view the sensor's.
+Object positions are where camera rays through NDC ``x = +-0.3`` (left and
+right) and the highest ``y`` in ``-0.45 .. -0.95`` that does meet an
+upward-facing surface (the floor) land; the camera's height ``h`` is its
+height above that floor, the plate's aspect the sensor film's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from depthlight_usd.errors import InputFileError
+
+
+@dataclass
+class World:
+    name: str
+    shapes: dict
+    frame: object
+    fov_deg: float
+    positions: dict
+    seed: int = 0
+    aspect: float = 0.75  # plate height / width
+
+
+def object_positions(r, fov_deg: float) -> dict:
+    """Floor positions in view: ``near`` the window's side, ``far`` on the other."""
+    z = 2.8
+    x = 0.45 * z * np.tan(np.radians(fov_deg) / 2)
+    side = r.window["side"]
+    return {"near": (side * x, 0.0, z), "far": (-side * x, 0.0, z)}
+
+
+def procedural(seed: int, fov_deg: float) -> World:
+    from depthlight_usd.eval import scenes
+
+    r = scenes.room(seed)
+    return World(f"room{seed}", scenes.room_shapes(r), scenes.Frame.level(r.camera_height_m), fov_deg,
+                 object_positions(r, fov_deg), seed)
+
+
+def from_xml(path) -> World:
+    import mitsuba as mi
+
+    from depthlight_usd.eval.scenes import Frame
+    from depthlight_usd.render.variant import choose_variant
+
+    path = Path(path).expanduser()
+    if path.is_dir():
+        path = path / "scene.xml"
+    if not path.is_file():
+        raise InputFileError(f"Mitsuba scene not found: {path} (give a scene .xml or its folder)")
+    choose_variant(log=lambda *_: None)
+    try:
+        scene = mi.load_file(str(path))
+    except Exception as exc:  # Mitsuba raises RuntimeError with its parser's message
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputFileError(f"Mitsuba scene {path} cannot be loaded: {first[:200]}") from None
+    if not scene.sensors():
+        raise InputFileError(f"Mitsuba scene {path} has no sensor to take the camera from")
+    sensor = scene.sensors()[0]
+    matrix = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
+    origin, forward = matrix[:3, 3], matrix[:3, 2]
+    up = np.array([0.0, 1.0, 0.0])
+    level = forward - up * float(forward @ up)
+    if np.linalg.norm(level) < 1e-6:
+        raise InputFileError(f"the camera of {path} looks straight up or down: no level view to take")
+    level /= np.linalg.norm(level)
+    rotation = np.column_stack([np.cross(up, level), up, level])
+    params = mi.traverse(sensor)
+    fov = float(np.array(params["x_fov"]).ravel()[0])
+    film_w, film_h = (int(x) for x in np.array(params["film.size"]).ravel()[:2])
+    aspect = film_h / film_w
+    tan = np.tan(np.radians(fov) / 2)
+    floor_hits = {}
+    for name, x_ndc in (("left", 0.3), ("right", -0.3)):  # +X is the image's left
+        for y_ndc in np.linspace(-0.45, -0.95, 11):  # the highest row below the centre that sees floor
+            d_ours = np.array([x_ndc * tan, y_ndc * tan * aspect, 1.0])
+            d = (d_ours / np.linalg.norm(d_ours)) @ rotation.T
+            hit = scene.ray_intersect(mi.Ray3f(mi.Point3f(*map(float, origin)), mi.Vector3f(*map(float, d))))
+            if bool(np.array(hit.is_valid()).ravel()[0]) and float(np.array(hit.n).ravel()[1]) > 0.8:
+                floor_hits[name] = np.array(hit.p, dtype=np.float64).ravel()
+                break
+    if not floor_hits:
+        raise InputFileError(f"no floor in view of the camera of {path} to put objects on")
+    # the camera's height above the floor it sees (the camera may stand outside the room, as in the Cornell box)
+    height = float(origin[1] - np.median([p[1] for p in floor_hits.values()]))
+    frame = Frame(origin, rotation, height)
+    positions = {}
+    for name, p_scene in floor_hits.items():
+        p_ours = (p_scene - origin) @ rotation + np.array([0.0, height, 0.0])
+        positions[name] = (float(p_ours[0]), float(p_ours[1]), float(p_ours[2]))
+    shapes = {f"shape_{i}": shape for i, shape in enumerate(scene.shapes())}
+    shapes.update({f"emitter_{i}": e for i, e in enumerate(scene.emitters()) if e.get_shape() is None})
+    return World(path.parent.name, shapes, frame, fov, positions, aspect=aspect)
