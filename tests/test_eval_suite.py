@@ -31,13 +31,16 @@ def test_rooms_render_plate_panorama_and_depth():
 @pytest.mark.skipif(choose_variant(log=lambda *_: None) != "llvm_ad_rgb", reason="the suite needs llvm_ad_rgb")
 def test_small_suite_report_and_direction(tmp_path, capsys):
     out = tmp_path / "report"
-    assert main(["eval", "--suite", "scenes", "--out", str(out), "--seeds", "1"]) == 0
+    config = tmp_path / "studio.toml"
+    config.write_text("[hdr]\nlight_gain = 40.0\n")  # a studio's own choice, run as one more method
+    assert main(["eval", "--suite", "scenes", "--out", str(out), "--seeds", "1", "--config", str(config)]) == 0
     assert "case 2/2" in capsys.readouterr().out  # progress
     results = json.loads((out / "results.json").read_text())
     assert len(results["cases"]) == 2
     for case in results["cases"]:
         assert case["object_px"] > 20 and set(case["methods"]) == {"depthlight", "hdri-infinite", "mirror",
-                                                                    "depthlight-oracle", "hdri-infinite-oracle"}
+                                                                    "depthlight-oracle", "hdri-infinite-oracle",
+                                                                    "configured"}
         assert (out / "cases" / f"room1_diffuse-sphere_{case['position']}" / "contact.png").is_file()
         assert case["world"] == "room1"
     summary = results["summary"]

@@ -315,7 +315,7 @@ def _cmd_eval(args) -> int:
         return _fail(f"--seeds {args.seeds!r}: give whole numbers separated by commas, e.g. --seeds 1,2,3")
     if args.scene and seeds is None:
         seeds = []  # only the scenes asked for
-    eval_scenes(args.out, size=args.size, seeds=seeds, xml_scenes=args.scene or ())
+    eval_scenes(args.out, size=args.size, seeds=seeds, xml_scenes=args.scene or (), config=args.config)
     return 0
 
 
@@ -385,6 +385,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenes small: 2 rooms at 160 px (about a minute), full: 6 rooms at 480 px; hdri small: "
                         "3 headings at 75 degrees, full: 8 headings x 60/75/90 degrees")
     e.add_argument("--seeds", help="scenes: procedural room seeds, comma-separated (default: the size's)")
+    e.add_argument("--config", help="scenes: also run the pipeline with this studio config (its ONNX models, "
+                                    "its outpainter) as the method 'configured'")
     e.add_argument("--scene", action="append", help="scenes: a Mitsuba XML scene (file or folder, repeatable), "
                                                     "e.g. ../shared/data/scenes/cornell-box")
     b.add_argument("--onnx", action="store_true",

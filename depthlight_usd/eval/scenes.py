@@ -4,8 +4,8 @@ A room is a box (floor at y = 0, the camera at ``(0, h, 0)`` looking along
 +Z, world +X on the image's left: the project's conventions) with diffuse
 walls, a floor and a ceiling of their own colours, a window (an emissive
 rectangle in the front wall, seen by the camera as the paper's inputs see
-their light), a ceiling lamp ahead (a small emissive rectangle) and a table
-(a box). ``room(seed)`` draws their sizes, colours and places.
+their light), a ceiling lamp ahead (a small emissive rectangle), a table (a
+box), and walls textured like plaster with panel lines (:func:`wall_texture`). ``room(seed)`` draws their sizes, colours and places.
 
 From it this module renders what the evaluation needs: the **plate** (the
 camera's HDR view, then a phone's LDR: auto exposure, clipping, sRGB,
@@ -73,9 +73,28 @@ def _rect(centre, u_half, v_half, normal, bsdf=None, radiance=None):
     return shape
 
 
-def _diffuse(colour):
-    return {"type": "twosided", "bsdf": {"type": "diffuse",
-                                         "reflectance": {"type": "rgb", "value": [float(c) for c in colour]}}}
+def _diffuse(colour, texture=None):
+    """Two-sided diffuse of ``colour``, modulated by a ``(H, W)`` texture in (0, 1] if given."""
+    import mitsuba as mi
+
+    if texture is None:
+        reflectance = {"type": "rgb", "value": [float(c) for c in colour]}
+    else:
+        image = np.asarray(texture, np.float32)[:, :, None] * np.asarray(colour, np.float32)[None, None, :]
+        reflectance = {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(image)), "raw": True}
+    return {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": reflectance}}
+
+
+def wall_texture(seed: int, size_px: int = 128) -> np.ndarray:
+    """A plaster-like texture in [0.75, 1]: smoothed noise plus faint panel lines."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed + 1000)
+    noise = ndimage.gaussian_filter(rng.normal(size=(size_px, size_px)), 3.0, mode="wrap")
+    noise = (noise - noise.min()) / max(np.ptp(noise), 1e-9)
+    lines = np.ones((size_px, size_px))
+    lines[:, :: size_px // 4] = 0.85
+    return (0.75 + 0.25 * noise) * lines
 
 
 def room_shapes(r: Room) -> dict:
@@ -88,7 +107,7 @@ def room_shapes(r: Room) -> dict:
     w, b, f, h = r.half_width_m, r.back_m, r.front_m, r.height_m
     cz = (f - b) / 2
     half_d = (f + b) / 2
-    walls = _diffuse(r.colours["walls"])
+    walls = _diffuse(r.colours["walls"], wall_texture(r.seed))
     shapes = {
         "floor": _rect([0, 0, cz], [w, 0, 0], [0, 0, half_d], [0, 1, 0], _diffuse(r.colours["floor"])),
         "ceiling": _rect([0, h, cz], [w, 0, 0], [0, 0, half_d], [0, -1, 0], _diffuse(r.colours["ceiling"])),

@@ -19,7 +19,9 @@ clipped to [0, 1] (where a composite lives):
     file``): what is left is the representation's error, not the estimate's;
 ``mirror``
     Khan et al. 2006's panorama (``--panorama-method mirror``), the paper's
-    weakest baseline, otherwise the default pipeline.
+    weakest baseline, otherwise the default pipeline;
+``configured`` (with ``--config``)
+    the pipeline with a studio config: its ONNX models or outpainter.
 
 Per case and method: RMSE over the object's pixels (coverage 1 in the
 render), RMSE over the shadow region (truth with / without objects < 0.97,
@@ -83,7 +85,7 @@ def scene_frame_objects(described, frame):
     return object_shapes(replace(described, objects=moved))
 
 
-def run_case(world, position: str, obj: str, size: dict, work: Path, log=print) -> dict:
+def run_case(world, position: str, obj: str, size: dict, work: Path, config=None, log=print) -> dict:
     """One world, object and position: truth, every method, their errors."""
     from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.core import image_io
@@ -113,8 +115,10 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, log=print) 
     render_options = {"width_px": width, "spp": size["render_spp"]}
     runs = {"depthlight": ("shot", {}, {}, None), "mirror": ("mirror", {"panorama": "mirror"}, {}, None),
             "depthlight-oracle": ("oracle", {"hdr": "file", "depth": "file"},
-                                  {"hdr": {"path": str(case / "true_pano.exr")}}, case / "true_depth.exr")}
-    for method in METHODS:
+                                  {"hdr": {"path": str(case / "true_pano.exr")}}, case / "true_depth.exr"),
+            "configured": ("configured", {}, {}, None)}
+    methods_here = METHODS + (("configured",) if config else ())
+    for method in methods_here:
         start = time.perf_counter()
         if method.startswith("hdri-infinite"):
             shot = case / ("oracle" if method.endswith("oracle") else "shot")
@@ -125,8 +129,8 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, log=print) 
             shot = case / folder
             run_shot(plate, out=shot, camera_height_m=camera_height_m, fov_deg=fov, quality=size["quality"],
                      objects=[ObjectSpec(str(obj_file), at, obj_scale)], options={**options, "render": render_options},
-                     methods=methods, depth_file=depth_file, render=True, comp=True, force=True,
-                     log=lambda *_: None)
+                     methods=methods, depth_file=depth_file, config=config if method == "configured" else None,
+                     render=True, comp=True, force=True, log=lambda *_: None)
         seconds[method] = time.perf_counter() - start
         comps[method] = _comp_rec709(shot)
         aovs[method] = read_aovs(shot / "render" / "aovs.exr")
@@ -141,7 +145,7 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, log=print) 
     contact = project_points(described.camera, base[None], resolution)[0][0]
     # shadows for the direction metric: below the threshold only (render noise is no shadow)
     true_shadow = np.where(shadow_px, ratio, 1.0)
-    for method in METHODS:
+    for method in methods_here:
         est = aovs[method]["shadow"].mean(axis=-1)
         est_shadow = np.where((aovs[method]["mask"][..., 0] <= 0) & (est < SHADOW_RATIO), est, 1.0)
         result["methods"][method] = {**_errors(comps[method], truth, object_px, shadow_px, est_shadow, true_shadow,
@@ -158,7 +162,8 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, log=print) 
         result["presets"][preset] = {"seconds": time.perf_counter() - start, "objects_rmse": error}
     _contact_sheet(case / "contact.png", np.clip(exposure * plate_hdr, 0, 1), truth, comps)
     row = result["methods"]
-    log(f"{world.name} {obj} {position:<5}: object RMSE " + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in METHODS))
+    log(f"{world.name} {obj} {position:<5}: object RMSE "
+        + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in methods_here))
     return result
 
 
@@ -173,7 +178,7 @@ def _contact_sheet(path, plate, truth, comps) -> None:
 
 def summarise(cases: list) -> dict:
     summary = {}
-    for method in METHODS:
+    for method in cases[0]["methods"]:
         for key in ("objects_rmse", "shadow_rmse", "shadow_direction_deg", "seconds"):
             values = np.array([c["methods"][method][key] for c in cases], dtype=float)
             finite = values[np.isfinite(values)]
@@ -187,6 +192,7 @@ def summarise(cases: list) -> dict:
 
 
 def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
+    methods = list(cases[0]["methods"])
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps({"suite": "scenes", "size": size_name, "cases": cases,
                                                   "summary": summary}, indent=2, default=float))
@@ -197,7 +203,7 @@ def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
     def cell(v):
         return "-" if v is None else f"{v:.4g}"
 
-    for method in METHODS:
+    for method in methods:
         m = summary[method]
         lines.append(f"| {method} | {cell(m['objects_rmse']['mean'])} | {cell(m['objects_rmse']['worst'])} | "
                      f"{cell(m['shadow_rmse']['mean'])} | {cell(m['shadow_rmse']['worst'])} | "
@@ -207,11 +213,11 @@ def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
     oracle = summary["oracle_objects_rmse_ratio_vs_hdri_infinite"]
     lines += ["", f"depthlight / hdri-infinite object RMSE: {cell(ratio)} (target <= 0.7)",
               f"with oracle panorama and depth, depthlight / hdri-infinite: {cell(oracle)} (target <= 0.5)", "",
-              "| case | " + " | ".join(f"{m} obj RMSE" for m in METHODS) + " |",
-              "|---|" + "---|" * len(METHODS)]
+              "| case | " + " | ".join(f"{m} obj RMSE" for m in methods) + " |",
+              "|---|" + "---|" * len(methods)]
     for c in cases:
         lines.append(f"| {c['world']} {c['object']} {c['position']} | "
-                     + " | ".join(cell(c["methods"][m]["objects_rmse"]) for m in METHODS) + " |")
+                     + " | ".join(cell(c["methods"][m]["objects_rmse"]) for m in methods) + " |")
     lines += ["", "| preset | seconds per case | object RMSE |", "|---|---|---|"]
     lines += [f"| {p} | {cell(v['seconds'])} | {cell(v['objects_rmse'])} |" for p, v in summary["presets"].items()]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
@@ -239,9 +245,11 @@ def plot_presets(path: Path, cases: list) -> None:
     plt.close(fig)
 
 
-def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), log=print) -> dict:
+def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=None, log=print) -> dict:
     """The suite over procedural rooms (``seeds``) and Mitsuba XML scenes
-    (``xml_scenes``, paths); see the module docstring."""
+    (``xml_scenes``, paths); see the module docstring. ``config``: a studio
+    config (its ONNX models, its outpainter) run as one more method,
+    ``configured``."""
     from depthlight_usd.errors import InvalidParameterError
     from depthlight_usd.eval import worlds as world_kinds
 
@@ -259,7 +267,7 @@ def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), log=prin
     cases = []
     for i, (world, obj, position) in enumerate(todo):
         log(f"[eval] case {i + 1}/{len(todo)}: {world.name}, {obj} {position}")
-        cases.append(run_case(world, position, obj, settings, work, log=log))
+        cases.append(run_case(world, position, obj, settings, work, config=config, log=log))
     summary = summarise(cases)
     summary["presets"] = {p: {k: float(np.mean([c["presets"][p][k] for c in cases])) for k in ("seconds", "objects_rmse")}
                           for p in settings["presets"]}
