@@ -36,11 +36,19 @@ class World:
 
 
 def object_positions(r, fov_deg: float) -> dict:
-    """Floor positions in view: ``near`` the window's side, ``far`` on the other."""
+    """Floor positions in view: ``near`` the window's side, ``far`` on the
+    other, and ``shadowed``: on the camera's side of the table, in the shadow
+    it casts from the window and the lamp beyond it, when that spot is in view."""
+    tan = np.tan(np.radians(fov_deg) / 2)
     z = 2.8
-    x = 0.45 * z * np.tan(np.radians(fov_deg) / 2)
+    x = 0.45 * z * tan
     side = r.window["side"]
-    return {"near": (side * x, 0.0, z), "far": (-side * x, 0.0, z)}
+    positions = {"near": (side * x, 0.0, z), "far": (-side * x, 0.0, z)}
+    table = r.table
+    sz = table["z_m"] - table["half_size_m"][2] - 0.35
+    if sz > 2.3 and abs(table["x_m"]) < 0.7 * sz * tan:
+        positions["shadowed"] = (float(table["x_m"]), 0.0, float(sz))
+    return positions
 
 
 def procedural(seed: int, fov_deg: float) -> World:
