@@ -18,6 +18,10 @@ EPILOG = """examples:
   depthlight comp shots/classroom/shot.usda
   depthlight run samples/classroom.jpg ... --render --comp      # photo to composite in one go
   depthlight stage depth shots/classroom --method room-prior
+  depthlight run photo.jpg --camera-height 1.5 --out shots/y --depth-model da2.onnx   # your ONNX model
+  depthlight run photo.jpg --config studio.toml --out shots/y                       # a studio's choices
+  depthlight render shots/classroom --light envmap            # the same panorama at infinity, to compare
+  depthlight eval --suite scenes --out report/                # composites against ground truth
   depthlight methods
 """
 
