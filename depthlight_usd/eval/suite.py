@@ -85,8 +85,10 @@ def scene_frame_objects(described, frame):
     return object_shapes(replace(described, objects=moved))
 
 
-def run_case(world, position: str, obj: str, size: dict, work: Path, config=None, log=print) -> dict:
-    """One world, object and position: truth, every method, their errors."""
+def run_case(world, position: str, obj: str, size: dict, work: Path, config=None, objects=None,
+             log=print) -> dict:
+    """One world, object and position: truth, every method, their errors.
+    ``objects``: name -> (file, scale), :func:`~depthlight_usd.eval.scenes.evaluation_objects`."""
     from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.core import image_io
     from depthlight_usd.eval import scenes
@@ -104,7 +106,7 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     exposure = scenes.phone_exposure(plate_hdr)
     plate = case / "plate.png"
     image_io.write_png(plate, scenes.phone_ldr(plate_hdr, exposure))
-    obj_file, obj_scale = scenes.evaluation_objects(work / "objects")[obj]
+    obj_file, obj_scale = (objects or scenes.evaluation_objects(work / "objects"))[obj]
     at = world.positions[position]
     pano, distance = scenes.render_panorama(shapes, frame, size["pano_px"], size["pano_spp"], seed=seed)
     image_io.write_exr(case / "true_pano.exr", exposure * pano, force_float=True)
@@ -264,10 +266,13 @@ def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=N
     if not worlds:
         raise InvalidParameterError("nothing to evaluate: give room seeds or --scene FILE")
     todo = [(w, obj, pos) for w in worlds for obj in settings["objects"] for pos in w.positions]
+    from depthlight_usd.eval.scenes import evaluation_objects
+
+    objects = evaluation_objects(work / "objects")
     cases = []
     for i, (world, obj, position) in enumerate(todo):
         log(f"[eval] case {i + 1}/{len(todo)}: {world.name}, {obj} {position}")
-        cases.append(run_case(world, position, obj, settings, work, config=config, log=log))
+        cases.append(run_case(world, position, obj, settings, work, config=config, objects=objects, log=log))
     summary = summarise(cases)
     summary["presets"] = {p: {k: float(np.mean([c["presets"][p][k] for c in cases])) for k in ("seconds", "objects_rmse")}
                           for p in settings["presets"]}
