@@ -25,7 +25,7 @@ clipped to [0, 1] (where a composite lives):
 
 Per case and method: RMSE over the object's pixels (coverage 1 in the
 render), RMSE over the shadow region (truth with / without objects < 0.97,
-off the object), the shadow direction error in degrees
+off the object, within 1.5 object sizes of it), the shadow direction error in degrees
 (:func:`~depthlight_usd.eval.metrics.shadow_direction_error_deg`, the
 truth's shadow being that ratio) and the seconds. Writes ``results.json``
 (every number), ``summary.md`` (mean and worst per method, ours against
@@ -51,6 +51,21 @@ SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; ph
              "objects": ("diffuse-sphere", "glossy-sphere", "bunny")},
 }
 SHADOW_RATIO = 0.97
+
+
+def near_object(object_px: np.ndarray, reach: float = 1.5) -> np.ndarray:
+    """Pixels within ``reach`` times the object's image size of its bounding box:
+    where its shadow can be (the object changes the noise of the whole render,
+    not its light)."""
+    near = np.zeros_like(object_px, dtype=bool)
+    rows, cols = np.nonzero(object_px)
+    if rows.size == 0:
+        return near
+    h, w = np.ptp(rows) + 1, np.ptp(cols) + 1
+    r0, r1 = max(0, int(rows.min() - reach * h)), int(rows.max() + reach * h) + 1
+    c0, c1 = max(0, int(cols.min() - reach * w)), int(cols.max() + reach * w) + 1
+    near[r0:r1, c0:c1] = True
+    return near
 
 
 def _comp_rec709(shot_dir: Path) -> np.ndarray:
@@ -142,7 +157,7 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     truth = np.clip(exposure * with_objects, 0.0, 1.0)
     object_px = aovs["depthlight"]["mask"][..., 0] >= 0.999
     ratio = with_objects.mean(axis=-1) / np.maximum(plate_hdr.mean(axis=-1), 1e-9)
-    shadow_px = (ratio < SHADOW_RATIO) & (aovs["depthlight"]["mask"][..., 0] <= 0)
+    shadow_px = (ratio < SHADOW_RATIO) & (aovs["depthlight"]["mask"][..., 0] <= 0) & near_object(object_px)
     base = np.array([at[0], 0.0, at[2]])
     contact = project_points(described.camera, base[None], resolution)[0][0]
     # shadows for the direction metric: below the threshold only (render noise is no shadow)
