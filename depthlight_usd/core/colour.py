@@ -73,6 +73,11 @@ def srgb_encode(linear):
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055).astype(np.float32)
 
 
+def luminance_rec709(rgb_rec709):
+    """Relative luminance ``Y = 0.2126 R + 0.7152 G + 0.0722 B`` of linear Rec.709 (ITU-R BT.709)."""
+    return np.asarray(rgb_rec709, dtype=np.float64)[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
+
+
 def luminance_acescg(rgb_acescg):
     """Luminance Y of ACEScg values (the AP1 row of the RGB->XYZ matrix)."""
     weights = np.array([0.2722287168, 0.6740817658, 0.0536895174])

@@ -46,15 +46,22 @@ def estimate_panorama(photo_path, fov_deg: float, pano_px: int, fill: str) -> np
     return np.maximum(acescg_to_rec709(HDR_METHODS.get(None).function(ldr)), 0.0)
 
 
-def run_crop(pano_path: Path, heading_deg: float, fov_deg: float, size: dict, work: Path) -> dict:
+def load_panorama(pano_path: Path, width_px: int) -> np.ndarray:
+    """An HDR panorama file as linear Rec.709 at ``width_px x width_px / 2``."""
+    from depthlight_usd.core import image_io
+
+    hdr = image_io.to_rgb(image_io.read_image(pano_path, what="HDR panorama"))
+    return image_io.resize_area(np.maximum(hdr, 0).astype(np.float32), width_px, width_px // 2)
+
+
+def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: float, size: dict, work: Path) -> dict:
+    """One crop of the panorama ``hdr`` (read from ``pano_path``): photo, estimates, probes, errors."""
     from depthlight_usd.core import image_io
     from depthlight_usd.core.colour import srgb_encode
     from depthlight_usd.eval import metrics
     from depthlight_usd.eval.probes import crop_heading_deg, panorama_crop, probe_spheres
     from depthlight_usd.eval.scenes import phone_exposure, phone_ldr
 
-    hdr = image_io.to_rgb(image_io.read_image(pano_path, what="HDR panorama")).astype(np.float64)
-    hdr = image_io.resize_area(np.maximum(hdr, 0).astype(np.float32), size["pano_px"], size["pano_px"] // 2)
     width, height = size["photo_px"]
     view = panorama_crop(hdr, fov_deg, heading_deg, width, height)
     exposure = phone_exposure(view)
@@ -92,9 +99,12 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, log=print) -> dict:
     work = out / "crops"
     work.mkdir(parents=True, exist_ok=True)
     todo = [(p, h, f) for p in panoramas for h in settings["headings_deg"] for f in settings["fovs_deg"]]
-    crops = []
+    crops, loaded = [], {}
     for i, (pano, heading, fov) in enumerate(todo):
-        crops.append(run_crop(pano, heading, fov, settings, work))
+        if pano not in loaded:
+            loaded.clear()  # one panorama in memory at a time
+            loaded[pano] = load_panorama(pano, settings["pano_px"])
+        crops.append(run_crop(pano, loaded[pano], heading, fov, settings, work))
         d = crops[-1]["methods"]
         log(f"[eval] crop {i + 1}/{len(todo)}: {pano.stem} heading {heading:g} fov {fov:g}: diffuse si-RMSE "
             + ", ".join(f"{m} {d[m]['diffuse']['si_rmse']:.4f}" for m in METHODS))

@@ -220,7 +220,9 @@ def render_panorama(shapes: dict, frame: Frame, width_px: int, spp: int, seed: i
 def phone_exposure(hdr_rec709: np.ndarray, key: float = 0.18) -> float:
     """Auto exposure: the image's geometric-mean luminance maps to ``key``
     (the photographic zone-V convention, Reinhard et al. 2002)."""
-    lum = hdr_rec709 @ np.array([0.2126, 0.7152, 0.0722])
+    from depthlight_usd.core.colour import luminance_rec709
+
+    lum = luminance_rec709(hdr_rec709)
     return float(key / np.exp(np.mean(np.log(np.maximum(lum, 1e-6)))))
 
 

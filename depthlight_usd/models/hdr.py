@@ -46,7 +46,7 @@ def ldr_to_hdr(pano_ldr_acescg: np.ndarray, model: runtime.Model, *, encoding: s
                saturation: float = 0.95) -> tuple:
     """``(radiance_acescg (H, W, 3), notes)`` (module docstring)."""
     from depthlight_usd.core import image_io
-    from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_encode
+    from depthlight_usd.core.colour import acescg_to_rec709, luminance_rec709, rec709_to_acescg, srgb_encode
 
     height, width = pano_ldr_acescg.shape[:2]
     name, size = model.image_input(0, 3)
@@ -60,8 +60,7 @@ def ldr_to_hdr(pano_ldr_acescg: np.ndarray, model: runtime.Model, *, encoding: s
     if out.shape[:2] != (height, width):
         out = image_io.resize_area(out, width, height)
     out = np.maximum(out, 0.0)
-    luminance = np.array([0.2126, 0.7152, 0.0722], np.float32)
-    y_in, y_out = linear @ luminance, out @ luminance
+    y_in, y_out = luminance_rec709(linear), luminance_rec709(out)
     unsaturated = (linear.max(axis=-1) <= saturation) & (linear.min(axis=-1) >= MIN_UNSATURATED) & (y_out > 1e-8)
     if unsaturated.sum() < 16:
         raise model.fail("fewer than 16 unsaturated pixels to set the HDR scale",

@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from depthlight_usd.core import colour
 from depthlight_usd.core.registry import Registry
 
 METHODS = Registry("lights", default="objects")
@@ -186,11 +187,6 @@ def resolve(method: str | None) -> tuple:
     return name, None
 
 
-def luminance_rec709(rgb: np.ndarray) -> np.ndarray:
-    """Relative luminance ``Y = 0.2126 R + 0.7152 G + 0.0722 B`` of linear Rec.709 (ITU-R BT.709)."""
-    return np.asarray(rgb, dtype=np.float64)[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
-
-
 def cell_luminance(luminance: np.ndarray) -> np.ndarray:
     """Integral (mean) of the bilinear interpolant of ``luminance`` ``(H, W)``
     over each cell between four texel centres, u wrapping: the mean of its
@@ -294,7 +290,7 @@ def object_sampled(bitmap_texture, shot):
     emitter_mesh = make_mesh("emitter_uv", mesh.points, mesh.faces, mesh.uv)  # its uv parameterization
     half_diagonal2_m2 = float(np.sum((bounds[1] - bounds[0]) ** 2)) / 4.0
     grid = GEOMETRY_GRID
-    luminance = np.nan_to_num(np.maximum(luminance_rec709(shot.emitter.radiance_rec709), 0.0))
+    luminance = np.nan_to_num(np.maximum(colour.luminance_rec709(shot.emitter.radiance_rec709), 0.0))
     geometry = emitter_geometry(emitter_mesh, grid)
     points = bounding_box_points(bounds)
     weights = focus_weights(luminance, geometry, grid, points, soft_m2=SOFTENING_SHARE ** 2 * half_diagonal2_m2 + 1e-8,
