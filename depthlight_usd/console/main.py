@@ -309,7 +309,7 @@ def _cmd_eval(args) -> int:
     if args.suite == "hdri":
         from depthlight_usd.eval.hdri import eval_hdri
 
-        eval_hdri(args.out, size=args.size, panoramas=args.panorama)
+        eval_hdri(args.out, size=args.size, panoramas=args.panorama, config=args.config)
         return 0
     from depthlight_usd.eval.suite import eval_scenes
 
@@ -377,7 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="compare composites with ground truth (procedural rooms rendered in Mitsuba)",
                        description="Render procedural rooms (plate, true insertion), run the pipeline from the "
                                    "plate, and compare depthlight, hdri-infinite (the same panorama infinitely far) "
-                                   "and mirror (Khan et al. 2006) composites with the truth. Writes results.json, "
+                                   "and mirror (Khan et al. 2006) composites with the truth; or (--suite hdri) light "
+                                   "probe spheres from crops of real HDR panoramas. Writes results.json, "
                                    "summary.md and contact sheets.")
     e.add_argument("--suite", default="scenes", choices=["scenes", "hdri"],
                    help="scenes: procedural rooms with exact truth (default); hdri: crops of real HDR panoramas, "
@@ -389,8 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenes small: 2 rooms at 160 px (about a minute), full: 6 rooms at 480 px; hdri small: "
                         "3 headings at 75 degrees, full: 8 headings x 60/75/90 degrees")
     e.add_argument("--seeds", help="scenes: procedural room seeds, comma-separated (default: the size's)")
-    e.add_argument("--config", help="scenes: also run the pipeline with this studio config (its ONNX models, "
-                                    "its outpainter) as the method 'configured'")
+    e.add_argument("--config", help="also run the pipeline with this studio config (its ONNX models, its "
+                                    "outpainter) as the method 'configured'; hdri reads its [panorama] and [hdr]")
     e.add_argument("--scene", action="append", help="scenes: a Mitsuba XML scene (file or folder, repeatable), "
                                                     "e.g. ../shared/data/scenes/cornell-box")
     b.add_argument("--onnx", action="store_true",

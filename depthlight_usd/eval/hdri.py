@@ -10,8 +10,26 @@ three probe spheres at the camera (diffuse, matte silver, mirror:
 :func:`~depthlight_usd.eval.probes.probe_spheres`), compared with RMSE,
 scale-invariant RMSE and RGB angular error
 (:mod:`depthlight_usd.eval.metrics`), the StyleLight / DiffusionLight
-protocol. Methods: ``depthlight`` (the default panorama fill and HDR) and
-``mirror`` (Khan et al. 2006's fill, the same HDR).
+protocol.
+
+Methods (each with the pipeline's HDR stage on its LDR panorama):
+
+``depthlight``
+    the default panorama fill (``classical``);
+``mirror``
+    Khan et al. 2006's fill, the baseline;
+``oracle-fill``
+    the photo, and where the photo did not see, the true panorama as the
+    same phone would have recorded it (a perfect outpainter): what is left
+    is the HDR stage's error;
+``oracle-elevation``
+    the photo, and where it did not see, the true panorama's mean over
+    azimuth at each elevation: the best any fill can do that knows how the
+    light varies with elevation but not where around the room it is (a
+    diagnostic: how much a fill must know to beat the mirror);
+``configured`` (with ``--config``)
+    the panorama and HDR methods of a studio config (its inpainting
+    network, its outpainter command, its LDR-to-HDR network).
 """
 
 from __future__ import annotations
@@ -21,7 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = {"depthlight": "classical", "mirror": "mirror"}
+METHODS = ("depthlight", "mirror", "oracle-fill", "oracle-elevation")
+BASELINE = "mirror"
 SIZES = {"small": {"headings_deg": (0.0, 120.0, 240.0), "fovs_deg": (75.0,), "photo_px": (320, 240),
                    "pano_px": 512, "probe_px": 48, "probe_spp": 36},
          "full": {"headings_deg": tuple(range(0, 360, 45)), "fovs_deg": (60.0, 75.0, 90.0), "photo_px": (640, 480),
@@ -33,17 +52,41 @@ def default_panoramas() -> list:
     return sorted(SHARED_HDRI.glob("*.hdr")) if SHARED_HDRI.is_dir() else []
 
 
-def estimate_panorama(photo_path, fov_deg: float, pano_px: int, fill: str) -> np.ndarray:
-    """The pipeline's panorama + HDR stages on one photo: radiance, linear Rec.709."""
-    from depthlight_usd.core.colour import acescg_to_rec709
+def method_params(method: str, photo_path, fov_deg: float, config=None):
+    """The :class:`~depthlight_usd.pipeline.ShotParams` of a pipeline method:
+    its panorama and HDR stage methods and options."""
+    from depthlight_usd.core.config import load_config
     from depthlight_usd.pipeline import ShotParams, validate
-    from depthlight_usd.stages.hdr import METHODS as HDR_METHODS
-    from depthlight_usd.stages.panorama import panorama_from_inputs
 
-    params = validate(ShotParams(input_path=str(photo_path), camera_height_m=1.5, fov_deg=fov_deg,
-                                 input_kind="photo", methods={"panorama": fill}))
-    ldr, _ = panorama_from_inputs(params, photo_path, pano_px)
-    return np.maximum(acescg_to_rec709(HDR_METHODS.get(None).function(ldr)), 0.0)
+    methods, options = {"panorama": "mirror" if method == "mirror" else "classical"}, {}
+    if method == "configured":
+        cfg = load_config(config)
+        methods = {k: v for k, v in cfg.methods.items() if k in ("panorama", "hdr")}
+        options = {k: v for k, v in cfg.options.items() if k in ("panorama", "hdr")}
+    return validate(ShotParams(input_path=str(photo_path), camera_height_m=1.5, fov_deg=fov_deg,
+                               input_kind="photo", methods=methods, options=options))
+
+
+def estimate_panorama(params, photo_path, pano_px: int, oracle_ldr_rec709=None, oracle: str | None = None):
+    """The pipeline's panorama + HDR stages on one photo: radiance, linear Rec.709.
+
+    ``oracle`` (``"fill"`` or ``"elevation"``) replaces the fill of the
+    unseen part by the true LDR panorama ``oracle_ldr_rec709`` (sRGB-decoded
+    Rec.709, the photo's exposure) or by its mean over azimuth at each row."""
+    from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg
+    from depthlight_usd.stages.hdr import METHODS as HDR_METHODS
+    from depthlight_usd.stages.panorama import panorama_from_inputs, photo_acescg, project_photo
+
+    if oracle is None:
+        ldr, _ = panorama_from_inputs(params, photo_path, pano_px)
+    else:
+        seen, mask = project_photo(photo_acescg(photo_path), params.fov_deg, params.tilt_deg, pano_px)
+        true_ldr = rec709_to_acescg(oracle_ldr_rec709).astype(np.float32)
+        if oracle == "elevation":
+            true_ldr = np.broadcast_to(true_ldr.mean(axis=1, keepdims=True), true_ldr.shape)
+        ldr = np.where(mask[:, :, None] > 0, seen, true_ldr).astype(np.float32)
+    hdr = HDR_METHODS.get(params.method("hdr")).function(ldr, **params.stage_options("hdr"))
+    return np.maximum(acescg_to_rec709(hdr), 0.0)
 
 
 def load_panorama(pano_path: Path, width_px: int) -> np.ndarray:
@@ -54,10 +97,11 @@ def load_panorama(pano_path: Path, width_px: int) -> np.ndarray:
     return image_io.resize_area(np.maximum(hdr, 0).astype(np.float32), width_px, width_px // 2)
 
 
-def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: float, size: dict, work: Path) -> dict:
+def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: float, size: dict, work: Path,
+             methods=METHODS, config=None) -> dict:
     """One crop of the panorama ``hdr`` (read from ``pano_path``): photo, estimates, probes, errors."""
     from depthlight_usd.core import image_io
-    from depthlight_usd.core.colour import srgb_encode
+    from depthlight_usd.core.colour import srgb_decode, srgb_encode
     from depthlight_usd.eval import metrics
     from depthlight_usd.eval.probes import crop_heading_deg, panorama_crop, probe_spheres
     from depthlight_usd.eval.scenes import phone_exposure, phone_ldr
@@ -70,11 +114,14 @@ def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: floa
     image_io.write_png(photo, phone_ldr(view, exposure))
     shift = int(round(crop_heading_deg(hdr.shape[1], heading_deg) / 360 * hdr.shape[1]))
     truth = exposure * np.roll(hdr, shift, axis=1)
+    true_ldr = srgb_decode(phone_ldr(truth, 1.0))  # the whole panorama as the phone records the photo
     true_probes, disc = probe_spheres(truth, size["probe_px"], size["probe_spp"])
     result = {"panorama": pano_path.name, "heading_deg": heading_deg, "fov_deg": fov_deg, "methods": {}}
     sheet = [srgb_encode(np.clip(np.concatenate(list(true_probes.values()), axis=1), 0, 1))]
-    for method, fill in METHODS.items():
-        estimate = estimate_panorama(photo, fov_deg, size["pano_px"], fill)
+    for method in methods:
+        params = method_params(method, photo, fov_deg, config)
+        oracle = method.removeprefix("oracle-") if method.startswith("oracle-") else None
+        estimate = estimate_panorama(params, photo, size["pano_px"], true_ldr, oracle)
         probes, _ = probe_spheres(estimate, size["probe_px"], size["probe_spp"])
         result["methods"][method] = {
             material: {"rmse": metrics.rmse(probes[material], true_probes[material], disc),
@@ -86,7 +133,10 @@ def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: floa
     return result
 
 
-def eval_hdri(out, *, size: str = "small", panoramas=None, log=print) -> dict:
+def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=print) -> dict:
+    """The hdri suite (module docstring) into the folder ``out``: ``results.json``,
+    ``summary.md``, ``crops/`` (photos, probe sheets: truth, then one row per
+    method). ``config``: a studio config run as the method ``configured``."""
     from depthlight_usd.errors import InputFileError, InvalidParameterError
 
     if size not in SIZES:
@@ -95,6 +145,12 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, log=print) -> dict:
     panoramas = [Path(p) for p in (panoramas or default_panoramas())]
     if not panoramas:
         raise InputFileError(f"no HDR panoramas: none in {SHARED_HDRI} (give --panorama FILE, repeatable)")
+    for pano in panoramas:
+        if not pano.is_file():
+            raise InputFileError(f"HDR panorama not found: {pano} (give --panorama an existing .hdr/.exr file)")
+    methods = METHODS + (("configured",) if config else ())
+    if config:
+        method_params("configured", panoramas[0], 75.0, config)  # a bad config fails before any work
     out = Path(out)
     work = out / "crops"
     work.mkdir(parents=True, exist_ok=True)
@@ -104,30 +160,24 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, log=print) -> dict:
         if pano not in loaded:
             loaded.clear()  # one panorama in memory at a time
             loaded[pano] = load_panorama(pano, settings["pano_px"])
-        crops.append(run_crop(pano, loaded[pano], heading, fov, settings, work))
+        crops.append(run_crop(pano, loaded[pano], heading, fov, settings, work, methods, config))
         d = crops[-1]["methods"]
         log(f"[eval] crop {i + 1}/{len(todo)}: {pano.stem} heading {heading:g} fov {fov:g}: diffuse si-RMSE "
-            + ", ".join(f"{m} {d[m]['diffuse']['si_rmse']:.4f}" for m in METHODS))
-    summary = summarise(crops)
+            + ", ".join(f"{m} {d[m]['diffuse']['si_rmse']:.4f}" for m in methods))
+    summary = summarise(crops, methods)
     (out / "results.json").write_text(json.dumps({"suite": "hdri", "size": size, "crops": crops,
                                                   "summary": summary}, indent=2))
-    lines = [f"# Real HDR panoramas ({size}): {len(crops)} crops of {len(panoramas)} panoramas", "",
-             "| method | material | RMSE mean | si-RMSE mean | si-RMSE worst | angular deg mean |",
-             "|---|---|---|---|---|---|"]
-    for method in METHODS:
-        for material, row in summary[method].items():
-            lines.append(f"| {method} | {material} | {row['rmse']:.4g} | {row['si_rmse']:.4g} | "
-                         f"{row['si_rmse_worst']:.4g} | {row['angular_deg']:.3g} |")
-    lines += ["", f"depthlight's diffuse si-RMSE below mirror's on {100 * summary['diffuse_wins']:.0f} % of crops "
-                  "(target >= 80 %)"]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    (out / "summary.md").write_text(summary_markdown(summary, methods, size, len(crops), len(panoramas)))
     log(f"wrote {out / 'results.json'}, {out / 'summary.md'}, probe sheets in {work}")
     return {"crops": crops, "summary": summary}
 
 
-def summarise(crops: list) -> dict:
-    summary = {}
-    for method in METHODS:
+def summarise(crops: list, methods=METHODS) -> dict:
+    """Mean and worst of each metric per method and material, and per method
+    the share of crops whose diffuse si-RMSE is below the mirror's
+    (``diffuse_wins``)."""
+    summary = {"diffuse_wins": {}}
+    for method in methods:
         summary[method] = {}
         for material in crops[0]["methods"][method]:
             values = {k: np.array([c["methods"][method][material][k] for c in crops]) for k in
@@ -135,7 +185,23 @@ def summarise(crops: list) -> dict:
             summary[method][material] = {"rmse": float(values["rmse"].mean()), "si_rmse": float(values["si_rmse"].mean()),
                                          "si_rmse_worst": float(values["si_rmse"].max()),
                                          "angular_deg": float(values["angular_deg"].mean())}
-    wins = [c["methods"]["depthlight"]["diffuse"]["si_rmse"] < c["methods"]["mirror"]["diffuse"]["si_rmse"]
-            for c in crops]
-    summary["diffuse_wins"] = float(np.mean(wins))
+        if method != BASELINE:
+            wins = [c["methods"][method]["diffuse"]["si_rmse"] < c["methods"][BASELINE]["diffuse"]["si_rmse"]
+                    for c in crops]
+            summary["diffuse_wins"][method] = float(np.mean(wins))
     return summary
+
+
+def summary_markdown(summary: dict, methods, size: str, n_crops: int, n_panoramas: int) -> str:
+    lines = [f"# Real HDR panoramas ({size}): {n_crops} crops of {n_panoramas} panoramas", "",
+             "| method | material | RMSE mean | si-RMSE mean | si-RMSE worst | angular deg mean |",
+             "|---|---|---|---|---|---|"]
+    for method in methods:
+        for material, row in summary[method].items():
+            lines.append(f"| {method} | {material} | {row['rmse']:.4g} | {row['si_rmse']:.4g} | "
+                         f"{row['si_rmse_worst']:.4g} | {row['angular_deg']:.3g} |")
+    lines += ["", "| method | crops with diffuse si-RMSE below mirror's |", "|---|---|"]
+    lines += [f"| {m} | {100 * share:.0f} % |" for m, share in summary["diffuse_wins"].items()]
+    lines += ["", f"target: depthlight below mirror on >= 80 % of crops; measured "
+                  f"{100 * summary['diffuse_wins']['depthlight']:.0f} %"]
+    return "\n".join(lines) + "\n"
