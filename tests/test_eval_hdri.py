@@ -26,7 +26,7 @@ def panorama(tmp_path):
 def test_hdri_suite_on_a_made_up_panorama(tmp_path, panorama, capsys):
     out = tmp_path / "report"
     assert main(["eval", "--suite", "hdri", "--panorama", str(panorama), "--out", str(out)]) == 0
-    assert "crop 3/3" in capsys.readouterr().out
+    assert "] 3/3 100 %" in capsys.readouterr().out
     results = json.loads((out / "results.json").read_text())
     assert len(results["crops"]) == 3
     for crop in results["crops"]:

@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from depthlight_usd.core.progress import Progress
+
 METHODS = ("depthlight", "mirror", "oracle-fill", "oracle-elevation")
 BASELINE = "mirror"
 SIZES = {"small": {"headings_deg": (0.0, 120.0, 240.0), "fovs_deg": (75.0,), "photo_px": (320, 240),
@@ -156,18 +158,20 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=prin
     work.mkdir(parents=True, exist_ok=True)
     todo = [(p, h, f) for p in panoramas for h in settings["headings_deg"] for f in settings["fovs_deg"]]
     crops, loaded = [], {}
-    for i, (pano, heading, fov) in enumerate(todo):
+    progress = Progress(len(todo), log)
+    for pano, heading, fov in todo:
+        progress.step(f"crop {pano.stem} heading {heading:g} fov {fov:g}")
         if pano not in loaded:
             loaded.clear()  # one panorama in memory at a time
             loaded[pano] = load_panorama(pano, settings["pano_px"])
         crops.append(run_crop(pano, loaded[pano], heading, fov, settings, work, methods, config))
         d = crops[-1]["methods"]
-        log(f"[eval] crop {i + 1}/{len(todo)}: {pano.stem} heading {heading:g} fov {fov:g}: diffuse si-RMSE "
-            + ", ".join(f"{m} {d[m]['diffuse']['si_rmse']:.4f}" for m in methods))
+        log("    diffuse si-RMSE " + ", ".join(f"{m} {d[m]['diffuse']['si_rmse']:.4f}" for m in methods))
     summary = summarise(crops, methods)
     (out / "results.json").write_text(json.dumps({"suite": "hdri", "size": size, "crops": crops,
                                                   "summary": summary}, indent=2))
     (out / "summary.md").write_text(summary_markdown(summary, methods, size, len(crops), len(panoramas)))
+    progress.done(f"{len(crops)} crops")
     log(f"wrote {out / 'results.json'}, {out / 'summary.md'}, probe sheets in {work}")
     return {"crops": crops, "summary": summary}
 

@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from depthlight_usd.core.progress import Progress
+
 METHODS = ("depthlight", "hdri-infinite", "depthlight-oracle", "hdri-infinite-oracle", "mirror")
 SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; photo field of view
     "small": {"width_px": 160, "spp": 64, "render_spp": 64, "seeds": (1, 2), "quality": "draft", "fov_deg": 80.0,
@@ -285,13 +287,15 @@ def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=N
 
     objects = evaluation_objects(work / "objects")
     cases = []
-    for i, (world, obj, position) in enumerate(todo):
-        log(f"[eval] case {i + 1}/{len(todo)}: {world.name}, {obj} {position}")
+    progress = Progress(len(todo), log)
+    for world, obj, position in todo:
+        progress.step(f"case {world.name}, {obj} {position}")
         cases.append(run_case(world, position, obj, settings, work, config=config, objects=objects, log=log))
     summary = summarise(cases)
     summary["presets"] = {p: {k: float(np.mean([c["presets"][p][k] for c in cases])) for k in ("seconds", "objects_rmse")}
                           for p in settings["presets"]}
     write_report(out, cases, summary, size)
     plot_presets(out / "error_vs_time.png", cases)
+    progress.done(f"{len(cases)} cases")
     log(f"wrote {out / 'results.json'}, {out / 'summary.md'}, {len(cases)} contact sheets in {work}")
     return {"cases": cases, "summary": summary}
