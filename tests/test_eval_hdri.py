@@ -64,7 +64,10 @@ def test_a_configured_panorama_method_is_run_as_configured(tmp_path, panorama):
     assert main(["eval", "--suite", "hdri", "--panorama", str(panorama), "--config", str(config),
                  "--out", str(out)]) == 0
     for crop in json.loads((out / "results.json").read_text())["crops"]:
-        assert crop["methods"]["configured"] == crop["methods"]["mirror"]
+        for material, row in crop["methods"]["mirror"].items():
+            # the same panorama rendered twice: Mitsuba's threads add up in their own order, so the
+            # last bits differ (1e-13 relative measured); a different fill changes the 3rd digit
+            assert crop["methods"]["configured"][material] == pytest.approx(row, rel=1e-7)
     bad = tmp_path / "bad.toml"
     bad.write_text('[panorama]\nmethod = "onnx"\nmodel = "missing.onnx"\n')
     assert main(["eval", "--suite", "hdri", "--panorama", str(panorama), "--config", str(bad),

@@ -34,7 +34,7 @@ def test_small_suite_report_and_direction(tmp_path, capsys):
     config = tmp_path / "studio.toml"
     config.write_text("[hdr]\nlight_gain = 40.0\n")  # a studio's own choice, run as one more method
     assert main(["eval", "--suite", "scenes", "--out", str(out), "--seeds", "1", "--config", str(config)]) == 0
-    assert "case 2/2" in capsys.readouterr().out  # progress
+    assert "] 2/2 100 %" in capsys.readouterr().out  # progress
     results = json.loads((out / "results.json").read_text())
     assert len(results["cases"]) == 2
     for case in results["cases"]:
