@@ -48,3 +48,6 @@ def test_shadow_direction_error():
     assert metrics.shadow_direction_error_deg(est, true, (10, 10)) == pytest.approx(90.0)
     assert metrics.shadow_direction_error_deg(true, true, (10, 10)) == 0.0
     assert np.isnan(metrics.shadow_direction_error_deg(np.ones((21, 21)), true, (10, 10)))
+    # the true shadow 5 px from the contact: a direction at min_offset 4, none at 6
+    assert metrics.shadow_direction_error_deg(est, true, (10, 10), min_offset_px=4.0) == pytest.approx(90.0)
+    assert np.isnan(metrics.shadow_direction_error_deg(est, true, (10, 10), min_offset_px=6.0))

@@ -19,7 +19,9 @@ the leading axes (pixels counted); NaN is never produced for an empty mask
 ``shadow_direction_error_deg``
     The angle, seen from the object's contact point in the image, between
     the directions to the centroids of the true and the estimated shadow
-    (weights ``max(0, 1 - shadow)``): whether the shadow falls the right way.
+    (weights ``max(0, 1 - shadow)``): whether the shadow falls the right way;
+    ``nan`` (no direction) when the true centroid is within ``min_offset_px``
+    of the contact point (a shadow centred under the object, overhead light).
 """
 
 from __future__ import annotations
@@ -73,15 +75,16 @@ def shadow_centroid_px(shadow, min_weight: float = 1e-6):
     return float((xs * weight).sum() / total), float((ys * weight).sum() / total)
 
 
-def shadow_direction_error_deg(estimate_shadow, true_shadow, contact_px) -> float:
+def shadow_direction_error_deg(estimate_shadow, true_shadow, contact_px, min_offset_px: float = 0.0) -> float:
     """Angle between the image directions from ``contact_px`` to the true and the
-    estimated shadow centroids; ``nan`` when either has no shadow."""
+    estimated shadow centroids; ``nan`` when either has no shadow or the true
+    centroid is nearer the contact than ``min_offset_px`` (no direction to miss)."""
     est, true = shadow_centroid_px(estimate_shadow), shadow_centroid_px(true_shadow)
     if est is None or true is None:
         return float("nan")
     a = np.subtract(est, contact_px)
     b = np.subtract(true, contact_px)
     norms = np.linalg.norm(a) * np.linalg.norm(b)
-    if norms <= 0:
+    if norms <= 0 or np.linalg.norm(b) < min_offset_px:
         return float("nan")
     return float(np.degrees(np.arccos(np.clip(np.dot(a, b) / norms, -1.0, 1.0))))

@@ -77,12 +77,13 @@ def _comp_rec709(shot_dir: Path) -> np.ndarray:
     return np.clip(acescg_to_rec709(image_io.read_image(shot_dir / "comp" / "comp.exr")[..., :3]), 0.0, 1.0)
 
 
-def _errors(comp, truth, object_px, shadow_px, shadow_est, shadow_true, contact_px) -> dict:
+def _errors(comp, truth, object_px, shadow_px, shadow_est, shadow_true, contact_px, min_offset_px) -> dict:
     from depthlight_usd.eval import metrics
 
     return {"objects_rmse": metrics.rmse(comp, truth, object_px),
             "shadow_rmse": metrics.rmse(comp, truth, shadow_px),
-            "shadow_direction_deg": metrics.shadow_direction_error_deg(shadow_est, shadow_true, contact_px)}
+            "shadow_direction_deg": metrics.shadow_direction_error_deg(shadow_est, shadow_true, contact_px,
+                                                                       min_offset_px)}
 
 
 def scene_frame_objects(described, frame):
@@ -159,16 +160,21 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     truth = np.clip(exposure * with_objects, 0.0, 1.0)
     object_px = aovs["depthlight"]["mask"][..., 0] >= 0.999
     ratio = with_objects.mean(axis=-1) / np.maximum(plate_hdr.mean(axis=-1), 1e-9)
-    shadow_px = (ratio < SHADOW_RATIO) & (aovs["depthlight"]["mask"][..., 0] <= 0) & near_object(object_px)
+    near = near_object(object_px)
+    shadow_px = (ratio < SHADOW_RATIO) & (aovs["depthlight"]["mask"][..., 0] <= 0) & near
     base = np.array([at[0], 0.0, at[2]])
     contact = project_points(described.camera, base[None], resolution)[0][0]
-    # shadows for the direction metric: below the threshold only (render noise is no shadow)
+    # shadows for the direction metric: below the threshold and near the object only, for the truth and
+    # every estimate alike (render noise elsewhere is no shadow); a true shadow centred within a tenth of
+    # the object's image size of its contact point has no direction to get wrong
     true_shadow = np.where(shadow_px, ratio, 1.0)
+    rows, cols = np.nonzero(object_px)
+    min_offset_px = 0.1 * max(np.ptp(rows) + 1, np.ptp(cols) + 1) if rows.size else 0.0
     for method in methods_here:
         est = aovs[method]["shadow"].mean(axis=-1)
-        est_shadow = np.where((aovs[method]["mask"][..., 0] <= 0) & (est < SHADOW_RATIO), est, 1.0)
+        est_shadow = np.where((aovs[method]["mask"][..., 0] <= 0) & near & (est < SHADOW_RATIO), est, 1.0)
         result["methods"][method] = {**_errors(comps[method], truth, object_px, shadow_px, est_shadow, true_shadow,
-                                               contact), "seconds": seconds[method]}
+                                               contact, min_offset_px), "seconds": seconds[method]}
     result["object_px"], result["shadow_px"] = int(object_px.sum()), int(shadow_px.sum())
     result["presets"] = {}
     for preset in size["presets"]:  # the speed / accuracy trade: depthlight at each preset's own spp
