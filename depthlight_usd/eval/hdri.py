@@ -54,15 +54,14 @@ def default_panoramas() -> list:
     return sorted(SHARED_HDRI.glob("*.hdr")) if SHARED_HDRI.is_dir() else []
 
 
-def method_params(method: str, photo_path, fov_deg: float, config=None):
+def method_params(method: str, photo_path, fov_deg: float, cfg=None):
     """The :class:`~depthlight_usd.pipeline.ShotParams` of a pipeline method:
-    its panorama and HDR stage methods and options."""
-    from depthlight_usd.core.config import load_config
+    its panorama and HDR stage methods and options (``configured``: those of
+    the loaded config ``cfg``, :func:`~depthlight_usd.core.config.load_config`)."""
     from depthlight_usd.pipeline import ShotParams, validate
 
     methods, options = {"panorama": "mirror" if method == "mirror" else "classical"}, {}
     if method == "configured":
-        cfg = load_config(config)
         methods = {k: v for k, v in cfg.methods.items() if k in ("panorama", "hdr")}
         options = {k: v for k, v in cfg.options.items() if k in ("panorama", "hdr")}
     return validate(ShotParams(input_path=str(photo_path), camera_height_m=1.5, fov_deg=fov_deg,
@@ -100,7 +99,7 @@ def load_panorama(pano_path: Path, width_px: int) -> np.ndarray:
 
 
 def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: float, size: dict, work: Path,
-             methods=METHODS, config=None) -> dict:
+             methods=METHODS, cfg=None) -> dict:
     """One crop of the panorama ``hdr`` (read from ``pano_path``): photo, estimates, probes, errors."""
     from depthlight_usd.core import image_io
     from depthlight_usd.core.colour import srgb_decode, srgb_encode
@@ -121,7 +120,7 @@ def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: floa
     result = {"panorama": pano_path.name, "heading_deg": heading_deg, "fov_deg": fov_deg, "methods": {}}
     sheet = [srgb_encode(np.clip(np.concatenate(list(true_probes.values()), axis=1), 0, 1))]
     for method in methods:
-        params = method_params(method, photo, fov_deg, config)
+        params = method_params(method, photo, fov_deg, cfg)
         oracle = method.removeprefix("oracle-") if method.startswith("oracle-") else None
         estimate = estimate_panorama(params, photo, size["pano_px"], true_ldr, oracle)
         probes, _ = probe_spheres(estimate, size["probe_px"], size["probe_spp"])
@@ -150,9 +149,12 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=prin
     for pano in panoramas:
         if not pano.is_file():
             raise InputFileError(f"HDR panorama not found: {pano} (give --panorama an existing .hdr/.exr file)")
+    from depthlight_usd.core.config import load_config
+
     methods = METHODS + (("configured",) if config else ())
-    if config:
-        method_params("configured", panoramas[0], 75.0, config)  # a bad config fails before any work
+    cfg = load_config(config) if config else None
+    if cfg:
+        method_params("configured", panoramas[0], 75.0, cfg)  # unknown methods fail before any work
     out = Path(out)
     work = out / "crops"
     work.mkdir(parents=True, exist_ok=True)
@@ -164,7 +166,7 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=prin
         if pano not in loaded:
             loaded.clear()  # one panorama in memory at a time
             loaded[pano] = load_panorama(pano, settings["pano_px"])
-        crops.append(run_crop(pano, loaded[pano], heading, fov, settings, work, methods, config))
+        crops.append(run_crop(pano, loaded[pano], heading, fov, settings, work, methods, cfg))
         d = crops[-1]["methods"]
         log("    diffuse si-RMSE " + ", ".join(f"{m} {d[m]['diffuse']['si_rmse']:.4f}" for m in methods))
     summary = summarise(crops, methods)
