@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from depthlight_usd.eval.probes import crop_heading_deg, panorama_crop, probe_spheres
+from depthlight_usd.eval.probes import crop_shift_px, panorama_crop, probe_spheres
 from depthlight_usd.stages.panorama import project_photo
 
 
@@ -43,7 +43,7 @@ def test_a_crop_reprojected_matches_the_panorama_where_seen(heading_deg, fov_deg
     crop = panorama_crop(pano, fov_deg, heading_deg, 320, 240)
     seen, mask = project_photo(crop, fov_deg, 0.0, width)
     # the crop looked along the heading: undo the roll to compare with the panorama
-    shift = int(round(crop_heading_deg(width, heading_deg) / 360 * width))
+    shift = crop_shift_px(width, heading_deg)
     back = np.roll(seen, -shift, axis=1)
     covered = np.roll(mask, -shift, axis=1) > 0
     assert covered.mean() > 0.03

@@ -104,7 +104,7 @@ def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: floa
     from depthlight_usd.core import image_io
     from depthlight_usd.core.colour import srgb_decode, srgb_encode
     from depthlight_usd.eval import metrics
-    from depthlight_usd.eval.probes import crop_heading_deg, panorama_crop, probe_spheres
+    from depthlight_usd.eval.probes import crop_shift_px, panorama_crop, probe_spheres
     from depthlight_usd.eval.scenes import phone_exposure, phone_ldr
 
     width, height = size["photo_px"]
@@ -113,8 +113,7 @@ def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: floa
     name = f"{pano_path.stem}_h{int(heading_deg):03d}_f{int(fov_deg)}"
     photo = work / f"{name}.png"
     image_io.write_png(photo, phone_ldr(view, exposure))
-    shift = int(round(crop_heading_deg(hdr.shape[1], heading_deg) / 360 * hdr.shape[1]))
-    truth = exposure * np.roll(hdr, shift, axis=1)
+    truth = exposure * np.roll(hdr, crop_shift_px(hdr.shape[1], heading_deg), axis=1)
     true_ldr = srgb_decode(phone_ldr(truth, 1.0))  # the whole panorama as the phone records the photo
     true_probes, disc = probe_spheres(truth, size["probe_px"], size["probe_spp"])
     result = {"panorama": pano_path.name, "heading_deg": heading_deg, "fov_deg": fov_deg, "methods": {}}
@@ -138,6 +137,7 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=prin
     """The hdri suite (module docstring) into the folder ``out``: ``results.json``,
     ``summary.md``, ``crops/`` (photos, probe sheets: truth, then one row per
     method). ``config``: a studio config run as the method ``configured``."""
+    from depthlight_usd.core.config import load_config
     from depthlight_usd.errors import InputFileError, InvalidParameterError
 
     if size not in SIZES:
@@ -149,8 +149,6 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=prin
     for pano in panoramas:
         if not pano.is_file():
             raise InputFileError(f"HDR panorama not found: {pano} (give --panorama an existing .hdr/.exr file)")
-    from depthlight_usd.core.config import load_config
-
     methods = METHODS + (("configured",) if config else ())
     cfg = load_config(config) if config else None
     if cfg:

@@ -60,19 +60,17 @@ def panorama_crop(pano: np.ndarray, fov_deg: float, heading_deg: float, width_px
                   tilt_deg: float = 0.0) -> np.ndarray:
     """The perspective view (module docstring); ``pano`` rolled by
     ``round(heading / 360 * W)`` columns first (so the heading used is that
-    rounded one: :func:`crop_heading_deg`)."""
+    rounded one: :func:`crop_shift_px`)."""
     from depthlight_usd.stages.panorama import sample_panorama_for_camera
 
-    shift = _shift_px(pano.shape[1], heading_deg)
+    shift = crop_shift_px(pano.shape[1], heading_deg)
     return sample_panorama_for_camera(np.roll(pano, shift, axis=1), fov_deg, tilt_deg, width_px, height_px)
 
 
-def crop_heading_deg(pano_width_px: int, heading_deg: float) -> float:
-    """The heading :func:`panorama_crop` really uses (whole panorama pixels)."""
-    return _shift_px(pano_width_px, heading_deg) * 360.0 / pano_width_px
-
-
-def _shift_px(width_px: int, heading_deg: float) -> int:
+def crop_shift_px(width_px: int, heading_deg: float) -> int:
+    """The columns :func:`panorama_crop` rolls a ``width_px`` wide panorama by
+    for ``heading_deg`` (whole pixels: the heading really used is
+    ``shift * 360 / width_px``)."""
     # u = (1 - lon / pi) / 2: turning the camera left by h (towards +X) is u decreasing by h / 360,
     # i.e. rolling the panorama right by h / 360 W columns brings that direction to u = 0.5
     return int(round(heading_deg / 360.0 * width_px))
