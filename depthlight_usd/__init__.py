@@ -5,15 +5,14 @@ Python API (mirrors the CLI)::
 
     import depthlight_usd
     depthlight_usd.run_shot("photo.jpg", out="shots/x", fov_deg=90, camera_height_m=1.2)
-    depthlight_usd.stages.depth.run("shots/x", method="room-prior")
+    depthlight_usd.run_stage("depth", "shots/x", method="room-prior")
 
 Importing the package registers the ``DepthLightShadowCatcherAPI`` schema
 plugin with USD (before any stage is opened).
 """
 
-__version__ = "0.1.0"
-
-from depthlight_usd.usd import schema as _schema  # noqa: E402
+from depthlight_usd.version import __version__
+from depthlight_usd.usd import schema as _schema
 
 _schema.register()
 

@@ -4,20 +4,25 @@ so a failure never leaves a half-written shot and never touches an input."""
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
+from depthlight_usd.comp import stage as comp_stage
+from depthlight_usd.core import layout
 from depthlight_usd.core.image_io import HDR_EXTENSIONS, image_size
+from depthlight_usd.core.layout import ORDER, RENDER_ORDER
+from depthlight_usd.core.params import ObjectSpec, ShotParams
 from depthlight_usd.core.presets import DEFAULT_QUALITY, get_preset
 from depthlight_usd.core.records import file_digest, make_record
-from depthlight_usd.core.stage import StageContext, stored_record
+from depthlight_usd.framework.stage import StageContext, stored_record
+from depthlight_usd.render import stage as render_stage
+from depthlight_usd.stages import SPECS
 from depthlight_usd.errors import (
     InputFileError,
     InvalidParameterError,
@@ -25,58 +30,11 @@ from depthlight_usd.errors import (
     ShotStateError,
 )
 
+#: every stage by name: the estimation stages, then the render delegate and the compositor
+STAGES = {**SPECS, "render": render_stage.SPEC, "comp": comp_stage.SPEC}
 INPUT_KINDS = ("auto", "photo", "pano-ldr", "pano-hdr")
 OBJECT_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz", ".ply", ".obj")
-SHOT_LAYER = "shot.usda"
-
-
-@dataclass
-class ObjectSpec:
-    """A virtual object to insert: its file, where its base rests (metres,
-    world frame), a uniform scale and a rotation about +Y in degrees."""
-
-    path: str
-    at_m: tuple = (0.0, 0.0, 2.0)
-    scale: float = 1.0
-    rotate_y_deg: float = 0.0
-    name: str = ""
-
-
-@dataclass
-class ShotParams:
-    """Every parameter of a shot; stages read the subset they need.
-
-    ``options`` holds per-stage method options, e.g.
-    ``{"hdr": {"light_gain": 20.0}, "depth": {"ceiling_height_m": 2.7}}``.
-    ``source`` is the shot-relative copy of the input, set by the camera stage.
-    """
-
-    input_path: str
-    camera_height_m: float
-    fov_deg: float = 90.0
-    tilt_deg: float = 0.0
-    input_kind: str = "auto"
-    quality: str = "preview"
-    objects: list = field(default_factory=list)
-    methods: dict = field(default_factory=dict)
-    options: dict = field(default_factory=dict)
-    depth_file: str | None = None
-    source: str = ""
-
-    def method(self, stage: str) -> str | None:
-        return self.methods.get(stage)
-
-    def stage_options(self, stage: str) -> dict:
-        return dict(self.options.get(stage, {}))
-
-    def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
-
-    @classmethod
-    def from_json(cls, text: str) -> "ShotParams":
-        data = json.loads(text)
-        data["objects"] = [ObjectSpec(**{**o, "at_m": tuple(o["at_m"])}) for o in data.get("objects", [])]
-        return cls(**data)
+SHOT_LAYER = layout.SHOT
 
 
 def resolve_input_kind(path: Path, kind: str) -> str:
@@ -142,8 +100,6 @@ def validate(params: ShotParams) -> ShotParams:
         if not dpath.is_file():
             raise InputFileError(f"depth file not found: {dpath} (give a depth EXR in metres)")
         depth_file = str(dpath.resolve())
-    from depthlight_usd.stages import STAGES
-
     for stage_name, method in params.methods.items():
         spec = STAGES.get(stage_name)
         if spec is None or spec.methods is None:
@@ -184,7 +140,7 @@ def _record_for(spec, params: ShotParams, shot_dir: Path) -> dict:
     if spec.methods is not None:
         method = spec.methods.get(method).name
     return make_record(spec.name, spec.version, method, spec.parameters(params, get_preset(params.quality)),
-                       _input_digests(spec.inputs(params), shot_dir))
+                       _input_digests(spec.inputs(params, shot_dir), shot_dir))
 
 
 def _log_summary(summary: dict, log: Callable) -> None:
@@ -197,8 +153,6 @@ def _log_summary(summary: dict, log: Callable) -> None:
 def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable = print, force: bool = False) -> dict:
     """Run one stage in ``shot_dir`` (already a working copy). Returns a
     summary ``{stage, skipped, seconds, outputs, notes}``."""
-    from depthlight_usd.stages import STAGES
-
     spec = STAGES[stage_name]
     preset = get_preset(params.quality)
     record = _record_for(spec, params, shot_dir)
@@ -268,8 +222,6 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
     ``{"shot": path, "stages": [summaries]}``.
     """
     from depthlight_usd.core.config import Config, load_config, merge_options
-    from depthlight_usd.stages import ORDER
-
     cfg = load_config(config) if config else Config()
 
     def pick(value, key, default):
@@ -330,8 +282,6 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     (``depthlight render`` / ``comp`` do that: renders are expensive). Stages
     downstream are not re-run: the summary lists those now out of date.
     """
-    from depthlight_usd.stages import ORDER, RENDER_ORDER, STAGES
-
     if stage_name not in STAGES:
         raise InvalidParameterError(f"unknown stage {stage_name!r}; stages: {', '.join(ORDER + RENDER_ORDER)}")
     shot_dir = Path(shot_dir).expanduser().absolute()

@@ -94,7 +94,7 @@ def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only):
 def render(shot_usda: Path, variant=None, **kwargs):
     """Describe and render a test shot; returns the RenderResult."""
     from depthlight_usd.render.passes import render_passes
-    from depthlight_usd.render.scene import describe_shot, open_shot
+    from depthlight_usd.usd.scene import describe_shot, open_shot
     from depthlight_usd.render.variant import choose_variant
 
     choose_variant(variant, log=lambda *_: None)

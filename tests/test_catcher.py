@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from depthlight_usd.core import conventions
+from depthlight_usd.core import conventions, sampling
 from depthlight_usd.stages import catcher, depth
 
 
@@ -16,7 +16,7 @@ def _cloud_with_table(h=1.2, table_y=0.75):
     hit = conventions.camera_position_m(h) + dirs * t[..., None]
     on_table = (dirs[..., 1] < 0) & (np.abs(hit[..., 0]) < 0.5) & (hit[..., 2] > 1.5) & (hit[..., 2] < 2.5)
     d = np.where(on_table, t, d)
-    return catcher.point_cloud(d, h)
+    return sampling.point_cloud(d, h)
 
 
 def test_table_top_is_found_under_an_object_on_it():

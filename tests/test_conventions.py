@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from depthlight_usd.core import conventions
-from depthlight_usd.stages import panorama
+from depthlight_usd.core import conventions, sampling
 
 
 def test_domelight_convention_pinned():
@@ -48,7 +47,7 @@ def test_photo_corner_lands_on_frustum_corner(fov, tilt):
     tx, ty = conventions.tan_half_fov(fov, width, height)
     # top-left frustum corner in camera space (x right, y up, -z forward)
     corner_world = conventions.camera_rotation(tilt) @ np.array([-tx, ty, -1.0])
-    col, row, seen = panorama.photo_coordinates(corner_world[None] / np.linalg.norm(corner_world), fov, tilt, width, height)
+    col, row, seen = sampling.photo_coordinates(corner_world[None] / np.linalg.norm(corner_world), fov, tilt, width, height)
     assert seen[0]
     # the corner of the image is the outer edge of pixel (0, 0): (-0.5, -0.5) in centre coordinates
     assert col[0] == pytest.approx(-0.5, abs=1e-9)

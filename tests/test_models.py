@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ import onnx_models as om  # noqa: E402
 
 from depthlight_usd.bench.rooms import box_room_distance, box_room_panorama  # noqa: E402
 from depthlight_usd.core import conventions  # noqa: E402
-from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_decode  # noqa: E402
+from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg  # noqa: E402
 from depthlight_usd.errors import ModelError  # noqa: E402
 from depthlight_usd.models import depth, hdr, inpaint, runtime  # noqa: E402
 from depthlight_usd.models.command import run_outpainter  # noqa: E402

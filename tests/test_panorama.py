@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from depthlight_usd.core import conventions
+from depthlight_usd.core import conventions, sampling
 from depthlight_usd.stages import panorama
 from tests.conftest import synthetic_photo
 
@@ -30,7 +30,7 @@ def test_seen_pixels_stay_the_photo(photo, method):
 def test_projection_then_camera_view_gives_the_photo_back(photo):
     # a photo projected into a (fine) panorama and viewed again by the same camera is the photo
     seen_pano, mask = panorama.project_photo(photo, 60.0, 0.0, 2048)
-    view = panorama.sample_panorama_for_camera(seen_pano, 60.0, 0.0, photo.shape[1], photo.shape[0])
+    view = sampling.sample_panorama_for_camera(seen_pano, 60.0, 0.0, photo.shape[1], photo.shape[0])
     interior = (slice(4, -4), slice(4, -4))
     # two bilinear resamplings of a noisy image: ~1 % of the value range on average
     assert np.abs(view[interior] - photo[interior]).mean() < 0.01

@@ -43,7 +43,7 @@ def _irradiance_from_emitter(shot_scene, points, normals):
     area = 0.5 * np.linalg.norm(cross, axis=1)
     n_f = cross / np.maximum(2 * area[:, None], 1e-30)
     uv = em.mesh.uv[em.mesh.faces].mean(axis=1)
-    from depthlight_usd.stages.panorama import sample_panorama
+    from depthlight_usd.core.sampling import sample_panorama
 
     radiance = sample_panorama(em.radiance_rec709, uv[:, 0], uv[:, 1]) @ np.array([0.2126, 0.7152, 0.0722])
     bright = radiance > 0
@@ -84,7 +84,7 @@ def test_distance_matters_inverse_square(tmp_path):
     1 m from it about four times more than one 2 m from it: what an infinitely
     distant HDRI cannot do. The camera, between them, sees the lit sides whole."""
     from depthlight_usd.core import conventions
-    from depthlight_usd.render.scene import describe_shot, open_shot
+    from depthlight_usd.usd.scene import describe_shot, open_shot
 
     h, w = 64, 128
     dirs = conventions.panorama_directions(w, h)
@@ -125,7 +125,7 @@ def test_shadow_under_a_resting_sphere(tmp_path):
     shadow = colour.luminance_acescg(result.aovs["shadow"])
     assert np.isfinite(result.aovs["shadow"]).all()
     from depthlight_usd.render.passes import project_points
-    from depthlight_usd.render.scene import describe_shot, open_shot
+    from depthlight_usd.usd.scene import describe_shot, open_shot
 
     cam = describe_shot(open_shot(shot)).camera
     (under, far), _ = project_points(cam, np.array([[0.0, 0.0, 1.75], [0.8, 0.0, 1.3]]), (64, 48))
@@ -247,11 +247,11 @@ def _direct_light_estimates(shot_usda, method, point, normal, count=100_000):
     import mitsuba as mi
 
     from depthlight_usd.render import mitsuba_scene
-    from depthlight_usd.render.scene import describe_shot, open_shot
+    from depthlight_usd.usd.scene import describe_shot, open_shot
 
     choose_variant("llvm_ad_rgb", log=lambda *_: None)
     shot = describe_shot(open_shot(shot_usda))
-    scene = mi.load_dict({"type": "scene", **mitsuba_scene.emitter_shapes(shot, method)})
+    scene = mi.load_dict({"type": "scene", **mitsuba_scene.emitter_shapes(shot, mitsuba_scene.occluder_shapes(shot), method)})
     it = dr.zeros(mi.SurfaceInteraction3f, count)
     it.p = mi.Point3f(*map(float, point))
     it.n = mi.Normal3f(*map(float, normal))

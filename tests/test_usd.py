@@ -8,7 +8,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils, UsdValidation
 
 import depthlight_usd
-from depthlight_usd.stages import ORDER
+from depthlight_usd.core.layout import ORDER
 
 
 def test_shot_passes_every_usd_validator(sample_shot):
@@ -101,8 +101,8 @@ def test_object_base_rests_at_the_given_point(sample_shot):
 
 
 def test_every_stage_records_its_hash(sample_shot):
-    from depthlight_usd.core.stage import stored_record
-    from depthlight_usd.stages import STAGES
+    from depthlight_usd.framework.stage import stored_record
+    from depthlight_usd.pipeline import STAGES
 
     for name in ORDER:
         record = stored_record(sample_shot, STAGES[name])
@@ -124,7 +124,7 @@ def test_rerun_skips_unchanged_stages_and_redoes_changed_ones(shot_copy):
 
 
 def test_one_stage_alone_records_the_change(shot_copy):
-    result = depthlight_usd.stages.depth.run(shot_copy, options={"ceiling_height_m": 3.5}, log=lambda *_: None)
+    result = depthlight_usd.run_stage("depth", shot_copy, options={"ceiling_height_m": 3.5}, log=lambda *_: None)
     assert result["stages"][0]["stage"] == "depth" and not result["stages"][0]["skipped"]
     assert "emitter" in result["stale"]
     from depthlight_usd.pipeline import load_params

@@ -11,7 +11,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from depthlight_usd.stages import ORDER
+from depthlight_usd.core.layout import ORDER
 
 ESTIMATION = ("camera", "panorama", "hdr", "depth")
 

@@ -26,30 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.core import colour, image_io
+from depthlight_usd.core import colour, image_io, layout
 from depthlight_usd.errors import RenderError
-
-DISPLAY = "sRGB - Display"
-DEFAULT_VIEW = "Un-tone-mapped"
-AOV_CHANNELS = {
-    "objects": ("R", "G", "B", "A"),
-    "shadow": ("R", "G", "B"),
-    "catcher": ("R", "G", "B"),
-    "mask": ("A",),
-    "depth": ("Z",),
-}
-
-
-def aov_channel_names() -> list:
-    """``layer.channel`` names in file order (DESIGN.md)."""
-    return [f"{layer}.{c}" for layer, chans in AOV_CHANNELS.items() for c in chans]
-
-
-def pack_aovs(aovs: dict) -> np.ndarray:
-    """``(H, W, 14)`` array in :func:`aov_channel_names` order."""
-    return np.concatenate([np.asarray(aovs[name], np.float32).reshape(*aovs[name].shape[:2], -1)
-                           for name in AOV_CHANNELS], axis=-1)
-
 
 def read_aovs(path) -> dict:
     """The AOVs of ``render/aovs.exr`` by layer name, from the channel names."""
@@ -60,7 +38,7 @@ def read_aovs(path) -> dict:
     names = list(buf.spec().channelnames)
     pixels = buf.get_pixels(oiio.FLOAT)
     out = {}
-    for layer, chans in AOV_CHANNELS.items():
+    for layer, chans in layout.AOV_CHANNELS.items():
         try:
             idx = [names.index(f"{layer}.{c}") for c in chans]
         except ValueError:
@@ -89,13 +67,3 @@ def composite(aovs: dict, plate: np.ndarray, *, bleeding: bool = False) -> np.nd
     return (rgb + (1.0 - alpha) * background).astype(np.float32)
 
 
-def display_srgb(rgb_acescg: np.ndarray, view: str = DEFAULT_VIEW) -> np.ndarray:
-    """ACEScg -> sRGB display values in [0, 1] through OpenImageIO's OCIO
-    config (``sRGB - Display``, view ``Un-tone-mapped`` by default: the
-    photo's pixels come back as they were)."""
-    oiio = image_io._oiio()
-    buf = oiio.ImageBuf(np.ascontiguousarray(rgb_acescg, dtype=np.float32))
-    out = oiio.ImageBufAlgo.ociodisplay(buf, DISPLAY, view, colour.ACESCG_INTEROP_ID)
-    if out.has_error:
-        raise RenderError(f"OCIO display transform failed: {out.geterror()} (view {view!r})")
-    return np.clip(out.get_pixels(oiio.FLOAT), 0.0, 1.0)

@@ -73,7 +73,7 @@ def nuke_script(width: int, height: int, *, plate: str = "plate.exr", aovs: str 
 
 
 def write_nuke_script(path, width: int, height: int, **kwargs) -> Path:
-    from depthlight_usd import __version__
+    from depthlight_usd.version import __version__
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

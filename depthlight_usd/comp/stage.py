@@ -10,13 +10,10 @@ of ``sRGB - Display`` for the PNG, default ``Un-tone-mapped``).
 
 from __future__ import annotations
 
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.core import image_io, layout
 
-COMP = "comp/comp.exr"
-COMP_PNG = "comp/comp.png"
-NUKE = "comp/comp.nk"
-PLATE = "comp/plate.exr"
 OPTIONS = {"bleeding", "view"}
 
 
@@ -27,11 +24,8 @@ def _options(params) -> dict:
     return options
 
 
-def _inputs(params):
-    from depthlight_usd.render.stage import AOVS
-    from depthlight_usd.stages.camera import plate_relpath
-
-    return [AOVS, plate_relpath(params)]
+def _inputs(params, shot_dir):
+    return [layout.AOVS, *([params.plate_relpath] if params.input_path else [])]
 
 
 def _parameters(params, preset):
@@ -39,24 +33,23 @@ def _parameters(params, preset):
 
 
 def _compute(ctx):
-    from depthlight_usd.comp.composite import composite, display_srgb, plate_acescg, read_aovs
+    from depthlight_usd.comp.composite import composite, plate_acescg, read_aovs
     from depthlight_usd.comp.nuke import write_nuke_script
-    from depthlight_usd.render.scene import describe_camera, open_shot
-    from depthlight_usd.render.stage import AOVS
+    from depthlight_usd.usd.scene import describe_camera, open_shot
 
     options = _options(ctx.params)
-    aovs = read_aovs(ctx.path(AOVS))
+    aovs = read_aovs(ctx.path(layout.AOVS))
     height, width = aovs["objects"].shape[:2]
-    camera = describe_camera(open_shot(ctx.path("shot.usda")), "/World/Camera", (width, height))
+    camera = describe_camera(open_shot(ctx.path(layout.SHOT)), layout.CAMERA_PATH, (width, height))
     if camera.plate is None:
         raise InvalidParameterError("the camera has no depthlight:plate; re-run 'depthlight stage camera'")
     plate = plate_acescg(camera.plate, width, height)
     bleeding = bool(options.get("bleeding", False))
     comp = composite(aovs, plate, bleeding=bleeding)
-    ctx.write_exr(COMP, comp, force_float=True)
-    ctx.write_exr(PLATE, plate, force_float=True)
-    ctx.write_png(COMP_PNG, display_srgb(comp, options.get("view", "Un-tone-mapped")))
-    write_nuke_script(ctx.path(NUKE), width, height, bleeding=bleeding)
+    ctx.write_exr(layout.COMP, comp, force_float=True)
+    ctx.write_exr(layout.COMP_PLATE, plate, force_float=True)
+    ctx.write_png(layout.COMP_PNG, image_io.display_srgb(comp, options.get("view", "Un-tone-mapped")))
+    write_nuke_script(ctx.path(layout.NUKE), width, height, bleeding=bleeding)
     form = "additive (plate + catcher)" if bleeding else "ratio (plate x shadow)"
     return [f"{width}x{height}, {form}"]
 
@@ -64,11 +57,9 @@ def _compute(ctx):
 SPEC = StageSpec(
     name="comp",
     version=1,
-    outputs=(COMP, COMP_PNG, NUKE, PLATE),
+    outputs=(layout.COMP, layout.COMP_PNG, layout.NUKE, layout.COMP_PLATE),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
     description="differential composite into the plate: EXR, PNG and a Nuke script",
 )
-
-run = stage_runner(SPEC.name)

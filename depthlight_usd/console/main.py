@@ -268,7 +268,8 @@ def _print_outputs(shot_dir: Path, rels) -> None:
 
 
 def _cmd_methods(args) -> int:
-    from depthlight_usd.stages import ORDER, STAGES
+    from depthlight_usd.core.layout import ORDER
+    from depthlight_usd.pipeline import STAGES
 
     for name in ORDER:
         spec = STAGES[name]
@@ -324,7 +325,7 @@ def _cmd_eval(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from depthlight_usd import __version__
+    from depthlight_usd.version import __version__
 
     parser = argparse.ArgumentParser(
         prog="depthlight",
@@ -335,7 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"depthlight-usd {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run_parser(sub)
-    from depthlight_usd.stages import ORDER, RENDER_ORDER
+    from depthlight_usd.core.layout import ORDER, RENDER_ORDER
 
     s = sub.add_parser("stage", help="re-run one stage of an existing shot",
                        description="Re-run one stage of a shot with its recorded parameters (and any override); "

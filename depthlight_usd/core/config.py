@@ -26,6 +26,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from depthlight_usd.core.layout import ALL_STAGES
 from depthlight_usd.errors import InputFileError, InvalidParameterError
 
 RUN_KEYS = ("quality", "camera_height_m", "fov_deg", "tilt_deg", "input_kind")
@@ -43,8 +44,6 @@ class Config:
 
 def load_config(path) -> Config:
     """Read and check a config file (module docstring)."""
-    from depthlight_usd.stages import ORDER, RENDER_ORDER
-
     path = Path(path).expanduser()
     if not path.is_file():
         raise InputFileError(f"config file not found: {path} (give --config PATH to a .toml file)")
@@ -52,7 +51,7 @@ def load_config(path) -> Config:
         data = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputFileError(f"config {path} is not valid TOML: {exc} (fix the file; see docs/config.md)") from None
-    stages = ORDER + RENDER_ORDER
+    stages = ALL_STAGES
     config = Config()
     for table, values in data.items():
         if not isinstance(values, dict):

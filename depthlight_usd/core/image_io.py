@@ -206,3 +206,15 @@ def resize_area(pixels: np.ndarray, width_px: int, height_px: int) -> np.ndarray
     dst = oiio.ImageBufAlgo.resize(src, roi=roi)
     out = np.asarray(dst.get_pixels(oiio.FLOAT), dtype=np.float32)
     return out.reshape(int(height_px), int(width_px), nch) if pixels.ndim == 3 else out.reshape(int(height_px), int(width_px))
+
+
+def display_srgb(rgb_acescg: np.ndarray, view: str = "Un-tone-mapped") -> np.ndarray:
+    """ACEScg -> sRGB display values in [0, 1] through OpenImageIO's OCIO
+    config (``sRGB - Display``, view ``Un-tone-mapped`` by default: the
+    photo's pixels come back as they were)."""
+    oiio = _oiio()
+    buf = oiio.ImageBuf(np.ascontiguousarray(rgb_acescg, dtype=np.float32))
+    out = oiio.ImageBufAlgo.ociodisplay(buf, "sRGB - Display", view, ACESCG_INTEROP_ID)
+    if out.has_error:
+        raise InputFileError(f"OCIO display transform failed: {out.geterror()} (view {view!r})")
+    return np.clip(out.get_pixels(oiio.FLOAT), 0.0, 1.0)

@@ -14,7 +14,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from depthlight_usd import __version__
+from depthlight_usd.version import __version__
 
 _CHUNK = 1 << 20
 

@@ -61,7 +61,7 @@ def panorama_crop(pano: np.ndarray, fov_deg: float, heading_deg: float, width_px
     """The perspective view (module docstring); ``pano`` rolled by
     ``round(heading / 360 * W)`` columns first (so the heading used is that
     rounded one: :func:`crop_shift_px`)."""
-    from depthlight_usd.stages.panorama import sample_panorama_for_camera
+    from depthlight_usd.core.sampling import sample_panorama_for_camera
 
     shift = crop_shift_px(pano.shape[1], heading_deg)
     return sample_panorama_for_camera(np.roll(pano, shift, axis=1), fov_deg, tilt_deg, width_px, height_px)

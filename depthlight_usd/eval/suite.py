@@ -91,7 +91,7 @@ def scene_frame_objects(described, frame):
     from dataclasses import replace
 
     from depthlight_usd.render.mitsuba_scene import object_shapes
-    from depthlight_usd.render.scene import SphereData
+    from depthlight_usd.usd.scene import SphereData
 
     moved = []
     for obj in described.objects:
@@ -112,7 +112,7 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     from depthlight_usd.eval import scenes
     from depthlight_usd.pipeline import ObjectSpec, run_shot, run_stage
     from depthlight_usd.render.passes import project_points
-    from depthlight_usd.render.scene import describe_shot, open_shot
+    from depthlight_usd.usd.scene import describe_shot, open_shot
 
     width = size["width_px"]
     resolution = (width, int(round(width * world.aspect)))

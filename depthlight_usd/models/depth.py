@@ -195,7 +195,7 @@ def panorama_distance(pano_ldr_acescg: np.ndarray, camera_height_m: float, model
                       floor_below_deg: float = 35.0, far_m: float = 100.0, work_width_px: int = 1024) -> np.ndarray:
     """Metric distance ``(H, W)`` of every panorama pixel (module docstring)."""
     from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
-    from depthlight_usd.stages.panorama import sample_bilinear, sample_panorama
+    from depthlight_usd.core.sampling import sample_bilinear, sample_panorama
 
     if tiles not in LAYOUT_FOV_DEG:
         raise model.fail(f"unknown tile layout {tiles!r}", f"use one of {', '.join(LAYOUT_FOV_DEG)}")

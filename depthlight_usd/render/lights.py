@@ -280,14 +280,11 @@ def emitter_visibility(emitter_mesh, points: np.ndarray, geometry: dict) -> np.n
 
 
 @METHODS.register("objects", "importance-sample radiance x solid angle seen from the objects (default)")
-def object_sampled(bitmap_texture, shot):
-    from depthlight_usd.render.mitsuba_scene import make_mesh
-
+def object_sampled(bitmap_texture, shot, uv_mesh):
     bounds = shot.object_bounds()
     if bounds is None:
         return bitmap_texture
-    mesh = shot.emitter.mesh
-    emitter_mesh = make_mesh("emitter_uv", mesh.points, mesh.faces, mesh.uv)  # its uv parameterization
+    emitter_mesh = uv_mesh  # the emitter's triangles with their uv: its parameterization
     half_diagonal2_m2 = float(np.sum((bounds[1] - bounds[0]) ** 2)) / 4.0
     grid = GEOMETRY_GRID
     luminance = np.nan_to_num(np.maximum(colour.luminance_rec709(shot.emitter.radiance_rec709), 0.0))
@@ -299,15 +296,17 @@ def object_sampled(bitmap_texture, shot):
 
 
 @METHODS.register("texture", "importance-sample the radiance texture per texel (the camera's view)")
-def texture_sampled(bitmap_texture, shot):
+def texture_sampled(bitmap_texture, shot, uv_mesh):
     return bitmap_texture
 
 
 @METHODS.register("uniform", "sample the emitter uniformly by area (the baseline)")
-def area_sampled(bitmap_texture, shot):
+def area_sampled(bitmap_texture, shot, uv_mesh):
     return _texture_classes()["area"](bitmap_texture)
 
 
-def radiance_texture(bitmap_texture, shot, method: str | None = None):
-    """The emitter's radiance texture for light-sampling ``method`` in ``shot``."""
-    return METHODS.get(resolve(method)[0]).function(bitmap_texture, shot)
+def radiance_texture(bitmap_texture, shot, uv_mesh, method: str | None = None):
+    """The emitter's radiance texture for light-sampling ``method`` in ``shot``;
+    ``uv_mesh``: the emitter's triangles with their uv as an ``mi.Mesh`` (the
+    occluder the passes build anyway), for methods that need its geometry."""
+    return METHODS.get(resolve(method)[0]).function(bitmap_texture, shot, uv_mesh)

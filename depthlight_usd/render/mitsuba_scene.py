@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.render.scene import MeshData, ShotScene, SphereData
+from depthlight_usd.render import lights
+from depthlight_usd.usd.scene import MeshData, ShotScene, SphereData
 
 MIN_ALPHA = 1e-3
 #: Mitsuba pixel samplers offered. ``multijitter`` (default): correlated multi-jittered
@@ -144,31 +145,35 @@ def catcher_shapes(shot: ShotScene) -> dict:
 LIGHT_REPRESENTATIONS = ("mesh", "envmap")
 
 
-def emitter_shapes(shot: ShotScene, sampling: str | None = None, *, emitting: bool = True,
+def occluder_shapes(shot: ShotScene, representation: str = "mesh") -> dict:
+    """The emitter mesh as a black occluder with its uv (the room's geometry
+    without its light; also the uv parameterization light sampling needs).
+    None for ``envmap``: there is no room geometry."""
+    if shot.emitter is None or representation == "envmap":
+        return {}
+    mesh: MeshData = shot.emitter.mesh
+    return {"emitter_occluder": make_mesh("emitter_occluder", mesh.points, mesh.faces, mesh.uv)}
+
+
+def emitter_shapes(shot: ShotScene, occluders: dict, sampling: str | None = None, *,
                    representation: str = "mesh") -> dict:
     """The emitter mesh with its area light (radiance texture sampled as
-    ``sampling`` says, see :mod:`depthlight_usd.render.lights`);
-    ``emitting=False``: a black occluder only. ``representation="envmap"``:
-    the HDR panorama as an infinitely distant ``envmap`` instead (nothing
-    occludes: there is no room geometry)."""
+    ``sampling`` says, see :mod:`depthlight_usd.render.lights`, which reads the
+    geometry of ``occluders``, from :func:`occluder_shapes`).
+    ``representation="envmap"``: the HDR panorama as an infinitely distant
+    ``envmap`` instead (nothing occludes: there is no room geometry)."""
     import mitsuba as mi
-
-    from depthlight_usd.render import lights
 
     if shot.emitter is None:
         return {}
     if representation == "envmap":
-        if not emitting:
-            return {}
         # Mitsuba's envmap lat-long mapping is ours (docs/conventions.md) with the identity to_world:
         # checked against the emissive mesh 1 km away (tests/test_render_physics.py)
         bitmap = mi.Bitmap(np.ascontiguousarray(shot.emitter.radiance_rec709, dtype=np.float32))
         return {"environment": {"type": "envmap", "bitmap": bitmap}}
     mesh: MeshData = shot.emitter.mesh
-    if not emitting:
-        return {"emitter_occluder": make_mesh("emitter_occluder", mesh.points, mesh.faces)}
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "clamp"})
-    radiance = lights.radiance_texture(bitmap, shot, sampling)
+    radiance = lights.radiance_texture(bitmap, shot, occluders["emitter_occluder"], sampling)
     emitter = mi.load_dict({"type": "area", "radiance": radiance})
     return {"emitter": make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)}
 

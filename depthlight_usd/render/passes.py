@@ -45,7 +45,7 @@ import numpy as np
 from depthlight_usd.core import colour
 from depthlight_usd.errors import RenderError
 from depthlight_usd.render import lights, mitsuba_scene
-from depthlight_usd.render.scene import ShotScene
+from depthlight_usd.usd.scene import ShotScene
 
 #: spp per mi.render call: bounds the wavefront (memory) and paces progress lines
 CHUNK_SPP = 16
@@ -177,6 +177,72 @@ def shadow_ratio(with_acescg, without_acescg, floor_rel: float = SHADOW_FLOOR_RE
     return np.nan_to_num(ratio, nan=1.0, posinf=1.0, neginf=1.0)
 
 
+def _check_choices(shot: ShotScene, sampling, sampler, representation, result: RenderResult) -> None:
+    """Resolve the light-sampling method, pixel sampler and light
+    representation into ``result`` (unknown names: RenderError)."""
+    result.sampling, note = lights.resolve(sampling)
+    if note:
+        result.notes.append(note)
+    if sampler is not None and sampler not in mitsuba_scene.PIXEL_SAMPLERS:
+        raise RenderError(f"unknown pixel sampler {sampler!r}: use one of {', '.join(mitsuba_scene.PIXEL_SAMPLERS)}")
+    result.sampler = sampler or mitsuba_scene.PIXEL_SAMPLERS[0]
+    if representation not in mitsuba_scene.LIGHT_REPRESENTATIONS:
+        raise RenderError(f"unknown light representation {representation!r}: use one of "
+                          f"{', '.join(mitsuba_scene.LIGHT_REPRESENTATIONS)}")
+    if representation == "envmap":
+        result.notes.append("light: the HDR panorama as an infinitely distant environment (baseline)")
+    if not shot.objects:
+        result.notes.append("no objects under /World/Objects: objects.A = 0, shadow = 1 everywhere")
+
+
+def _object_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, aovs: dict, window, result) -> None:
+    """Lighting (objects lit by the room) and coverage (first hits on the
+    objects, radiance 1) into ``aovs`` inside ``window``."""
+    import mitsuba as mi
+
+    x0, y0, x1, y1 = window
+    lit = mitsuba_scene.build_scene(sensor, {**shapes["emitters"], **shapes["objects"]})
+    rgb, result.seconds["lighting"] = _render_chunks(lit, path, spp, seed, "lighting", log)
+    cover_scene = mitsuba_scene.build_scene(sensor, {**shapes["occluders"], **shapes["coverage"]})
+    first_hit = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
+    cover, result.seconds["coverage"] = _render_chunks(cover_scene, first_hit, spp, seed, "coverage", log)
+    alpha = np.clip(cover[..., 0], 0.0, 1.0)
+    aovs["objects"][y0:y1, x0:x1, :3] = colour.rec709_to_acescg(rgb)
+    aovs["objects"][y0:y1, x0:x1, 3] = alpha
+    aovs["mask"][y0:y1, x0:x1, 0] = alpha
+
+
+def _catcher_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, aovs: dict, window, result) -> None:
+    """The catchers rendered without and with the objects (the "with" pass
+    through the holdout integrator, so the objects themselves are not in it):
+    ``shadow = with / without`` and ``catcher = with - without``."""
+    import mitsuba as mi
+
+    x0, y0, x1, y1 = window
+    room = {**shapes["emitters"], **shapes["catchers"]}
+    without_scene = mitsuba_scene.build_scene(sensor, room)
+    without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log)
+    with_scene = mitsuba_scene.build_scene(sensor, {**room, **shapes["objects"]})
+    holdout = mi.load_dict({"type": "depthlight_holdout", "inner": path})
+    holdout.primary = without_scene
+    with_, result.seconds["with"] = _render_chunks(with_scene, holdout, spp, seed, "shadow with", log)
+    with_ap1, without_ap1 = colour.rec709_to_acescg(with_), colour.rec709_to_acescg(without)
+    aovs["shadow"][y0:y1, x0:x1] = shadow_ratio(with_ap1, without_ap1)
+    aovs["catcher"][y0:y1, x0:x1] = with_ap1 - without_ap1
+
+
+def _depth_pass(shot: ShotScene, shapes: dict, seed: int) -> np.ndarray:
+    """Distance from the camera of the first hit (objects, catchers, room), metres."""
+    import mitsuba as mi
+
+    depth_sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, DEPTH_SPP)
+    depth_scene = mitsuba_scene.build_scene(depth_sensor, {**shapes["occluders"], **shapes["objects"],
+                                                           **shapes["catchers"]})
+    depth_integrator = mi.load_dict({"type": "aov", "aovs": "dd.y:depth"})
+    depth_img = np.array(mi.render(depth_scene, integrator=depth_integrator, spp=DEPTH_SPP, seed=seed), dtype=np.float64)
+    return depth_img[..., -1:]
+
+
 def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | None = None,
                   sampling: str | None = None, sampler: str | None = None, seed: int = 0, crop: bool = True,
                   representation: str = "mesh", log=print) -> RenderResult:
@@ -191,68 +257,31 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
     width, height = shot.resolution
     result = RenderResult(aovs={}, crop=None, variant=mi.variant(), notes=list(shot.notes))
     t0 = time.perf_counter()
-    result.sampling, note = lights.resolve(sampling)
-    if note:
-        result.notes.append(note)
-    if sampler is not None and sampler not in mitsuba_scene.PIXEL_SAMPLERS:
-        raise RenderError(f"unknown pixel sampler {sampler!r}: use one of {', '.join(mitsuba_scene.PIXEL_SAMPLERS)}")
-    result.sampler = sampler or mitsuba_scene.PIXEL_SAMPLERS[0]
-    if representation not in mitsuba_scene.LIGHT_REPRESENTATIONS:
-        raise RenderError(f"unknown light representation {representation!r}: use one of "
-                          f"{', '.join(mitsuba_scene.LIGHT_REPRESENTATIONS)}")
-    if representation == "envmap":
-        result.notes.append("light: the HDR panorama as an infinitely distant environment (baseline)")
+    _check_choices(shot, sampling, sampler, representation, result)
     window = crop_window(shot) if crop else ((0, 0, width, height) if shot.objects else None)
     result.crop = window
-    objects = mitsuba_scene.object_shapes(shot)
-    catchers = mitsuba_scene.catcher_shapes(shot)
-    emitters = mitsuba_scene.emitter_shapes(shot, sampling, representation=representation)
+    occluders = mitsuba_scene.occluder_shapes(shot, representation)  # the room's mesh, built once
+    shapes = {"objects": mitsuba_scene.object_shapes(shot), "coverage": mitsuba_scene.object_shapes(shot, coverage=True),
+              "catchers": mitsuba_scene.catcher_shapes(shot), "occluders": occluders,
+              "emitters": mitsuba_scene.emitter_shapes(shot, occluders, sampling, representation=representation)}
     result.seconds["scene"] = time.perf_counter() - t0
-
     aovs = {
         "objects": np.zeros((height, width, 4)),
         "shadow": np.ones((height, width, 3)),
         "catcher": np.zeros((height, width, 3)),
         "mask": np.zeros((height, width, 1)),
     }
-    if not shot.objects:
-        result.notes.append("no objects under /World/Objects: objects.A = 0, shadow = 1 everywhere")
     path = mi.load_dict({"type": "path", "max_depth": max_depth, "hide_emitters": True})
     if window is not None:
-        x0, y0, x1, y1 = window
         sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, min(spp, CHUNK_SPP), crop=window,
                                            sampler=sampler)
-        lit = mitsuba_scene.build_scene(sensor, {**emitters, **objects})
-        rgb, result.seconds["lighting"] = _render_chunks(lit, path, spp, seed, "lighting", log)
-        cover_scene = mitsuba_scene.build_scene(
-            sensor, {**mitsuba_scene.emitter_shapes(shot, emitting=False, representation=representation),
-                           **mitsuba_scene.object_shapes(shot, coverage=True)})
-        first_hit = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
-        cover, result.seconds["coverage"] = _render_chunks(cover_scene, first_hit, spp, seed, "coverage", log)
-        alpha = np.clip(cover[..., 0], 0.0, 1.0)
-        aovs["objects"][y0:y1, x0:x1, :3] = colour.rec709_to_acescg(rgb)
-        aovs["objects"][y0:y1, x0:x1, 3] = alpha
-        aovs["mask"][y0:y1, x0:x1, 0] = alpha
+        _object_passes(shapes, sensor, spp, seed, path, log, aovs, window, result)
         if shot.catchers:
-            without_scene = mitsuba_scene.build_scene(sensor, {**emitters, **catchers})
-            without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log)
-            with_scene = mitsuba_scene.build_scene(sensor, {**emitters, **catchers, **objects})
-            holdout = mi.load_dict({"type": "depthlight_holdout", "inner": path})
-            holdout.primary = without_scene
-            with_, result.seconds["with"] = _render_chunks(with_scene, holdout, spp, seed, "shadow with", log)
-            with_ap1, without_ap1 = colour.rec709_to_acescg(with_), colour.rec709_to_acescg(without)
-            aovs["shadow"][y0:y1, x0:x1] = shadow_ratio(with_ap1, without_ap1)
-            aovs["catcher"][y0:y1, x0:x1] = with_ap1 - without_ap1
+            _catcher_passes(shapes, sensor, spp, seed, path, log, aovs, window, result)
         else:
             result.notes.append("no shadow catchers: shadow = 1, catcher = 0")
     t = time.perf_counter()
-    depth_sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, DEPTH_SPP)
-    shapes = {**mitsuba_scene.emitter_shapes(shot, emitting=False, representation=representation), **objects,
-              **catchers}
-    depth_scene = mitsuba_scene.build_scene(depth_sensor, shapes)
-    depth_integrator = mi.load_dict({"type": "aov", "aovs": "dd.y:depth"})
-    depth_img = np.array(mi.render(depth_scene, integrator=depth_integrator, spp=DEPTH_SPP, seed=seed), dtype=np.float64)
-    aovs["depth"] = depth_img[..., -1:]
+    aovs["depth"] = _depth_pass(shot, shapes, seed)
     result.seconds["depth"] = time.perf_counter() - t
     for name, arr in aovs.items():
         if not np.isfinite(arr).all():

@@ -25,14 +25,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.core import colour
+from depthlight_usd.core import colour, image_io
 from depthlight_usd.core.presets import get_preset
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.core import layout
 from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.usd.scene import describe_shot, open_shot, shot_aspect, shot_dependencies
 
-AOVS = "render/aovs.exr"
-OBJECTS_PREVIEW = "render/objects.png"
-SHADOW_PREVIEW = "render/shadow.png"
 OPTIONS = {"quality", "spp", "max_depth", "width_px", "variant", "sampling", "sampler", "seed", "crop", "light"}
 
 
@@ -44,8 +43,16 @@ def render_options(params) -> dict:
     return options
 
 
-def render_settings(params, plate_size_px) -> dict:
-    """spp, max_depth and resolution this render uses."""
+def pack_aovs(aovs: dict) -> np.ndarray:
+    """``(H, W, 14)`` array in :func:`~depthlight_usd.core.layout.aov_channel_names` order."""
+    return np.concatenate([np.asarray(aovs[name], np.float32).reshape(*aovs[name].shape[:2], -1)
+                           for name in layout.AOV_CHANNELS], axis=-1)
+
+
+def render_settings(params, shot) -> dict:
+    """spp, max_depth and resolution this render uses: the options, else the
+    preset's; the height follows the aspect of the shot's ``/Render/Settings``
+    resolution (else of the camera's apertures)."""
     options = render_options(params)
     preset = get_preset(options.get("quality", params.quality))
     width = int(options.get("width_px", preset.render_width_px))
@@ -55,16 +62,16 @@ def render_settings(params, plate_size_px) -> dict:
         raise InvalidParameterError(f"render width must be 1..16384 pixels, got {width}")
     if spp < 1 or max_depth < 1:
         raise InvalidParameterError(f"render spp and max_depth must be at least 1, got {spp} and {max_depth}")
-    pw, ph = plate_size_px
+    aspect = shot_aspect(shot)
     return {"quality": preset.name, "spp": spp, "max_depth": max_depth,
-            "resolution": (width, max(1, round(width * ph / pw)))}
+            "resolution": (width, max(1, round(width / aspect)))}
 
 
-def _inputs(params):
-    from depthlight_usd.stages.hdr import HDR
-    from depthlight_usd.stages.shot import SUBLAYERS
-
-    return [*SUBLAYERS, HDR]
+def _inputs(params, shot_dir):
+    """Every file the composed shot reads (layers, textures, assets, the
+    plate), found by USD's own dependency walk, so a shot written by any tool
+    re-renders when one of them changes."""
+    return shot_dependencies(shot_dir / layout.SHOT, shot_dir)
 
 
 def _parameters(params, preset):
@@ -72,16 +79,14 @@ def _parameters(params, preset):
 
 
 def _compute(ctx):
-    from depthlight_usd.comp.composite import aov_channel_names, display_srgb, pack_aovs
     from depthlight_usd.render.passes import render_passes
-    from depthlight_usd.render.scene import describe_shot, open_shot
     from depthlight_usd.render.variant import choose_variant
-    from depthlight_usd.stages.camera import plate_size_px
 
     options = render_options(ctx.params)
-    settings = render_settings(ctx.params, plate_size_px(ctx.params, ctx.shot_dir))
+    stage = open_shot(ctx.path(layout.SHOT))
+    settings = render_settings(ctx.params, stage)
     variant = choose_variant(options.get("variant"), log=ctx.log)
-    shot = describe_shot(open_shot(ctx.path("shot.usda")), resolution=settings["resolution"], spp=settings["spp"],
+    shot = describe_shot(stage, resolution=settings["resolution"], spp=settings["spp"],
                          max_depth=settings["max_depth"])
     result = render_passes(shot, sampling=options.get("sampling"), sampler=options.get("sampler"),
                            representation=options.get("light", "mesh"),
@@ -93,9 +98,10 @@ def _compute(ctx):
                   "depthlight:variant": variant, "depthlight:spp": settings["spp"],
                   "depthlight:maxDepth": settings["max_depth"], "depthlight:quality": settings["quality"],
                   "depthlight:lightSampling": result.sampling, "depthlight:pixelSampler": result.sampler}
-    ctx.write_exr(AOVS, pack_aovs(result.aovs), channels=aov_channel_names(), force_float=True, attributes=attributes)
-    ctx.write_png(OBJECTS_PREVIEW, display_srgb(result.aovs["objects"][..., :3]))
-    ctx.write_png(SHADOW_PREVIEW, colour.srgb_encode(np.clip(result.aovs["shadow"], 0.0, 1.0)))
+    ctx.write_exr(layout.AOVS, pack_aovs(result.aovs), channels=layout.aov_channel_names(), force_float=True,
+                  attributes=attributes)
+    ctx.write_png(layout.OBJECTS_PREVIEW, image_io.display_srgb(result.aovs["objects"][..., :3]))
+    ctx.write_png(layout.SHADOW_PREVIEW, colour.srgb_encode(np.clip(result.aovs["shadow"], 0.0, 1.0)))
     w, h = settings["resolution"]
     crop = "full frame" if result.crop is None or result.crop == (0, 0, w, h) else f"crop {result.crop}"
     seconds = ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items() if k != "total")
@@ -107,11 +113,9 @@ def _compute(ctx):
 SPEC = StageSpec(
     name="render",
     version=1,
-    outputs=(AOVS, OBJECTS_PREVIEW, SHADOW_PREVIEW),
+    outputs=(layout.AOVS, layout.OBJECTS_PREVIEW, layout.SHADOW_PREVIEW),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
     description="Mitsuba delegate: lighting, shadow, catcher, mask and depth AOVs",
 )
-
-run = stage_runner(SPEC.name)

@@ -1,11 +1,14 @@
-"""The pipeline's stages, in the order a shot is built.
+"""The estimation stages, in the order a shot is built.
 
-Each module holds one stage: its ``SPEC`` (see :class:`~depthlight_usd.core.stage.StageSpec`),
-its methods' registry where it has a choice, and ``run(shot_dir, ...)`` to
-re-run it alone on an existing shot.
+Each module holds one stage: its ``SPEC`` (see
+:class:`~depthlight_usd.framework.stage.StageSpec`) and its methods' registry
+where it has a choice. No stage module imports another: what they share
+(paths, stage order, AOV names) is in :mod:`depthlight_usd.core.layout`.
+Re-run one alone with :func:`depthlight_usd.run_stage`.
 """
 
-from depthlight_usd.stages import (  # noqa: F401  (imported for their SPECs)
+from depthlight_usd.core.layout import ORDER
+from depthlight_usd.stages import (
     camera,
     catcher,
     depth,
@@ -17,15 +20,9 @@ from depthlight_usd.stages import (  # noqa: F401  (imported for their SPECs)
     shot,
 )
 
-from depthlight_usd.comp import stage as _comp_stage  # noqa: E402
-from depthlight_usd.render import stage as _render_stage  # noqa: E402
+#: stage name -> StageSpec of the estimation stages
+SPECS = {module.SPEC.name: module.SPEC
+         for module in (camera, panorama, hdr, depth, emitter, objects, catcher, preview, shot)}
+assert tuple(SPECS) == ORDER, "stage modules and core.layout.ORDER disagree"
 
-ORDER = ("camera", "panorama", "hdr", "depth", "emitter", "objects", "catcher", "preview", "shot")
-#: after the shot, on request (``depthlight run --render --comp``, ``depthlight render``, ``depthlight comp``)
-RENDER_ORDER = ("render", "comp")
-STAGES = {name: globals()[name].SPEC for name in ORDER}
-STAGES.update(render=_render_stage.SPEC, comp=_comp_stage.SPEC)
-render = _render_stage
-comp = _comp_stage
-
-__all__ = ["ORDER", "RENDER_ORDER", "STAGES", *ORDER, *RENDER_ORDER]
+__all__ = ["ORDER", "SPECS", *ORDER]

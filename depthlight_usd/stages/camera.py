@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from depthlight_usd.core import conventions
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.core import conventions, image_io
+from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.usd.authoring import relative_asset
+from depthlight_usd.core import layout
 
-LAYER = "layers/camera.usda"
 HORIZONTAL_APERTURE_MM = 36.0
 PANO_PLATE_SIZE_PX = (1536, 1024)
 CLIPPING_RANGE_M = (0.01, 10000.0)
@@ -33,24 +33,7 @@ def focal_length_mm(fov_deg: float, horizontal_aperture_mm: float = HORIZONTAL_A
     return 0.5 * horizontal_aperture_mm / np.tan(np.radians(fov_deg) / 2.0)
 
 
-def plate_relpath(params) -> str:
-    """The plate's path inside the shot."""
-    if params.input_kind == "photo":
-        return source_relpath(params)
-    return "plate/plate.exr" if params.input_kind == "pano-hdr" else "plate/plate.png"
-
-
-def source_relpath(params) -> str:
-    return f"source/{Path(params.input_path).name}"
-
-
-def plate_size_px(params, shot_dir: Path) -> tuple[int, int]:
-    from depthlight_usd.core.image_io import image_size
-
-    return image_size(shot_dir / plate_relpath(params))
-
-
-def _inputs(params):
+def _inputs(params, shot_dir):
     return [params.input_path]
 
 
@@ -67,15 +50,15 @@ def _compute(ctx) -> list:
     from pxr import Gf, Sdf, UsdGeom
 
     params = ctx.params
-    source = ctx.path(source_relpath(params))
+    source = ctx.path(params.source_relpath)
     source.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(params.input_path, source)
     notes = []
     if params.input_kind != "photo":
         _write_pano_plate(ctx, source)
-        notes.append(f"plate rendered from the panorama at fov {params.fov_deg:g} deg into {plate_relpath(params)}")
-    width_px, height_px = plate_size_px(params, ctx.shot_dir)
-    stage = ctx.new_layer(LAYER)
+        notes.append(f"plate rendered from the panorama at fov {params.fov_deg:g} deg into {params.plate_relpath}")
+    width_px, height_px = image_io.image_size(ctx.path(params.plate_relpath))
+    stage = ctx.new_layer(layout.CAMERA_LAYER)
     cam = UsdGeom.Camera.Define(stage, "/World/Camera")
     xf = UsdGeom.Xformable(cam)
     xf.AddTranslateOp().Set(Gf.Vec3d(*conventions.camera_position_m(params.camera_height_m)))
@@ -88,21 +71,20 @@ def _compute(ctx) -> list:
     cam.CreateClippingRangeAttr(Gf.Vec2f(*CLIPPING_RANGE_M))
     prim = cam.GetPrim()
     plate_attr = prim.CreateAttribute("depthlight:plate", Sdf.ValueTypeNames.Asset, custom=True)
-    plate_attr.Set(Sdf.AssetPath(relative_asset(ctx.path(plate_relpath(params)), ctx.path(LAYER))))
+    plate_attr.Set(Sdf.AssetPath(relative_asset(ctx.path(params.plate_relpath), ctx.path(layout.CAMERA_LAYER))))
     prim.CreateAttribute("depthlight:plateResolution", Sdf.ValueTypeNames.Int2, custom=True).Set(
         Gf.Vec2i(width_px, height_px)
     )
     prim.CreateAttribute("depthlight:fovDeg", Sdf.ValueTypeNames.Double, custom=True).Set(float(params.fov_deg))
     prim.SetCustomDataByKey("depthlight:sourcePath", params.input_path)
-    ctx.save_stage(stage, LAYER)
+    ctx.save_stage(stage, layout.CAMERA_LAYER)
     return notes
 
 
 def _write_pano_plate(ctx, source: Path) -> None:
     """Perspective view of the input panorama (what a camera with this fov and
     tilt would have seen): the plate for panorama inputs."""
-    from depthlight_usd.core import image_io
-    from depthlight_usd.stages.panorama import sample_panorama_for_camera
+    from depthlight_usd.core.sampling import sample_panorama_for_camera
 
     params = ctx.params
     pano = image_io.to_rgb(image_io.require_finite(image_io.read_image(source, what="input panorama"), source))
@@ -110,20 +92,17 @@ def _write_pano_plate(ctx, source: Path) -> None:
     if params.input_kind == "pano-hdr":
         from depthlight_usd.core.colour import rec709_to_acescg
 
-        ctx.write_exr(plate_relpath(params), rec709_to_acescg(view))
+        ctx.write_exr(params.plate_relpath, rec709_to_acescg(view))
     else:
-        ctx.write_png(plate_relpath(params), np.clip(view, 0.0, 1.0))
+        ctx.write_png(params.plate_relpath, np.clip(view, 0.0, 1.0))
 
 
 SPEC = StageSpec(
     name="camera",
     version=1,
-    outputs=(LAYER,),
+    outputs=(layout.CAMERA_LAYER,),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
     description="USD camera of the photo (fov, tilt, height) and the plate",
 )
-
-
-run = stage_runner(SPEC.name)

@@ -28,29 +28,15 @@ from __future__ import annotations
 import numpy as np
 
 from depthlight_usd.core import conventions, image_io
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.core.sampling import point_cloud
+from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.core import layout
 
-LAYER = "layers/catcher.usda"
-CATCHERS_PATH = "/World/DepthLight/ShadowCatchers"
 SAME_HEIGHT_M = 0.02
 UP_NORMAL_DEG = 15.0
 DEFAULT_ALBEDO = 0.5
 ALBEDO_RANGE = (0.02, 0.95)
-
-
-def point_cloud(depth_m: np.ndarray, camera_height_m: float):
-    """World points ``(H, W, 3)`` and unit normals of a depth panorama."""
-    height, width = depth_m.shape
-    dirs = conventions.panorama_directions(width, height)
-    pts = conventions.camera_position_m(camera_height_m) + dirs * depth_m[..., None]
-    du = np.roll(pts, -1, axis=1) - np.roll(pts, 1, axis=1)
-    dv = np.vstack([pts[1:2] - pts[0:1], pts[2:] - pts[:-2], pts[-1:] - pts[-2:-1]])
-    n = np.cross(du, dv)
-    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-    # orient every normal toward the camera (the side the photo saw)
-    n *= np.where((n * dirs).sum(axis=-1, keepdims=True) > 0, -1.0, 1.0)
-    return pts, n
 
 
 def find_support(points, normals, base_m, footprint_m: float, support_gap_m: float = 0.05):
@@ -133,13 +119,8 @@ def plan_catchers(bounds: dict, points, normals, *, support_gap_m: float, min_ha
     return groups
 
 
-def _inputs(params):
-    from depthlight_usd.stages.depth import DEPTH
-    from depthlight_usd.stages.hdr import HDR
-    from depthlight_usd.stages.objects import LAYER as OBJECTS
-    from depthlight_usd.stages.panorama import LDR, MASK
-
-    return [DEPTH, HDR, LDR, MASK, OBJECTS]
+def _inputs(params, shot_dir):
+    return [layout.DEPTH, layout.PANO_HDR, layout.PANO_LDR, layout.PANO_MASK, layout.OBJECTS_LAYER]
 
 
 def _parameters(params, preset):
@@ -149,10 +130,6 @@ def _parameters(params, preset):
 def _compute(ctx):
     from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
-    from depthlight_usd.stages.depth import DEPTH
-    from depthlight_usd.stages.hdr import HDR
-    from depthlight_usd.stages.objects import LAYER as OBJECTS
-    from depthlight_usd.stages.panorama import LDR, MASK
     from depthlight_usd.usd.schema import SHADOW_CATCHER_API
 
     options = ctx.params.stage_options("catcher")
@@ -160,17 +137,17 @@ def _compute(ctx):
     if set(options) - allowed:
         raise InvalidParameterError(f"unknown catcher options {sorted(set(options) - allowed)}; known: {sorted(allowed)}")
     h = ctx.params.camera_height_m
-    depth = image_io.read_image(ctx.path(DEPTH))[:, :, 0]
+    depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
     points, normals = point_cloud(depth, h)
-    groups = plan_catchers(object_bounds(ctx.path(OBJECTS)), points, normals,
+    groups = plan_catchers(object_bounds(ctx.path(layout.OBJECTS_LAYER)), points, normals,
                            support_gap_m=float(options.get("support_gap_m", 0.05)),
                            min_half_size_m=float(options.get("min_half_size_m", 1.0)))
-    ldr = image_io.read_image(ctx.path(LDR))[:, :, :3]
-    mask = image_io.read_image(ctx.path(MASK))[:, :, 0]
-    radiance = image_io.read_image(ctx.path(HDR))[:, :, :3]
-    stage = ctx.new_layer(LAYER)
+    ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
+    mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
+    radiance = image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3]
+    stage = ctx.new_layer(layout.CATCHER_LAYER)
     UsdGeom.Scope.Define(stage, "/World/DepthLight")
-    UsdGeom.Scope.Define(stage, CATCHERS_PATH)
+    UsdGeom.Scope.Define(stage, layout.CATCHERS_PATH)
     notes = []
     counts = {}
     for g in groups:
@@ -178,7 +155,7 @@ def _compute(ctx):
         name = "Floor" if g["kind"] == "floor" and counts["floor"] == 1 else f"{g['kind'].capitalize()}_{counts[g['kind']]:02d}"
         albedo, how = estimate_albedo(g["height_m"], g["centre_xz"], g["half_size_m"], h, ldr, mask, radiance)
         cx, cz, s, y = float(g["centre_xz"][0]), float(g["centre_xz"][1]), g["half_size_m"], g["height_m"]
-        mesh = UsdGeom.Mesh.Define(stage, f"{CATCHERS_PATH}/{name}")
+        mesh = UsdGeom.Mesh.Define(stage, f"{layout.CATCHERS_PATH}/{name}")
         corners = [(cx - s, y, cz - s), (cx - s, y, cz + s), (cx + s, y, cz + s), (cx + s, y, cz - s)]
         mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*c) for c in corners]))
         mesh.CreateFaceVertexCountsAttr([4])
@@ -194,7 +171,7 @@ def _compute(ctx):
         prim.GetAttribute("depthlight:albedo").Set(colour)
         prim.GetAttribute("depthlight:support").Set(g["kind"])
         prim.GetRelationship("depthlight:objects").SetTargets([Sdf.Path(o[0]) for o in g["objects"]])
-        material = UsdShade.Material.Define(stage, f"{CATCHERS_PATH}/Looks/{name}Material")
+        material = UsdShade.Material.Define(stage, f"{layout.CATCHERS_PATH}/Looks/{name}Material")
         shader = UsdShade.Shader.Define(stage, f"{material.GetPath()}/PreviewSurface")
         shader.CreateIdAttr("UsdPreviewSurface")
         shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(colour)
@@ -206,19 +183,16 @@ def _compute(ctx):
         if g["kind"] == "placed":
             notes.append(f"{name}: no surface in the depth under {', '.join(o[0].split('/')[-1] for o in g['objects'])}; "
                          "a catcher was placed at the object's base")
-    ctx.save_stage(stage, LAYER)
+    ctx.save_stage(stage, layout.CATCHER_LAYER)
     return notes
 
 
 SPEC = StageSpec(
     name="catcher",
     version=1,
-    outputs=(LAYER,),
+    outputs=(layout.CATCHER_LAYER,),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
     description="shadow-catcher surfaces under the objects, albedo from the plate",
 )
-
-
-run = stage_runner(SPEC.name)

@@ -44,10 +44,10 @@ from scipy import ndimage
 from depthlight_usd.core import image_io
 from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.stage import StageSpec, model_inputs, stage_runner
+from depthlight_usd.framework.stage import StageSpec, model_inputs
 from depthlight_usd.errors import InputFileError, InvalidParameterError
+from depthlight_usd.core import layout
 
-DEPTH = "textures/depth.exr"
 METHODS = Registry("depth", default="room-prior")
 MIN_WALL_M = 0.3
 
@@ -180,10 +180,8 @@ def depth_onnx(pano_ldr, mask, camera_height_m, *, depth_file=None, model=None, 
                                    far_m=float(far_m), work_width_px=int(work_width_px))
 
 
-def _inputs(params):
-    from depthlight_usd.stages.panorama import LDR, MASK
-
-    files = [LDR, MASK]
+def _inputs(params, shot_dir):
+    files = [layout.PANO_LDR, layout.PANO_MASK]
     if params.depth_file and params.method("depth") == "file":
         files.append(params.depth_file)
     return files + model_inputs(params, "depth")
@@ -194,25 +192,23 @@ def _parameters(params, preset):
 
 
 def _compute(ctx):
-    from depthlight_usd.stages.panorama import LDR, MASK
-
     params = ctx.params
-    ldr = image_io.read_image(ctx.path(LDR))[:, :, :3]
-    mask = image_io.read_image(ctx.path(MASK))[:, :, 0]
+    ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
+    mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
     method = METHODS.get(params.method("depth"))
     try:
         depth = method.function(ldr, mask, params.camera_height_m, depth_file=params.depth_file,
                                 **params.stage_options("depth"))
     except TypeError as exc:
         raise InvalidParameterError(f"depth method {method.name!r} options not accepted: {exc}") from None
-    ctx.write_exr(DEPTH, depth, channels=["Z"], force_float=True)
+    ctx.write_exr(layout.DEPTH, depth, channels=["Z"], force_float=True)
     return [f"depth {float(depth.min()):.2f} .. {float(depth.max()):.2f} m"]
 
 
 SPEC = StageSpec(
     name="depth",
     version=1,
-    outputs=(DEPTH,),
+    outputs=(layout.DEPTH,),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
@@ -220,6 +216,3 @@ SPEC = StageSpec(
     method_of=lambda params: params.method("depth"),
     description="per-pixel distance of the panorama from the camera, in metres",
 )
-
-
-run = stage_runner(SPEC.name)

@@ -45,14 +45,12 @@ from __future__ import annotations
 import numpy as np
 
 from depthlight_usd.core import conventions, image_io
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.usd.authoring import relative_asset
+from depthlight_usd.core import layout
 
-LAYER = "layers/emitter.usda"
-EMITTER_PATH = "/World/DepthLight/Emitter"
-LOOKS_PATH = "/World/DepthLight/Looks"
-MATERIAL_PATH = f"{LOOKS_PATH}/EmitterMaterial"
+MATERIAL_PATH = f"{layout.LOOKS_PATH}/EmitterMaterial"
 HORIZONTAL_KEEP_DEG = 5.0
 
 
@@ -74,7 +72,7 @@ def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *,
     """
     if not (0.0 < max_incidence_deg <= 90.0):
         raise InvalidParameterError(f"max_incidence_deg must be in (0, 90], got {max_incidence_deg}")
-    from depthlight_usd.stages.panorama import sample_panorama
+    from depthlight_usd.core.sampling import sample_panorama
 
     rings = grid_rings_for_budget(face_budget)
     cols = 2 * rings
@@ -149,7 +147,7 @@ def author_emitter(stage, mesh: dict, texture_asset: str, *, mesh_light: bool = 
     from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdShade, Vt
 
     UsdGeom.Scope.Define(stage, "/World/DepthLight")
-    geom = UsdGeom.Mesh.Define(stage, EMITTER_PATH)
+    geom = UsdGeom.Mesh.Define(stage, layout.EMITTER_PATH)
     points = mesh["points"]
     geom.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
     geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(mesh["faces"]), 3, np.int32)))
@@ -165,7 +163,7 @@ def author_emitter(stage, mesh: dict, texture_asset: str, *, mesh_light: bool = 
     prim = geom.GetPrim()
     prim.SetCustomDataByKey("depthlight:role", "emitter")
 
-    UsdGeom.Scope.Define(stage, LOOKS_PATH)
+    UsdGeom.Scope.Define(stage, layout.LOOKS_PATH)
     material = UsdShade.Material.Define(stage, MATERIAL_PATH)
     surface = UsdShade.Shader.Define(stage, f"{MATERIAL_PATH}/PreviewSurface")
     surface.CreateIdAttr("UsdPreviewSurface")
@@ -200,11 +198,8 @@ def author_emitter(stage, mesh: dict, texture_asset: str, *, mesh_light: bool = 
     return geom
 
 
-def _inputs(params):
-    from depthlight_usd.stages.depth import DEPTH
-    from depthlight_usd.stages.hdr import HDR
-
-    return [DEPTH, HDR]
+def _inputs(params, shot_dir):
+    return [layout.DEPTH, layout.PANO_HDR]
 
 
 def _parameters(params, preset):
@@ -213,33 +208,28 @@ def _parameters(params, preset):
 
 
 def _compute(ctx):
-    from depthlight_usd.stages.depth import DEPTH
-    from depthlight_usd.stages.hdr import HDR
 
     options = ctx.params.stage_options("emitter")
     allowed = {"max_incidence_deg", "mesh_light", "dome", "face_budget"}
     if set(options) - allowed:
         raise InvalidParameterError(f"unknown emitter options {sorted(set(options) - allowed)}; known: {sorted(allowed)}")
-    depth = image_io.read_image(ctx.path(DEPTH))[:, :, 0]
+    depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
     budget = int(options.get("face_budget", ctx.preset.mesh_faces))
     mesh = build_mesh(depth, ctx.params.camera_height_m, budget,
                       max_incidence_deg=float(options.get("max_incidence_deg", 85.0)))
-    stage = ctx.new_layer(LAYER)
-    author_emitter(stage, mesh, relative_asset(ctx.path(HDR), ctx.path(LAYER)),
+    stage = ctx.new_layer(layout.EMITTER_LAYER)
+    author_emitter(stage, mesh, relative_asset(ctx.path(layout.PANO_HDR), ctx.path(layout.EMITTER_LAYER)),
                    mesh_light=bool(options.get("mesh_light", False)), dome=bool(options.get("dome", False)))
-    ctx.save_stage(stage, LAYER)
+    ctx.save_stage(stage, layout.EMITTER_LAYER)
     return [f"{len(mesh['faces'])} triangles ({mesh['grid'][0]}x{mesh['grid'][1]} grid, {mesh['culled']} culled at depth edges)"]
 
 
 SPEC = StageSpec(
     name="emitter",
     version=1,
-    outputs=(LAYER,),
+    outputs=(layout.EMITTER_LAYER,),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
     description="emissive textured mesh from depth + HDR panorama",
 )
-
-
-run = stage_runner(SPEC.name)

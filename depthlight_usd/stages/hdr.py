@@ -40,10 +40,10 @@ from scipy import ndimage
 from depthlight_usd.core import conventions, image_io
 from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_encode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.stage import StageSpec, model_inputs, stage_runner
+from depthlight_usd.framework.stage import StageSpec, model_inputs
 from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.core import layout
 
-HDR = "textures/pano_hdr.exr"
 METHODS = Registry("hdr", default="itm")
 
 
@@ -151,12 +151,8 @@ def hdr_from_file(path, pano_width_px: int) -> np.ndarray:
     return rec709_to_acescg(pixels).astype(np.float32)
 
 
-def _inputs(params):
-    from depthlight_usd.stages.camera import source_relpath
-    from depthlight_usd.stages.panorama import LDR
-
-
-    return [source_relpath(params)] if params.input_kind == "pano-hdr" else [LDR, *model_inputs(params, "hdr")]
+def _inputs(params, shot_dir):
+    return [params.source_relpath] if params.input_kind == "pano-hdr" else [layout.PANO_LDR, *model_inputs(params, "hdr")]
 
 
 def _parameters(params, preset):
@@ -165,15 +161,13 @@ def _parameters(params, preset):
 
 
 def _compute(ctx):
-    from depthlight_usd.stages.camera import source_relpath
-    from depthlight_usd.stages.panorama import LDR
 
     params = ctx.params
     if params.input_kind == "pano-hdr":
-        radiance = hdr_from_file(ctx.path(source_relpath(params)), ctx.preset.pano_width_px)
+        radiance = hdr_from_file(ctx.path(params.source_relpath), ctx.preset.pano_width_px)
         notes = ["HDR input used as radiance"]
     else:
-        ldr = image_io.read_image(ctx.path(LDR))[:, :, :3]
+        ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
         method = METHODS.get(params.method("hdr"))
         try:
             radiance = method.function(ldr, **params.stage_options("hdr"))
@@ -184,14 +178,14 @@ def _compute(ctx):
             radiance, notes = radiance
         notes = [*notes, f"peak radiance {float(radiance.max()):.3g}"]
     radiance = np.nan_to_num(radiance, nan=0.0, posinf=0.0, neginf=0.0)
-    ctx.write_exr(HDR, radiance, force_float=True)
+    ctx.write_exr(layout.PANO_HDR, radiance, force_float=True)
     return notes
 
 
 SPEC = StageSpec(
     name="hdr",
     version=1,
-    outputs=(HDR,),
+    outputs=(layout.PANO_HDR,),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
@@ -199,6 +193,3 @@ SPEC = StageSpec(
     method_of=lambda params: params.method("hdr") if params.input_kind != "pano-hdr" else "itm",
     description="LDR panorama -> HDR radiance panorama (ACEScg, float)",
 )
-
-
-run = stage_runner(SPEC.name)

@@ -22,12 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.errors import InputFileError
 from depthlight_usd.usd.authoring import new_stage, relative_asset
+from depthlight_usd.core import layout
 
-LAYER = "layers/objects.usda"
-OBJECTS_PATH = "/World/Objects"
 MESH_EXTENSIONS = (".ply", ".obj")
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 
@@ -115,7 +114,7 @@ def asset_frame(root: Path):
     return pivot, unit, z_up
 
 
-def _inputs(params):
+def _inputs(params, shot_dir):
     return [o.path for o in params.objects]
 
 
@@ -130,14 +129,14 @@ def _compute(ctx):
     assets = ctx.path("assets")
     if assets.exists():
         shutil.rmtree(assets)
-    stage = ctx.new_layer(LAYER)
-    UsdGeom.Scope.Define(stage, OBJECTS_PATH)
+    stage = ctx.new_layer(layout.OBJECTS_LAYER)
+    UsdGeom.Scope.Define(stage, layout.OBJECTS_PATH)
     notes = []
     for obj in ctx.params.objects:
         root = ingest_asset(Path(obj.path), assets / obj.name, obj.name)
         pivot, unit, z_up = asset_frame(root)
-        xform = UsdGeom.Xform.Define(stage, f"{OBJECTS_PATH}/{obj.name}")
-        xform.GetPrim().GetReferences().AddReference(relative_asset(root, ctx.path(LAYER)))
+        xform = UsdGeom.Xform.Define(stage, f"{layout.OBJECTS_PATH}/{obj.name}")
+        xform.GetPrim().GetReferences().AddReference(relative_asset(root, ctx.path(layout.OBJECTS_LAYER)))
         xf = UsdGeom.Xformable(xform)
         xf.AddTranslateOp().Set(Gf.Vec3d(*obj.at_m))
         xf.AddRotateYOp().Set(float(obj.rotate_y_deg))
@@ -147,19 +146,16 @@ def _compute(ctx):
         xf.AddTranslateOp(opSuffix="pivot").Set(Gf.Vec3d(*(-pivot)))
         xform.GetPrim().SetCustomDataByKey("depthlight:source", obj.path)
         notes.append(f"{obj.name} at {tuple(round(x, 3) for x in obj.at_m)} m, scale {obj.scale:g}")
-    ctx.save_stage(stage, LAYER)
+    ctx.save_stage(stage, layout.OBJECTS_LAYER)
     return notes
 
 
 SPEC = StageSpec(
     name="objects",
     version=1,
-    outputs=(LAYER,),
+    outputs=(layout.OBJECTS_LAYER,),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
     description="virtual objects referenced and placed in the shot",
 )
-
-
-run = stage_runner(SPEC.name)

@@ -42,71 +42,17 @@ Methods (``--panorama-method``):
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage, sparse
+from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
 from depthlight_usd.core import conventions, image_io
 from depthlight_usd.core.colour import rec709_to_acescg, srgb_decode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.stage import StageSpec, model_inputs, stage_runner
+from depthlight_usd.core.sampling import photo_coordinates, sample_bilinear, sample_panorama
+from depthlight_usd.framework.stage import StageSpec, model_inputs
+from depthlight_usd.core import layout
 
-LDR = "textures/pano_ldr.exr"
-MASK = "textures/pano_mask.exr"
 METHODS = Registry("panorama", default="classical")
-
-
-# ----------------------------------------------------------------- sampling
-def sample_bilinear(image: np.ndarray, col_px, row_px) -> np.ndarray:
-    """Bilinear samples of ``image (H, W, C)`` at continuous pixel coordinates
-    (pixel centres at integers), clamped at the border."""
-    out = np.empty(np.shape(col_px) + (image.shape[2],), dtype=np.float32)
-    coords = np.stack([np.asarray(row_px, np.float64), np.asarray(col_px, np.float64)])
-    for ch in range(image.shape[2]):
-        out[..., ch] = ndimage.map_coordinates(image[:, :, ch], coords, order=1, mode="nearest")
-    return out
-
-
-def sample_panorama(pano: np.ndarray, u, v) -> np.ndarray:
-    """Bilinear samples of an equirectangular ``pano (H, W, C)`` at (u, v),
-    wrapping at u = 0/1."""
-    height, width = pano.shape[:2]
-    padded = np.concatenate([pano[:, -1:], pano, pano[:, :1]], axis=1)
-    col = np.mod(np.asarray(u), 1.0) * width - 0.5 + 1.0
-    row = np.clip(np.asarray(v) * height - 0.5, 0.0, height - 1.0)
-    return sample_bilinear(padded, col, row)
-
-
-def camera_ray_directions(fov_deg: float, tilt_deg: float, width_px: int, height_px: int) -> np.ndarray:
-    """``(H, W, 3)`` world directions through the pixel centres of the camera."""
-    tx, ty = conventions.tan_half_fov(fov_deg, width_px, height_px)
-    x = ((np.arange(width_px) + 0.5) / width_px * 2.0 - 1.0) * tx
-    y = (1.0 - (np.arange(height_px) + 0.5) / height_px * 2.0) * ty
-    xx, yy = np.meshgrid(x, y)
-    cam = np.stack([xx, yy, -np.ones_like(xx)], axis=-1)
-    world = cam @ conventions.camera_rotation(tilt_deg).T
-    return world / np.linalg.norm(world, axis=-1, keepdims=True)
-
-
-def sample_panorama_for_camera(pano, fov_deg, tilt_deg, width_px, height_px) -> np.ndarray:
-    """What the camera (fov, tilt) sees of a panorama: a perspective view."""
-    u, v = conventions.direction_to_uv(camera_ray_directions(fov_deg, tilt_deg, width_px, height_px))
-    return sample_panorama(pano, u, v)
-
-
-def photo_coordinates(dirs_world: np.ndarray, fov_deg: float, tilt_deg: float, width_px: int, height_px: int):
-    """Photo pixel coordinates (col, row) of world directions and whether each
-    is seen (in front of the camera and inside the frame)."""
-    cam = dirs_world @ conventions.camera_rotation(tilt_deg)  # R^T d, row vectors
-    forward = -cam[..., 2]
-    tx, ty = conventions.tan_half_fov(fov_deg, width_px, height_px)
-    safe = np.where(forward > 1e-9, forward, 1.0)
-    x_ndc = cam[..., 0] / (safe * tx)
-    y_ndc = cam[..., 1] / (safe * ty)
-    edge = 1.0 + 1e-9  # a ray exactly on the frame edge counts as seen despite rounding
-    seen = (forward > 1e-9) & (np.abs(x_ndc) <= edge) & (np.abs(y_ndc) <= edge)
-    col = (x_ndc + 1.0) * 0.5 * width_px - 0.5
-    row = (1.0 - y_ndc) * 0.5 * height_px - 0.5
-    return col, row, seen
 
 
 def prefilter_photo(photo: np.ndarray, fov_deg: float, pano_width_px: int) -> np.ndarray:
@@ -295,10 +241,8 @@ def panorama_from_inputs(params, source, pano_width_px):
     return rec709_to_acescg(linear).astype(np.float32), np.ones(pixels.shape[:2], np.float32)
 
 
-def _inputs(params):
-    from depthlight_usd.stages.camera import source_relpath
-
-    return [source_relpath(params), *model_inputs(params, "panorama")]
+def _inputs(params, shot_dir):
+    return [params.source_relpath, *model_inputs(params, "panorama")]
 
 
 def _parameters(params, preset):
@@ -312,17 +256,15 @@ def _parameters(params, preset):
 
 
 def _compute(ctx):
-    from depthlight_usd.stages.camera import source_relpath
-
     params = ctx.params
     try:
-        pano, mask = panorama_from_inputs(params, ctx.path(source_relpath(params)), ctx.preset.pano_width_px)
+        pano, mask = panorama_from_inputs(params, ctx.path(params.source_relpath), ctx.preset.pano_width_px)
     except TypeError as exc:
         from depthlight_usd.errors import InvalidParameterError
 
         raise InvalidParameterError(f"panorama method options not accepted: {exc}") from None
-    ctx.write_exr(LDR, pano)
-    ctx.write_exr(MASK, mask)
+    ctx.write_exr(layout.PANO_LDR, pano)
+    ctx.write_exr(layout.PANO_MASK, mask)
     seen = float(mask.mean())
     return [f"photo covers {100 * seen:.1f} % of the sphere"] if params.input_kind == "photo" else []
 
@@ -330,7 +272,7 @@ def _compute(ctx):
 SPEC = StageSpec(
     name="panorama",
     version=1,
-    outputs=(LDR, MASK),
+    outputs=(layout.PANO_LDR, layout.PANO_MASK),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
@@ -338,6 +280,3 @@ SPEC = StageSpec(
     method_of=lambda params: params.method("panorama") if params.input_kind == "photo" else "classical",
     description="photo -> 360 LDR panorama with a seen mask and a fill of the unseen part",
 )
-
-
-run = stage_runner(SPEC.name)

@@ -13,9 +13,9 @@ import numpy as np
 
 from depthlight_usd.core import image_io
 from depthlight_usd.core.colour import acescg_to_display_srgb
-from depthlight_usd.core.stage import StageSpec, stage_runner
+from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.core import layout
 
-SHEET = "preview/contact.png"
 HDR_EXPOSURES_EV = (0.0, -6.0)
 
 
@@ -61,48 +61,36 @@ def load_plate_display(path) -> np.ndarray:
     return np.clip(pixels, 0, 1)
 
 
-def _inputs(params):
-    from depthlight_usd.stages.camera import plate_relpath
-    from depthlight_usd.stages.depth import DEPTH
-    from depthlight_usd.stages.hdr import HDR
-    from depthlight_usd.stages.panorama import LDR, MASK
-
-    return [plate_relpath(params), LDR, MASK, HDR, DEPTH]
+def _inputs(params, shot_dir):
+    return [params.plate_relpath, layout.PANO_LDR, layout.PANO_MASK, layout.PANO_HDR, layout.DEPTH]
 
 
 def _compute(ctx):
-    from depthlight_usd.stages.camera import plate_relpath
-    from depthlight_usd.stages.catcher import point_cloud
-    from depthlight_usd.stages.depth import DEPTH
-    from depthlight_usd.stages.hdr import HDR
-    from depthlight_usd.stages.panorama import LDR, MASK
+    from depthlight_usd.core.sampling import point_cloud
 
-    depth = image_io.read_image(ctx.path(DEPTH))[:, :, 0]
+    depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
     _, normals = point_cloud(depth, ctx.params.camera_height_m)
-    plate = load_plate_display(ctx.path(plate_relpath(ctx.params)))
+    plate = load_plate_display(ctx.path(ctx.params.plate_relpath))
     if plate.shape[1] > 1600:
         plate = image_io.resize_area(plate, 1600, max(1, round(plate.shape[0] * 1600 / plate.shape[1])))
     sheet = render_sheet(
         plate,
-        image_io.read_image(ctx.path(LDR))[:, :, :3],
-        image_io.read_image(ctx.path(MASK))[:, :, 0],
-        image_io.read_image(ctx.path(HDR))[:, :, :3],
+        image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3],
+        image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0],
+        image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3],
         depth,
         normals,
     )
-    ctx.write_png(SHEET, sheet)
+    ctx.write_png(layout.CONTACT_SHEET, sheet)
     return []
 
 
 SPEC = StageSpec(
     name="preview",
     version=1,
-    outputs=(SHEET,),
+    outputs=(layout.CONTACT_SHEET,),
     inputs=_inputs,
     parameters=lambda params, preset: {"camera_height_m": params.camera_height_m},
     compute=_compute,
     description="contact sheet PNG to check the estimates at a glance",
 )
-
-
-run = stage_runner(SPEC.name)

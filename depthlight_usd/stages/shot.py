@@ -17,23 +17,11 @@ DESIGN.md (``objects.R/G/B/A``, ``shadow.R/G/B``, ``catcher.R/G/B``,
 
 from __future__ import annotations
 
-from depthlight_usd.core.stage import StageSpec, stage_runner
-
-SHOT = "shot.usda"
-RENDER_LAYER = "layers/render.usda"
-SUBLAYERS = ("layers/render.usda", "layers/objects.usda", "layers/catcher.usda", "layers/emitter.usda",
-             "layers/camera.usda")
-#: AOV name -> (channels, data type, source name in the render delegate)
-AOVS = {
-    "objects": ("RGBA", "color4f", "lighting pass of the objects, premultiplied"),
-    "shadow": ("RGB", "color3f", "catcher with / without objects (1 = unshadowed)"),
-    "catcher": ("RGB", "color3f", "catcher with minus without objects (bounce, colour bleeding)"),
-    "mask": ("A", "float", "object coverage after occlusion by real geometry"),
-    "depth": ("Z", "float", "distance from the camera, metres"),
-}
+from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.core import image_io, layout
 
 
-def author_render_settings(stage, resolution, preset, product_path: str = "render/aovs.exr"):
+def author_render_settings(stage, resolution, preset, product_path: str = layout.AOVS):
     from pxr import Gf, Sdf, UsdGeom, UsdRender
 
     UsdGeom.Scope.Define(stage, "/Render")
@@ -49,7 +37,7 @@ def author_render_settings(stage, resolution, preset, product_path: str = "rende
     product.CreateProductTypeAttr("raster")
     product.CreateCameraRel().SetTargets([Sdf.Path("/World/Camera")])
     var_paths = []
-    for name, (_channels, dtype, doc) in AOVS.items():
+    for name, (dtype, doc) in layout.AOV_MEANING.items():
         var = UsdRender.Var.Define(stage, f"/Render/Vars/{name}")
         var.CreateSourceNameAttr(name)
         var.CreateSourceTypeAttr(UsdRender.Tokens.raw)
@@ -61,8 +49,8 @@ def author_render_settings(stage, resolution, preset, product_path: str = "rende
     return settings
 
 
-def _inputs(params):
-    return [layer for layer in SUBLAYERS if layer != RENDER_LAYER]
+def _inputs(params, shot_dir):
+    return [layer for layer in layout.SUBLAYERS if layer != layout.RENDER_LAYER]
 
 
 def _parameters(params, preset):
@@ -73,18 +61,17 @@ def _compute(ctx):
     from pxr import UsdGeom
 
     from depthlight_usd.core.records import layer_record_data
-    from depthlight_usd.stages.camera import plate_size_px
 
     preset = ctx.preset
-    width, height = plate_size_px(ctx.params, ctx.shot_dir)
+    width, height = image_io.image_size(ctx.path(ctx.params.plate_relpath))
     resolution = (preset.render_width_px, max(1, round(preset.render_width_px * height / width)))
-    render = ctx.new_layer(RENDER_LAYER)
+    render = ctx.new_layer(layout.RENDER_LAYER)
     author_render_settings(render, resolution, preset)
     render.GetRootLayer().Save()
 
-    shot = ctx.new_layer(SHOT)
+    shot = ctx.new_layer(layout.SHOT)
     layer = shot.GetRootLayer()
-    layer.subLayerPaths = [f"./{p}" for p in SUBLAYERS]
+    layer.subLayerPaths = [f"./{p}" for p in layout.SUBLAYERS]
     UsdGeom.SetStageUpAxis(shot, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(shot, 1.0)
     layer.defaultPrim = "World"
@@ -97,12 +84,9 @@ def _compute(ctx):
 SPEC = StageSpec(
     name="shot",
     version=1,
-    outputs=(SHOT, RENDER_LAYER),
+    outputs=(layout.SHOT, layout.RENDER_LAYER),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
     description="shot.usda composing every layer, and the render settings layer",
 )
-
-
-run = stage_runner(SPEC.name)

@@ -43,12 +43,12 @@ from pathlib import Path
 
 import numpy as np
 
-from depthlight_usd.core import colour, image_io
+from depthlight_usd.core import colour, image_io, layout
 from depthlight_usd.errors import RenderError
 
-OBJECTS_ROOT = "/World/Objects"
-CAMERA_PATH = "/World/Camera"
-SETTINGS_PATH = "/Render/Settings"
+OBJECTS_ROOT = layout.OBJECTS_PATH
+CAMERA_PATH = layout.CAMERA_PATH
+SETTINGS_PATH = layout.RENDER_SETTINGS_PATH
 REC709_SPACES = ("lin_rec709_scene", "lin_rec709", "linear rec.709 (srgb)", "lin_srgb")
 
 
@@ -144,13 +144,52 @@ def open_shot(shot_path):
 
     path = Path(shot_path).expanduser()
     if path.is_dir():
-        path = path / "shot.usda"
+        path = path / layout.SHOT
     if not path.is_file():
         raise RenderError(f"shot not found: {path} (give shot.usda or the shot folder made by 'depthlight run')")
     stage = Usd.Stage.Open(str(path))
     if stage is None:
         raise RenderError(f"{path} cannot be opened as a USD stage")
     return stage
+
+
+def shot_dependencies(shot_path, shot_dir) -> list:
+    """Every file a shot's composition reads below its root layer (the
+    sublayers, the layers they reference, the textures and assets they name,
+    the plate), by ``UsdUtils.ComputeAllDependencies``: shot-relative paths
+    for files inside ``shot_dir``, absolute ones outside. The root layer
+    itself is left out: DepthLight rewrites it to record parameters (its
+    sublayer list is what matters, and a changed list changes this one)."""
+    from pxr import UsdUtils
+
+    shot_dir = Path(shot_dir).resolve()
+    root = Path(shot_path).resolve()
+    layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(str(shot_path))
+    files = {Path(layer.realPath) for layer in layers if layer.realPath} | {Path(a) for a in assets if a}
+    files.discard(root)
+    out = []
+    for path in sorted(files):
+        path = path.resolve()
+        out.append(str(path.relative_to(shot_dir)) if path.is_relative_to(shot_dir) else str(path))
+    return out
+
+
+def shot_aspect(stage) -> float:
+    """Width over height of the shot's image: the ``/Render/Settings``
+    resolution when authored, else the camera's apertures."""
+    from pxr import UsdGeom, UsdRender
+
+    settings = UsdRender.Settings(stage.GetPrimAtPath(SETTINGS_PATH))
+    value = settings.GetResolutionAttr().Get() if settings else None
+    if value is not None and min(value) > 0:
+        return float(value[0]) / float(value[1])
+    targets = settings.GetCameraRel().GetTargets() if settings else []
+    camera = UsdGeom.Camera(stage.GetPrimAtPath(str(targets[0]) if targets else CAMERA_PATH))
+    if camera:
+        h_ap, v_ap = camera.GetHorizontalApertureAttr().Get(), camera.GetVerticalApertureAttr().Get()
+        if h_ap and v_ap and h_ap > 0 and v_ap > 0:
+            return float(h_ap) / float(v_ap)
+    return 1.5
 
 
 def _matrix(gf_matrix) -> np.ndarray:

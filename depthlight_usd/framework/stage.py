@@ -16,9 +16,11 @@ from typing import Callable
 import numpy as np
 
 from depthlight_usd.core import image_io
+from depthlight_usd.core.params import ShotParams
 from depthlight_usd.core.presets import QualityPreset
 from depthlight_usd.core.records import layer_record_data, read_layer_record
 from depthlight_usd.core.registry import Registry
+from depthlight_usd.usd.authoring import new_stage
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,7 @@ class StageContext:
     """Everything a stage's compute function gets."""
 
     shot_dir: Path
-    params: object  # ShotParams (kept untyped to avoid an import cycle)
+    params: ShotParams
     preset: QualityPreset
     spec: StageSpec
     record: dict
@@ -83,8 +85,6 @@ class StageContext:
 
     def new_layer(self, rel: str):
         """A fresh USD stage for output ``rel`` with the World conventions set."""
-        from depthlight_usd.usd.authoring import new_stage
-
         return new_stage(self.path(rel))
 
     def save_stage(self, stage, rel: str) -> Path:
@@ -104,19 +104,6 @@ def stored_record(shot_dir: Path, spec: StageSpec) -> dict | None:
     if primary.suffix in (".usda", ".usd", ".usdc"):
         return read_layer_record(primary)
     return image_io.read_record(primary)
-
-
-def stage_runner(name: str) -> Callable:
-    """The ``run(shot_dir, **overrides)`` function of a stage module: re-run
-    that stage alone on an existing shot (see :func:`depthlight_usd.run_stage`)."""
-
-    def run(shot_dir, **overrides) -> dict:
-        from depthlight_usd.pipeline import run_stage
-
-        return run_stage(name, shot_dir, **overrides)
-
-    run.__doc__ = f"Re-run stage ``{name}`` alone on an existing shot; keywords as :func:`depthlight_usd.run_stage`."
-    return run
 
 
 def model_inputs(params, stage: str, keys=("model", "path")) -> list:

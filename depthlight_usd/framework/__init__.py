@@ -1,0 +1,1 @@
+"""The stage framework: what a stage is (its spec) and what it gets when it runs (its context)."""
