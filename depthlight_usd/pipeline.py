@@ -16,7 +16,7 @@ from typing import Callable
 from depthlight_usd.comp import stage as comp_stage
 from depthlight_usd.core import layout
 from depthlight_usd.core.image_io import HDR_EXTENSIONS, image_size
-from depthlight_usd.core.layout import ORDER, RENDER_ORDER
+from depthlight_usd.core.layout import ALL_STAGES, ORDER, RENDER_ORDER
 from depthlight_usd.core.params import ObjectSpec, ShotParams
 from depthlight_usd.core.presets import DEFAULT_QUALITY, get_preset
 from depthlight_usd.core.records import file_digest, make_record
@@ -100,12 +100,28 @@ def validate(params: ShotParams) -> ShotParams:
         if not dpath.is_file():
             raise InputFileError(f"depth file not found: {dpath} (give a depth EXR in metres)")
         depth_file = str(dpath.resolve())
+    resolved = replace(params, input_path=str(path), input_kind=kind, objects=objects, depth_file=depth_file)
+    check_stage_options(resolved)
+    return resolved
+
+
+def check_stage_options(params: ShotParams) -> None:
+    """Every ``methods`` / ``options`` entry names a stage, a method it has
+    and options of the right type (one line naming the fix otherwise),
+    before any stage runs."""
     for stage_name, method in params.methods.items():
         spec = STAGES.get(stage_name)
         if spec is None or spec.methods is None:
-            raise InvalidParameterError(f"stage {stage_name!r} has no methods to choose")
+            with_methods = ", ".join(name for name, s in STAGES.items() if s.methods is not None)
+            raise InvalidParameterError(f"stage {stage_name!r} has no methods to choose (stages with methods: "
+                                        f"{with_methods})")
         spec.methods.get(method)
-    return replace(params, input_path=str(path), input_kind=kind, objects=objects, depth_file=depth_file)
+    for stage_name, options in params.options.items():
+        spec = STAGES.get(stage_name)
+        if spec is None:
+            raise InvalidParameterError(f"unknown stage {stage_name!r} in --set {stage_name}.…; stages: "
+                                        f"{', '.join(ALL_STAGES)}")
+        spec.check_options(params, options)
 
 
 def _prim_name(text: str) -> str:
@@ -257,16 +273,21 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
     return {"shot": out / SHOT_LAYER, "stages": summaries}
 
 
-def load_params(shot_dir: Path) -> ShotParams:
-    """The parameters recorded in ``shot_dir/shot.usda``."""
+def load_params(shot_dir: Path, required: bool = True) -> ShotParams | None:
+    """The parameters recorded in ``shot_dir/shot.usda``; None when it has
+    none and ``required`` is false (a shot another tool wrote)."""
     from pxr import Sdf
 
     shot = Path(shot_dir) / SHOT_LAYER
     if not shot.is_file():
         raise ShotStateError(f"{shot_dir} is not a DepthLight shot (no {SHOT_LAYER}); create it with 'depthlight run'")
     layer = Sdf.Layer.OpenAsAnonymous(str(shot))
+    if layer is None:
+        raise ShotStateError(f"{shot} cannot be read as a USD layer; fix it or re-create the shot with 'depthlight run'")
     data = layer.customLayerData.get("depthlight", {})
     if "shotParams" not in data:
+        if not required:
+            return None
         raise ShotStateError(f"{shot} carries no DepthLight parameters; re-create the shot with 'depthlight run'")
     return ShotParams.from_json(data["shotParams"])
 
@@ -281,10 +302,17 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     ``force=False`` skips the stage when its record shows nothing changed
     (``depthlight render`` / ``comp`` do that: renders are expensive). Stages
     downstream are not re-run: the summary lists those now out of date.
+
+    ``render`` and ``comp`` also run on a shot that another tool wrote (its
+    ``shot.usda`` following docs/usd.md, with no DepthLight parameters):
+    everything then comes from the composed stage, and ``shot.usda`` is left
+    as it is.
     """
     if stage_name not in STAGES:
         raise InvalidParameterError(f"unknown stage {stage_name!r}; stages: {', '.join(ORDER + RENDER_ORDER)}")
     shot_dir = Path(shot_dir).expanduser().absolute()
+    if stage_name in RENDER_ORDER and load_params(shot_dir, required=False) is None:
+        return _run_foreign(stage_name, shot_dir, options or {}, log, force)
     params = load_params(shot_dir)
     methods = dict(params.methods)
     if method is not None:
@@ -297,7 +325,11 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     unknown = set(param_overrides) - set(ShotParams.__dataclass_fields__)
     if unknown:
         raise InvalidParameterError(f"unknown parameters {sorted(unknown)} for stage {stage_name}")
-    params = validate(replace(params, methods=methods, options=merged, **param_overrides))
+    params = replace(params, methods=methods, options=merged, **param_overrides)
+    if stage_name in RENDER_ORDER and not param_overrides:
+        check_stage_options(params)  # the render reads the USD: the original input may be gone
+    else:
+        params = validate(params)
     order = [stage_name] if stage_name == "shot" else [stage_name, "shot"]
     txn_summaries = _pipeline_stage(order, params, shot_dir, log, force)
     stale = []
@@ -318,6 +350,23 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
         if previous is None or previous.get("hash") != record["hash"]:
             stale.append(name)
     return {"shot": shot_dir / SHOT_LAYER, "stages": txn_summaries, "stale": stale}
+
+
+def _run_foreign(stage_name: str, shot_dir: Path, options: dict, log: Callable, force: bool) -> dict:
+    """Render or composite a shot written by another tool: no recorded
+    parameters, so the quality is the shot's ``/Render/Settings``
+    ``depthlight:quality`` (else the default preset)."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(shot_dir / SHOT_LAYER))
+    quality = DEFAULT_QUALITY
+    settings = layer.GetPrimAtPath(layout.RENDER_SETTINGS_PATH) if layer else None
+    if settings and "depthlight:quality" in settings.attributes:
+        quality = str(settings.attributes["depthlight:quality"].default or DEFAULT_QUALITY)
+    params = ShotParams(input_path="", camera_height_m=1.0, quality=quality, options={stage_name: dict(options)})
+    check_stage_options(params)
+    return {"shot": shot_dir / SHOT_LAYER, "stages": _pipeline_stage([stage_name], params, shot_dir, log, force),
+            "stale": []}
 
 
 def _pipeline_stage(order, params, shot_dir, log, force=True):

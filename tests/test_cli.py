@@ -126,3 +126,27 @@ def test_sample_commands_from_the_readme(tmp_path, capsys):
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "shot.usda" in printed and (out / "preview" / "contact.png").is_file()
+
+
+@pytest.mark.parametrize("flag, message", [
+    ("emiter.dome=true", "unknown stage 'emiter'"),
+    ("emitter.dom=true", "unknown option emitter.dom"),
+    ("emitter.face_budget=many", "option emitter.face_budget must be a whole number"),
+    ("hdr.light_gain=bright", "option hdr.light_gain must be a number"),
+    ("depth.ceiling_height=3", "unknown option depth.ceiling_height for stage 'depth' method 'room-prior'"),
+    ("render.spp=1.5", "option render.spp must be a whole number"),
+])
+def test_options_are_checked_before_anything_runs(photo_file, tmp_path, capsys, flag, message):
+    out = tmp_path / "shot"
+    code = main(["run", str(photo_file), "--camera-height", "1.5", "--out", str(out), "--set", flag])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists() and not list(tmp_path.glob(".shot.tmp-*")), "nothing ran, nothing was written"
+
+
+def test_config_run_values_are_type_checked(photo_file, tmp_path, capsys):
+    config = tmp_path / "studio.toml"
+    config.write_text('[run]\ncamera_height_m = "tall"\n')
+    assert main(["run", str(photo_file), "--config", str(config), "--out", str(tmp_path / "s")]) == 1
+    assert "camera_height_m must be a number" in capsys.readouterr().err

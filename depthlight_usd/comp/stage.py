@@ -14,13 +14,13 @@ from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.core import image_io, layout
 
-OPTIONS = {"bleeding", "view"}
+#: the options ``--set comp.KEY=VALUE`` (or ``depthlight comp`` flags) may set, with their types
+OPTIONS = {"bleeding": bool, "view": str}
 
 
 def _options(params) -> dict:
     options = params.stage_options("comp")
-    if set(options) - OPTIONS:
-        raise InvalidParameterError(f"unknown comp options {sorted(set(options) - OPTIONS)}; known: {sorted(OPTIONS)}")
+    SPEC.check_options(params, options)
     return options
 
 
@@ -61,5 +61,6 @@ SPEC = StageSpec(
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
+    options=OPTIONS,
     description="differential composite into the plate: EXR, PNG and a Nuke script",
 )

@@ -29,7 +29,8 @@ from pathlib import Path
 from depthlight_usd.core.layout import ALL_STAGES
 from depthlight_usd.errors import InputFileError, InvalidParameterError
 
-RUN_KEYS = ("quality", "camera_height_m", "fov_deg", "tilt_deg", "input_kind")
+#: [run] keys and whether each is a number (else a string)
+RUN_KEYS = {"quality": False, "camera_height_m": True, "fov_deg": True, "tilt_deg": True, "input_kind": False}
 #: option keys holding file paths, resolved from the config file's folder
 PATH_KEYS = ("model", "path", "depth_file")
 
@@ -61,6 +62,11 @@ def load_config(path) -> Config:
             if unknown:
                 raise InvalidParameterError(f"config {path}: unknown [run] keys {sorted(unknown)}; "
                                             f"known: {', '.join(RUN_KEYS)}")
+            for key, value in values.items():
+                number = isinstance(value, (int, float)) and not isinstance(value, bool)
+                if RUN_KEYS[key] != number or not (number or isinstance(value, str)):
+                    raise InvalidParameterError(f"config {path}: [run] {key} must be "
+                                                f"{'a number' if RUN_KEYS[key] else 'a string'}, got {value!r}")
             config.run = dict(values)
             continue
         if table not in stages:

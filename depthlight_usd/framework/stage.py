@@ -9,6 +9,7 @@ record with the same hash (and every output exists) the stage is skipped.
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -20,6 +21,7 @@ from depthlight_usd.core.params import ShotParams
 from depthlight_usd.core.presets import QualityPreset
 from depthlight_usd.core.records import layer_record_data, read_layer_record
 from depthlight_usd.core.registry import Registry
+from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.usd.authoring import new_stage
 
 
@@ -42,6 +44,10 @@ class StageSpec:
         Writes the outputs; returns notes for the user (may be empty).
     methods : Registry or None
     method_of : callable(params) -> str or None
+    options : dict or None
+        ``name -> type`` of the options the stage itself reads
+        (``--set STAGE.NAME=VALUE``); stages with methods take their
+        options from the chosen method's keyword parameters instead.
     """
 
     name: str
@@ -53,6 +59,64 @@ class StageSpec:
     methods: Registry | None = None
     method_of: Callable = lambda params: None
     description: str = ""
+    options: dict | None = None
+
+    def option_types(self, params) -> dict:
+        """``name -> type`` (None: any) of every option this stage accepts
+        for ``params``: its own :attr:`options`, or the keyword parameters
+        with defaults of the method ``params`` choose (the default's type;
+        a None default accepts anything)."""
+        if self.methods is None:
+            return dict(self.options or {})
+        function = self.methods.get(self.method_of(params)).function
+        types = dict(self.options or {})
+        for name, parameter in inspect.signature(function).parameters.items():
+            if parameter.default is inspect.Parameter.empty or name in PIPELINE_KEYWORDS:
+                continue
+            types[name] = None if parameter.default is None else type(parameter.default)
+        return types
+
+    def check_options(self, params, options: dict) -> None:
+        """Raise :class:`InvalidParameterError` naming the first unknown
+        option or wrong type, with the known ones; before anything runs."""
+        types = self.option_types(params)
+        method = f" method {self.methods.get(self.method_of(params)).name!r}" if self.methods is not None else ""
+        for name, value in options.items():
+            if name not in types:
+                known = ", ".join(sorted(types)) or "none"
+                raise InvalidParameterError(f"unknown option {self.name}.{name} for stage {self.name!r}{method}; "
+                                            f"known: {known}")
+            expected = types[name]
+            if expected is not None and not _is_instance(value, expected):
+                raise InvalidParameterError(f"option {self.name}.{name} must be {_type_word(expected)}, got {value!r} "
+                                            f"(e.g. --set {self.name}.{name}={_example(expected)})")
+
+
+#: keywords the pipeline itself passes to a method, not user options
+PIPELINE_KEYWORDS = ("depth_file",)
+
+
+def _is_instance(value, expected: type) -> bool:
+    """JSON-ish type check: ints pass for floats, bools only for bools,
+    lists for tuples; a str option may not be a number or a bool."""
+    if expected is bool:
+        return isinstance(value, bool)
+    if expected is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if expected is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if expected in (list, tuple):
+        return isinstance(value, (list, tuple))
+    return isinstance(value, expected)
+
+
+def _type_word(expected: type) -> str:
+    return {bool: "true or false", int: "a whole number", float: "a number", str: "a string",
+            list: "a list", tuple: "a list"}.get(expected, expected.__name__)
+
+
+def _example(expected: type) -> str:
+    return {bool: "true", int: "4", float: "2.5", str: "NAME", list: '["a","b"]', tuple: '["a","b"]'}.get(expected, "...")
 
 
 @dataclass

@@ -32,14 +32,14 @@ from depthlight_usd.core import layout
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.usd.scene import describe_shot, open_shot, shot_aspect, shot_dependencies
 
-OPTIONS = {"quality", "spp", "max_depth", "width_px", "variant", "sampling", "sampler", "seed", "crop", "light"}
+#: the options ``--set render.KEY=VALUE`` (or ``depthlight render`` flags) may set, with their types
+OPTIONS = {"quality": str, "spp": int, "max_depth": int, "width_px": int, "variant": str, "sampling": str,
+           "sampler": str, "seed": int, "crop": bool, "light": str}
 
 
 def render_options(params) -> dict:
     options = params.stage_options("render")
-    unknown = set(options) - OPTIONS
-    if unknown:
-        raise InvalidParameterError(f"unknown render options {sorted(unknown)}; known: {sorted(OPTIONS)}")
+    SPEC.check_options(params, options)
     return options
 
 
@@ -117,5 +117,6 @@ SPEC = StageSpec(
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
+    options=OPTIONS,
     description="Mitsuba delegate: lighting, shadow, catcher, mask and depth AOVs",
 )

@@ -30,7 +30,6 @@ import numpy as np
 from depthlight_usd.core import conventions, image_io
 from depthlight_usd.core.sampling import point_cloud
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.core import layout
 
 SAME_HEIGHT_M = 0.02
@@ -133,9 +132,6 @@ def _compute(ctx):
     from depthlight_usd.usd.schema import SHADOW_CATCHER_API
 
     options = ctx.params.stage_options("catcher")
-    allowed = {"support_gap_m", "min_half_size_m"}
-    if set(options) - allowed:
-        raise InvalidParameterError(f"unknown catcher options {sorted(set(options) - allowed)}; known: {sorted(allowed)}")
     h = ctx.params.camera_height_m
     depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
     points, normals = point_cloud(depth, h)
@@ -194,5 +190,6 @@ SPEC = StageSpec(
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
+    options={"support_gap_m": float, "min_half_size_m": float},
     description="shadow-catcher surfaces under the objects, albedo from the plate",
 )

@@ -196,11 +196,8 @@ def _compute(ctx):
     ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
     mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
     method = METHODS.get(params.method("depth"))
-    try:
-        depth = method.function(ldr, mask, params.camera_height_m, depth_file=params.depth_file,
-                                **params.stage_options("depth"))
-    except TypeError as exc:
-        raise InvalidParameterError(f"depth method {method.name!r} options not accepted: {exc}") from None
+    depth = method.function(ldr, mask, params.camera_height_m, depth_file=params.depth_file,
+                            **params.stage_options("depth"))
     ctx.write_exr(layout.DEPTH, depth, channels=["Z"], force_float=True)
     return [f"depth {float(depth.min()):.2f} .. {float(depth.max()):.2f} m"]
 

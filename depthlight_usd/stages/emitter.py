@@ -208,11 +208,7 @@ def _parameters(params, preset):
 
 
 def _compute(ctx):
-
     options = ctx.params.stage_options("emitter")
-    allowed = {"max_incidence_deg", "mesh_light", "dome", "face_budget"}
-    if set(options) - allowed:
-        raise InvalidParameterError(f"unknown emitter options {sorted(set(options) - allowed)}; known: {sorted(allowed)}")
     depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
     budget = int(options.get("face_budget", ctx.preset.mesh_faces))
     mesh = build_mesh(depth, ctx.params.camera_height_m, budget,
@@ -231,5 +227,6 @@ SPEC = StageSpec(
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
+    options={"max_incidence_deg": float, "mesh_light": bool, "dome": bool, "face_budget": int},
     description="emissive textured mesh from depth + HDR panorama",
 )

@@ -169,10 +169,7 @@ def _compute(ctx):
     else:
         ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
         method = METHODS.get(params.method("hdr"))
-        try:
-            radiance = method.function(ldr, **params.stage_options("hdr"))
-        except TypeError as exc:
-            raise InvalidParameterError(f"hdr method {method.name!r} options not accepted: {exc}") from None
+        radiance = method.function(ldr, **params.stage_options("hdr"))
         notes = []
         if isinstance(radiance, tuple):  # (radiance, notes) from methods that have something to say
             radiance, notes = radiance

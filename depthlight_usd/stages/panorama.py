@@ -257,12 +257,7 @@ def _parameters(params, preset):
 
 def _compute(ctx):
     params = ctx.params
-    try:
-        pano, mask = panorama_from_inputs(params, ctx.path(params.source_relpath), ctx.preset.pano_width_px)
-    except TypeError as exc:
-        from depthlight_usd.errors import InvalidParameterError
-
-        raise InvalidParameterError(f"panorama method options not accepted: {exc}") from None
+    pano, mask = panorama_from_inputs(params, ctx.path(params.source_relpath), ctx.preset.pano_width_px)
     ctx.write_exr(layout.PANO_LDR, pano)
     ctx.write_exr(layout.PANO_MASK, mask)
     seen = float(mask.mean())

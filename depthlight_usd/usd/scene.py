@@ -480,10 +480,11 @@ def describe_emitter(stage, notes: list) -> Emitter | None:
     from pxr import Usd, UsdGeom, UsdShade
 
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
-    for prim in stage.Traverse():
-        if prim.IsA(UsdGeom.Mesh) and prim.GetCustomDataByKey("depthlight:role") == "emitter":
-            break
-    else:
+    prim = stage.GetPrimAtPath(layout.EMITTER_PATH)
+    if not (prim and prim.IsA(UsdGeom.Mesh)):
+        prim = next((p for p in stage.Traverse()
+                     if p.IsA(UsdGeom.Mesh) and p.GetCustomDataByKey("depthlight:role") == "emitter"), None)
+    if prim is None:
         notes.append("the shot has no emitter mesh: only the objects' own emission lights them")
         return None
     material, _rel = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
@@ -537,6 +538,21 @@ def describe_shot(stage, *, resolution=None, spp=None, max_depth=None) -> ShotSc
     if min(res) < 1:
         raise RenderError(f"render resolution {res} must be at least 1x1")
     camera = describe_camera(stage, camera_path, res)
+    emitter = describe_emitter(stage, notes)
+    if emitter is not None:
+        face_camera(emitter.mesh, camera.to_world_usd[3, :3])
     return ShotScene(camera=camera, resolution=res, spp=int(spp or s_spp), max_depth=int(max_depth or s_depth),
-                     emitter=describe_emitter(stage, notes), objects=describe_objects(stage, notes),
+                     emitter=emitter, objects=describe_objects(stage, notes),
                      catchers=describe_catchers(stage), notes=notes)
+
+
+def face_camera(mesh: MeshData, camera_m: np.ndarray) -> int:
+    """Turn the emitter's triangles to face the camera, in place: an area
+    light emits from its front side, and the room's surfaces light what is
+    inside the room, so whatever winding a writer chose, the emitting side
+    is the one toward the camera. Returns how many triangles were flipped."""
+    tri = mesh.points[mesh.faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    away = (normal * (camera_m - tri.mean(axis=1))).sum(axis=1) < 0
+    mesh.faces[away] = mesh.faces[away][:, [0, 2, 1]]
+    return int(away.sum())
