@@ -11,8 +11,8 @@ Importing the package registers the ``DepthLightShadowCatcherAPI`` schema
 plugin with USD (before any stage is opened).
 """
 
-from depthlight_usd.version import __version__
 from depthlight_usd.usd import schema as _schema
+from depthlight_usd.version import __version__
 
 _schema.register()
 

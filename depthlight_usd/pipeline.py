@@ -14,21 +14,21 @@ from pathlib import Path
 from typing import Callable
 
 from depthlight_usd.comp import stage as comp_stage
-from depthlight_usd.core import layout
+from depthlight_usd.core import layout, logs
 from depthlight_usd.core.image_io import HDR_EXTENSIONS, image_size
 from depthlight_usd.core.layout import ALL_STAGES, ORDER, RENDER_ORDER
 from depthlight_usd.core.params import ObjectSpec, ShotParams
 from depthlight_usd.core.presets import DEFAULT_QUALITY, get_preset
 from depthlight_usd.core.records import file_digest, make_record
-from depthlight_usd.framework.stage import StageContext, stored_record
-from depthlight_usd.render import stage as render_stage
-from depthlight_usd.stages import SPECS
 from depthlight_usd.errors import (
     InputFileError,
     InvalidParameterError,
     OutputPathError,
     ShotStateError,
 )
+from depthlight_usd.framework.stage import StageContext, stored_record
+from depthlight_usd.render import stage as render_stage
+from depthlight_usd.stages import SPECS
 
 #: every stage by name: the estimation stages, then the render delegate and the compositor
 STAGES = {**SPECS, "render": render_stage.SPEC, "comp": comp_stage.SPEC}
@@ -166,7 +166,7 @@ def _log_summary(summary: dict, log: Callable) -> None:
         log(f"            note: {note}")
 
 
-def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable = print, force: bool = False) -> dict:
+def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable = logs.info, force: bool = False) -> dict:
     """Run one stage in ``shot_dir`` (already a working copy). Returns a
     summary ``{stage, skipped, seconds, outputs, notes}``."""
     spec = STAGES[stage_name]
@@ -225,7 +225,7 @@ def _pipeline(order, params: ShotParams, out: Path, log: Callable, force_stages:
 def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: float | None = None,
              tilt_deg: float | None = None, input_kind: str | None = None, quality: str | None = None, objects=(),
              methods=None, options=None, depth_file=None, config=None, force: bool = False, render: bool = False,
-             comp: bool = False, log: Callable = print) -> dict:
+             comp: bool = False, log: Callable = logs.info) -> dict:
     """Run every stage from one photo or panorama to ``out/shot.usda``, then
     (``render`` / ``comp``) the Mitsuba render and the composite.
 
@@ -293,7 +293,7 @@ def load_params(shot_dir: Path, required: bool = True) -> ShotParams | None:
 
 
 def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: dict | None = None,
-              log: Callable = print, force: bool = True, **param_overrides) -> dict:
+              log: Callable = logs.info, force: bool = True, **param_overrides) -> dict:
     """Re-run one stage of an existing shot (always recomputed), e.g. from a
     pipeline hook: ``run_stage("depth", "shots/x", method="room-prior")``.
 

@@ -94,8 +94,8 @@ def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only):
 def render(shot_usda: Path, variant=None, **kwargs):
     """Describe and render a test shot; returns the RenderResult."""
     from depthlight_usd.render.passes import render_passes
-    from depthlight_usd.usd.scene import describe_shot, open_shot
     from depthlight_usd.render.variant import choose_variant
+    from depthlight_usd.usd.scene import describe_shot, open_shot
 
     choose_variant(variant, log=lambda *_: None)
     return render_passes(describe_shot(open_shot(shot_usda)), log=lambda *_: None, **kwargs)

@@ -115,7 +115,7 @@ def test_stage_command_and_pano_hdr_input(tmp_path, capsys):
     assert main(["stage", "depth", str(out), "--method", "room-prior"]) == 0  # the default again
     assert "out of date" not in capsys.readouterr().out  # same depth, same bytes: nothing stale
     assert main(["stage", "depth", str(out), "--set", "depth.ceiling_height_m=3.2"]) == 0
-    assert "out of date now: emitter" in capsys.readouterr().out
+    assert "out of date now: light, emitter" in capsys.readouterr().out
     assert main(["stage", "depth", str(out), "--method", "nope"]) == 1
 
 

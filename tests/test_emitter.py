@@ -13,10 +13,16 @@ def _room(width=256, height=128, h=1.2):
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))
-def test_face_count_within_ten_percent_of_budget(preset):
+def test_face_count_within_one_percent_of_budget(preset):
     budget = PRESETS[preset].mesh_faces
     mesh = emitter.build_mesh(_room(), 1.2, budget)
-    assert abs(len(mesh["faces"]) - budget) <= 0.1 * budget
+    cols, rings = mesh["grid"]
+    # the module's tessellation: W_m = 2 H_m columns, H_m = round((1 + sqrt(1 + F)) / 2),
+    # F = 2 W_m (H_m - 1) triangles; a plain room culls none
+    assert rings == round((1 + np.sqrt(1 + budget)) / 2) and cols == 2 * rings
+    assert mesh["culled"] == 0 and len(mesh["faces"]) == 2 * cols * (rings - 1)
+    # "F lands within 1 % of the preset's budget" (emitter docstring): -0.6 % at 20k, +0.5 % at 100k
+    assert abs(len(mesh["faces"]) - budget) <= 0.01 * budget
 
 
 def test_no_nan_no_degenerate_faces_and_faces_look_at_the_camera():
@@ -31,19 +37,37 @@ def test_no_nan_no_degenerate_faces_and_faces_look_at_the_camera():
     assert ((n * to_camera).sum(axis=1) > 0).all()
 
 
+def test_texture_coordinates_look_where_the_vertices_are():
+    # docs/conventions.md: "USD's st has v = 0 at the bottom of the image: st = (u, 1 - v)", and the
+    # panorama is a UsdLux/OpenEXR lat-long map (longitude +pi at the left edge, 0 in the middle
+    # along +Z, pi/2 along +X; latitude +pi/2, +Y, at the top). So a corner with texture coordinate
+    # (s, t) must lie, seen from the camera, along lon = pi (1 - 2 s), lat = pi (t - 1/2).
+    mesh = emitter.build_mesh(_room(), 1.2, 20_000)
+    corners = mesh["points"].astype(np.float64)[mesh["faces"]].reshape(-1, 3)
+    ray = corners - conventions.camera_position_m(1.2)
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    s, t = mesh["st"].reshape(-1, 2).astype(np.float64).T
+    lon, lat = np.pi * (1.0 - 2.0 * s), np.pi * (t - 0.5)
+    expected = np.stack([np.sin(lon) * np.cos(lat), np.sin(lat), np.cos(lon) * np.cos(lat)], axis=1)
+    # float32 points and st: measured 2e-7; an st off by one grid cell (2 pi / 142 here) would be 4e-2 off
+    np.testing.assert_allclose(ray, expected, atol=1e-5)
+
+
 def test_seam_is_welded():
     mesh = emitter.build_mesh(_room(), 1.2, 20_000)
     cols, rings = mesh["grid"]
     faces = mesh["faces"]
     pts = mesh["points"]
     # no two vertices at the same place (the u = 0/1 column exists once)
+    # to the micrometre: float32 points of a metres-sized room round at ~1e-7 m, while distinct grid
+    # vertices of a 20k-face mesh are centimetres apart
     rounded = np.round(pts.astype(np.float64), 6)
     assert len(np.unique(rounded, axis=0)) == len(pts)
     # and faces connect the last column to the first: every edge is shared by two faces (closed surface)
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     assert (counts == 2).all()
-    # texture coordinates still reach u = 1 on the seam faces
+    # texture coordinates still reach u = 1 on the seam faces (i / cols in float32: 0 and 1 exactly)
     assert mesh["st"][..., 0].max() == pytest.approx(1.0)
     assert mesh["st"][..., 0].min() == pytest.approx(0.0)
 

@@ -28,7 +28,7 @@ def _sphere_mesh(radius_m: float, rings: int = 24, segments: int = 48):
 
 
 def author_shot(folder):
-    from OpenImageIO import ImageBuf, ImageSpec, FLOAT
+    from OpenImageIO import FLOAT, ImageBuf, ImageSpec
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender, UsdShade, Vt
 
     (folder / "textures").mkdir(parents=True)

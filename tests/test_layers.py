@@ -13,7 +13,7 @@ LAYERS = (
     ("depthlight_usd.errors", "depthlight_usd.version"),
     ("depthlight_usd.core",),
     ("depthlight_usd.usd",),
-    ("depthlight_usd.models",),
+    ("depthlight_usd.models", "depthlight_usd.lightfit"),
     ("depthlight_usd.framework",),
     ("depthlight_usd.stages", "depthlight_usd.render", "depthlight_usd.comp"),
     ("depthlight_usd.pipeline",),

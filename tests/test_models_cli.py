@@ -72,7 +72,7 @@ def test_stage_command_switches_one_stage_to_a_model(tmp_path, photo, models, ca
                  "--quiet"]) == 0
     capsys.readouterr()
     assert main(["stage", "depth", str(out), "--model", str(models["depth"])]) == 0
-    assert "out of date now: emitter" in capsys.readouterr().out
+    assert "out of date now: light, emitter" in capsys.readouterr().out
     assert load_params(out).methods["depth"] == "onnx"
     assert main(["stage", "panorama", str(out), "--model", str(models["inpaint"])]) == 0
     assert load_params(out).methods["panorama"] == "onnx"

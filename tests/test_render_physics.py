@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from render_helpers import make_shot, render, sphere_pixels
 
 from depthlight_usd.core import colour
 from depthlight_usd.render.variant import choose_variant
-
-from render_helpers import make_shot, render, sphere_pixels
 
 L_GREY = 0.5
 

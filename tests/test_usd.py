@@ -4,7 +4,6 @@ import shutil
 
 import numpy as np
 import pytest
-
 from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils, UsdValidation
 
 import depthlight_usd

@@ -117,8 +117,8 @@ def bench_lights(shot_dir, *, spp: int = 16, reference_spp: int = 4096, width_px
     from depthlight_usd.render.lights import METHODS
     from depthlight_usd.render.mitsuba_scene import PIXEL_SAMPLERS
     from depthlight_usd.render.passes import render_passes
-    from depthlight_usd.usd.scene import describe_shot, open_shot
     from depthlight_usd.render.variant import choose_variant
+    from depthlight_usd.usd.scene import describe_shot, open_shot
 
     variant = choose_variant(log=printer)
     stage = open_shot(shot_dir)

@@ -29,6 +29,7 @@ import numpy as np
 from depthlight_usd.core import colour, image_io, layout
 from depthlight_usd.errors import RenderError
 
+
 def read_aovs(path) -> dict:
     """The AOVs of ``render/aovs.exr`` by layer name, from the channel names."""
     oiio = image_io._oiio()

@@ -10,9 +10,9 @@ of ``sRGB - Display`` for the PNG, default ``Un-tone-mapped``).
 
 from __future__ import annotations
 
-from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.core import image_io, layout
+from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.framework.stage import StageSpec
 
 #: the options ``--set comp.KEY=VALUE`` (or ``depthlight comp`` flags) may set, with their types
 OPTIONS = {"bleeding": bool, "view": str}

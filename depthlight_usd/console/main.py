@@ -1,14 +1,29 @@
 """``depthlight``: the command-line entry point.
 
 Every subcommand is ``main(argv) -> int``; a user's mistake prints one line
-``depthlight: error: ...`` and returns 1, never a traceback.
+``depthlight: error: ...`` and returns 1, never a traceback. Work in progress
+goes through the ``depthlight_usd`` logger to stdout (``--log-level``,
+``--quiet``); the command's result (``wrote ...``, ``shot: ...``) is printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import re
 import sys
+from contextlib import contextmanager
 from pathlib import Path
+
+from depthlight_usd.core.progress import live_bar_cleared
+
+PROG = "depthlight"
+#: the package's logger; the CLI shows its records on stdout as bare messages
+LOGGER = logging.getLogger("depthlight_usd")
+LOG_LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
+_UNSIGNED = r"(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+#: a value argparse would mistake for an option: a negative number, or a comma list starting with one
+NEGATIVE_VALUE = re.compile(rf"-{_UNSIGNED}(?:,[-+]?{_UNSIGNED})*")
 
 EPILOG = """examples:
   depthlight run samples/classroom.jpg --fov 90 --camera-height 1.2 \\
@@ -24,6 +39,66 @@ EPILOG = """examples:
   depthlight eval --suite scenes --out report/                # composites against ground truth
   depthlight methods
 """
+
+
+def _usage_error(prog: str, message: str) -> str:
+    """One line: ``depthlight: error: MESSAGE (see 'PROG --help')``."""
+    return f"{PROG}: error: {' '.join(message.splitlines())} (see '{prog} --help')\n"
+
+
+def join_negative_values(parser: argparse.ArgumentParser, args: list) -> list:
+    """``--at -0.5,0,2`` as ``--at=-0.5,0,2``: argparse takes a token like
+    ``-0.5,0,2`` or ``-1e-3`` for an unknown option, not for the value.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        Its options that take a value (``nargs`` other than 0) are joined.
+    args : list of str
+        The command line, without the program name.
+
+    Returns
+    -------
+    list of str
+        ``args`` with each such option and a following :data:`NEGATIVE_VALUE`
+        (``-5``, ``-1e-3``, ``-0.5,0,2``) as one ``OPTION=VALUE`` token;
+        nothing after ``--`` changes.
+    """
+    takes_value = {s for action in parser._actions if action.nargs != 0 for s in action.option_strings}
+    joined, index = [], 0
+    while index < len(args):
+        token = args[index]
+        if token == "--":
+            return joined + args[index:]
+        if token in takes_value and index + 1 < len(args) and NEGATIVE_VALUE.fullmatch(args[index + 1]):
+            joined.append(f"{token}={args[index + 1]}")
+            index += 2
+        else:
+            joined.append(token)
+            index += 1
+    return joined
+
+
+class _Parser(argparse.ArgumentParser):
+    """The CLI's rules on top of argparse: a usage mistake is one line
+    ``depthlight: error: ... (see 'depthlight COMMAND --help')`` and exit status
+    1 (no usage block), and an option's value may be a negative number
+    (:func:`join_negative_values`). ``--help`` and ``--version`` are argparse's."""
+
+    def error(self, message: str):
+        self.exit(1, _usage_error(self.prog, message))
+
+    def parse_known_args(self, args=None, namespace=None):
+        args = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(join_negative_values(self, args), namespace)
+
+    def parse_args(self, args=None, namespace=None):
+        namespace, extras = self.parse_known_args(args, namespace)
+        if extras:  # left over by a subcommand: point at that subcommand's help
+            command = getattr(namespace, "command", None)
+            prog = f"{self.prog} {command}" if command else self.prog
+            self.exit(1, _usage_error(prog, f"unrecognized arguments: {' '.join(extras)}"))
+        return namespace
 
 
 def _triple(text: str):
@@ -65,7 +140,7 @@ class _ObjectAction(argparse.Action):
         namespace.objects = objects
 
 
-def _add_run_parser(sub):
+def _add_run_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "run", help="photo or panorama -> USD shot (every stage)",
         description="Build a shot folder from one photo (or a 360 LDR/HDR panorama): camera, panorama, "
@@ -115,7 +190,7 @@ def _add_run_parser(sub):
     p.add_argument("--comp", action="store_true", help="also composite into the plate (comp/; needs --render)")
     _add_render_flags(p)
     p.add_argument("--bleeding", action="store_true", help="comp: additive form with the catcher term")
-    p.add_argument("--quiet", action="store_true", help="print only the final summary")
+    return p
 
 
 def _add_render_flags(p, quality: bool = False):
@@ -189,11 +264,10 @@ def _cmd_run(args) -> int:
     for o in getattr(args, "objects", None) or []:
         objects.append(ObjectSpec(path=o["path"], at_m=o.get("at_m", (0.0, 0.0, 2.0)), scale=o.get("scale", 1.0),
                                   rotate_y_deg=o.get("rotate_y_deg", 0.0)))
-    log = (lambda *_: None) if args.quiet else print
     result = run_shot(args.input, out=args.out, camera_height_m=args.camera_height_m, fov_deg=args.fov_deg,
                       tilt_deg=args.tilt_deg, input_kind=args.input_kind, quality=args.quality, objects=objects,
                       methods=methods, options=_collect_options(args), depth_file=args.depth_file,
-                      config=args.config, force=args.force, render=args.render, comp=args.comp, log=log)
+                      config=args.config, force=args.force, render=args.render, comp=args.comp, log=LOGGER.info)
     _print_written(Path(args.out))
     print(f"shot: {result['shot']}")
     return 0
@@ -206,9 +280,8 @@ def _print_written(shot_dir: Path) -> None:
 
 
 def _cmd_stage(args) -> int:
-    from depthlight_usd.pipeline import run_stage
-
     from depthlight_usd.core.config import load_config
+    from depthlight_usd.pipeline import run_stage
 
     options, method = {}, args.method
     if args.config:
@@ -217,12 +290,12 @@ def _cmd_stage(args) -> int:
         method = method or cfg.methods.get(args.name)
     for stage, key, value in args.options:
         if stage != args.name:
-            raise SystemExit(_fail(f"--set {stage}.{key}: this command runs stage {args.name!r} only"))
+            return _fail(f"--set {stage}.{key}: this command runs stage {args.name!r} only")
         options[key] = value
     if args.model:
         options["model"] = str(Path(args.model).expanduser().resolve())
         method = method or "onnx"
-    result = run_stage(args.name, args.shot, method=method, options=options)
+    result = run_stage(args.name, args.shot, method=method, options=options, log=LOGGER.info)
     if result["stale"]:
         print(f"out of date now: {', '.join(result['stale'])} "
               f"(run 'depthlight stage NAME {args.shot}' for each, in that order)")
@@ -239,7 +312,7 @@ def _cmd_render(args) -> int:
     from depthlight_usd.pipeline import run_stage
 
     shot = _shot_dir(args.shot)
-    result = run_stage("render", shot, options=_render_options(args), force=args.force)
+    result = run_stage("render", shot, options=_render_options(args), force=args.force, log=LOGGER.info)
     _print_outputs(shot, ["render/aovs.exr", "render/objects.png", "render/shadow.png"])
     print(f"next: depthlight comp {result['shot']}")
     return 0
@@ -254,7 +327,7 @@ def _cmd_comp(args) -> int:
     options = {"bleeding": bool(args.bleeding)}
     if args.view:
         options["view"] = args.view
-    run_stage("comp", shot, options=options, force=args.force)
+    run_stage("comp", shot, options=options, force=args.force, log=LOGGER.info)
     _print_outputs(shot, ["comp/comp.exr", "comp/comp.png", "comp/comp.nk", "comp/plate.exr"])
     return 0
 
@@ -267,17 +340,39 @@ def _print_outputs(shot_dir: Path, rels) -> None:
             print(f"  {path}  ({path.stat().st_size / 1024:.0f} KiB)")
 
 
-def _cmd_methods(args) -> int:
-    from depthlight_usd.core.layout import ORDER
-    from depthlight_usd.pipeline import STAGES
+def _print_registry(registry, indent: str) -> None:
+    """One line per method of a :class:`~depthlight_usd.core.registry.Registry`,
+    the default marked."""
+    for method in registry.methods():
+        marked = method.name == registry.default and "(default)" not in method.description
+        print(f"{indent}{method.name:<12} {method.description}{' (default)' if marked else ''}")
 
-    for name in ORDER:
+
+def _cmd_methods(args) -> int:
+    from depthlight_usd.comp.stage import OPTIONS as COMP_OPTIONS
+    from depthlight_usd.core.layout import ORDER, RENDER_ORDER
+    from depthlight_usd.pipeline import STAGES
+    from depthlight_usd.render.lights import METHODS as LIGHT_SAMPLING
+    from depthlight_usd.render.mitsuba_scene import (
+        LIGHT_REPRESENTATIONS,
+        PIXEL_SAMPLERS,
+    )
+
+    def choices(names) -> str:  # the first is what the render stage uses unless told
+        return ", ".join([f"{names[0]} (default)", *names[1:]])
+
+    for name in ORDER + RENDER_ORDER:
         spec = STAGES[name]
         print(f"{name:<9} {spec.description}")
         if spec.methods is not None:
-            for method in spec.methods.methods():
-                default = " (default)" if method.name == spec.methods.default else ""
-                print(f"    {method.name:<12} {method.description}{default}")
+            _print_registry(spec.methods, "    ")
+        if name == "render":
+            print("    sampling (--sampling):")
+            _print_registry(LIGHT_SAMPLING, "      ")
+            print(f"    light (--light): {choices(LIGHT_REPRESENTATIONS)}")
+            print(f"    sampler (--sampler): {choices(PIXEL_SAMPLERS)}")
+        if name == "comp":
+            print(f"    options: {', '.join(sorted(COMP_OPTIONS))} (--bleeding, --view)")
     return 0
 
 
@@ -310,7 +405,7 @@ def _cmd_eval(args) -> int:
     if args.suite == "hdri":
         from depthlight_usd.eval.hdri import eval_hdri
 
-        eval_hdri(args.out, size=args.size, panoramas=args.panorama, config=args.config)
+        eval_hdri(args.out, size=args.size, panoramas=args.panorama, config=args.config, log=LOGGER.info)
         return 0
     from depthlight_usd.eval.suite import eval_scenes
 
@@ -320,22 +415,12 @@ def _cmd_eval(args) -> int:
         return _fail(f"--seeds {args.seeds!r}: give whole numbers separated by commas, e.g. --seeds 1,2,3")
     if args.scene and seeds is None:
         seeds = []  # only the scenes asked for
-    eval_scenes(args.out, size=args.size, seeds=seeds, xml_scenes=args.scene or (), config=args.config)
+    eval_scenes(args.out, size=args.size, seeds=seeds, xml_scenes=args.scene or (), config=args.config,
+                log=LOGGER.info)
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from depthlight_usd.version import __version__
-
-    parser = argparse.ArgumentParser(
-        prog="depthlight",
-        description="DepthLight-USD: light virtual objects with a photo's own light. One photo -> 360 HDR "
-                    "panorama -> depth -> emissive mesh -> a USD shot with camera, emitter, shadow catchers "
-                    "and objects, ready for usdview, Houdini or the Mitsuba delegate.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version=f"depthlight-usd {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    _add_run_parser(sub)
+def _add_stage_parser(sub) -> argparse.ArgumentParser:
     from depthlight_usd.core.layout import ORDER, RENDER_ORDER
 
     s = sub.add_parser("stage", help="re-run one stage of an existing shot",
@@ -348,6 +433,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a method option of this stage")
     s.add_argument("--model", help="ONNX model for the stage's onnx method (implies --method onnx)")
     s.add_argument("--config", help="take this stage's method and options from a TOML config ([NAME] table)")
+    return s
+
+
+def _add_render_parser(sub) -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render the shot's AOVs with the Mitsuba delegate",
                        description="Render render/aovs.exr (objects, shadow, catcher, mask, depth; ACEScg) from the "
                                    "composed shot.usda with Mitsuba 3, plus previews. Re-rendering with the same "
@@ -356,6 +445,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("shot", help="shot.usda or the shot folder")
     _add_render_flags(r, quality=True)
     r.add_argument("--force", action="store_true", help="render even when nothing changed")
+    return r
+
+
+def _add_comp_parser(sub) -> argparse.ArgumentParser:
     c = sub.add_parser("comp", help="composite the AOVs into the plate (EXR, PNG, Nuke script)",
                        description="comp = objects + (1 - objects.A) * plate * shadow, written as comp/comp.exr "
                                    "(ACEScg), comp/comp.png (sRGB) and comp/comp.nk (the same graph in Nuke).")
@@ -364,8 +457,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="additive form: objects + (1 - A) * (plate + catcher), with the objects' bounce light")
     c.add_argument("--view", help="OCIO view of 'sRGB - Display' for comp.png (default Un-tone-mapped)")
     c.add_argument("--force", action="store_true", help="composite even when nothing changed")
-    sub.add_parser("methods", help="list every stage and its methods",
-                   description="List every stage, what it does, and the methods it can use.")
+    return c
+
+
+def _add_methods_parser(sub) -> argparse.ArgumentParser:
+    return sub.add_parser("methods", help="list every stage and its methods",
+                          description="List every stage, what it does, and the methods it can use.")
+
+
+def _add_bench_parser(sub) -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time every stage for each quality preset",
                        description="Run the estimation stages on a photo for each preset and print seconds per "
                                    "stage (best of --repeats).")
@@ -375,6 +475,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "the final preset at 4x spp (object pixels, shadow region), with a plot")
     b.add_argument("--lights", action="store_true",
                    help="light sampling methods at equal spp against a 4096 spp reference (needs --shot)")
+    b.add_argument("--onnx", action="store_true",
+                   help="seconds per stage of the ONNX path, with stand-in models of realistic size built here")
+    b.add_argument("--shot", help="shot for --lights")
+    b.add_argument("--spp", type=int, default=16, help="--lights: samples per pixel compared (default 16)")
+    b.add_argument("--width", dest="width_px", type=int, default=960, help="render width for --render (default 960)")
+    b.add_argument("--plot", default="bench/error_vs_time.png", help="--render: where the PNG plot goes")
+    b.add_argument("--input", default=str(Path(__file__).resolve().parents[2] / "samples" / "classroom.jpg"))
+    b.add_argument("--preset", action="append", choices=["draft", "preview", "final"])
+    b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--fov", dest="fov_deg", type=float, default=90.0)
+    b.add_argument("--camera-height", dest="camera_height_m", type=float, default=1.2)
+    return b
+
+
+def _add_eval_parser(sub) -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="compare composites with ground truth (procedural rooms rendered in Mitsuba)",
                        description="Render procedural rooms (plate, true insertion), run the pipeline from the "
                                    "plate, and compare depthlight, hdri-infinite (the same panorama infinitely far) "
@@ -395,22 +510,78 @@ def build_parser() -> argparse.ArgumentParser:
                                     "outpainter) as the method 'configured'; hdri reads its [panorama] and [hdr]")
     e.add_argument("--scene", action="append", help="scenes: a Mitsuba XML scene (file or folder, repeatable), "
                                                     "e.g. ../shared/data/scenes/cornell-box")
-    b.add_argument("--onnx", action="store_true",
-                   help="seconds per stage of the ONNX path, with stand-in models of realistic size built here")
-    b.add_argument("--shot", help="shot for --lights")
-    b.add_argument("--spp", type=int, default=16, help="--lights: samples per pixel compared (default 16)")
-    b.add_argument("--width", dest="width_px", type=int, default=960, help="render width for --render (default 960)")
-    b.add_argument("--plot", default="bench/error_vs_time.png", help="--render: where the PNG plot goes")
-    b.add_argument("--input", default=str(Path(__file__).resolve().parents[2] / "samples" / "classroom.jpg"))
-    b.add_argument("--preset", action="append", choices=["draft", "preview", "final"])
-    b.add_argument("--repeats", type=int, default=3)
-    b.add_argument("--fov", dest="fov_deg", type=float, default=90.0)
-    b.add_argument("--camera-height", dest="camera_height_m", type=float, default=1.2)
+    return e
+
+
+def _add_log_flags(parser: argparse.ArgumentParser, default) -> None:
+    """``--log-level`` and ``--quiet``: one setting (the last given wins), on the
+    root parser with its default and on each subcommand with ``argparse.SUPPRESS``
+    (so a subcommand that is not given them keeps the root's)."""
+    parser.add_argument("--log-level", dest="log_level", choices=list(LOG_LEVELS), default=default,
+                        metavar="LEVEL", help=f"what to print while working: {', '.join(LOG_LEVELS)} (default info)")
+    parser.add_argument("--quiet", dest="log_level", action="store_const", const="warning", default=default,
+                        help="print only warnings, errors and the final summary (= --log-level warning)")
+
+
+SUBCOMMANDS = (_add_run_parser, _add_stage_parser, _add_render_parser, _add_comp_parser, _add_methods_parser,
+               _add_bench_parser, _add_eval_parser)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``depthlight`` parser: ``--version``, the log flags and one
+    subparser per command (:data:`SUBCOMMANDS`), all of class :class:`_Parser`."""
+    from depthlight_usd.version import __version__
+
+    parser = _Parser(
+        prog=PROG,
+        description="DepthLight-USD: light virtual objects with a photo's own light. One photo -> 360 HDR "
+                    "panorama -> depth -> emissive mesh -> a USD shot with camera, emitter, shadow catchers "
+                    "and objects, ready for usdview, Houdini or the Mitsuba delegate.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"depthlight-usd {__version__}")
+    _add_log_flags(parser, default="info")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for add_subcommand in SUBCOMMANDS:
+        _add_log_flags(add_subcommand(sub), default=argparse.SUPPRESS)
     return parser
 
 
+class _StdoutHandler(logging.StreamHandler):
+    """Records as bare messages on the ``sys.stdout`` of the moment it is made,
+    written above a live progress bar there."""
+
+    def __init__(self):
+        super().__init__(sys.stdout)
+        self.setFormatter(logging.Formatter("%(message)s"))
+
+    def emit(self, record: logging.LogRecord) -> None:
+        with live_bar_cleared(self.stream):
+            super().emit(record)
+
+
+@contextmanager
+def logging_to_stdout(level: str):
+    """Show :data:`LOGGER`'s records of ``level`` and above on stdout for the
+    ``with`` block, then put the logger back as it was (``main`` leaves no
+    handler behind when a process calls it many times, as the tests do).
+
+    Parameters
+    ----------
+    level : str
+        A key of :data:`LOG_LEVELS`.
+    """
+    handler, previous_level = _StdoutHandler(), LOGGER.level
+    LOGGER.addHandler(handler)
+    LOGGER.setLevel(LOG_LEVELS[level])
+    try:
+        yield LOGGER
+    finally:
+        LOGGER.removeHandler(handler)
+        LOGGER.setLevel(previous_level)
+
+
 def _fail(message: str) -> int:
-    print(f"depthlight: error: {message}", file=sys.stderr)
+    print(f"{PROG}: error: {message}", file=sys.stderr)
     return 1
 
 
@@ -420,7 +591,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-    except SystemExit as exc:  # argparse already printed its one-line usage error
+    except SystemExit as exc:  # --help, --version, or the one line of _Parser.error
         return 0 if exc.code in (0, None) else 1
     handlers = {"run": _cmd_run, "stage": _cmd_stage, "render": _cmd_render, "comp": _cmd_comp,
                 "methods": _cmd_methods, "bench": _cmd_bench, "eval": _cmd_eval}
@@ -428,7 +599,8 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     try:
-        return handlers[args.command](args)
+        with logging_to_stdout(args.log_level):
+            return handlers[args.command](args)
     except DepthLightError as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:

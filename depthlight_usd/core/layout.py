@@ -61,7 +61,7 @@ RENDER_SCOPE = "/Render"
 RENDER_SETTINGS_PATH = "/Render/Settings"
 
 #: the estimation stages, in the order a shot is built
-ORDER = ("camera", "panorama", "hdr", "depth", "emitter", "objects", "catcher", "preview", "shot")
+ORDER = ("camera", "panorama", "hdr", "depth", "light", "emitter", "objects", "catcher", "preview", "shot")
 #: after the shot, on request (``depthlight run --render --comp``, ``depthlight render``, ``depthlight comp``)
 RENDER_ORDER = ("render", "comp")
 ALL_STAGES = ORDER + RENDER_ORDER

@@ -79,3 +79,33 @@ def point_cloud(depth_m: np.ndarray, camera_height_m: float):
     # orient every normal toward the camera (the side the photo saw)
     n *= np.where((n * dirs).sum(axis=-1, keepdims=True) > 0, -1.0, 1.0)
     return pts, n
+
+
+def label_wrapped(mask: np.ndarray):
+    """8-connected labels of a lat-long mask, joining regions across u = 0/1."""
+    labels, count = ndimage.label(mask, structure=np.ones((3, 3)))
+    if count == 0:
+        return labels, 0
+    parent = np.arange(count + 1)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    left, right = labels[:, 0], labels[:, -1]
+    for dr in (-1, 0, 1):
+        a = left
+        b = np.roll(right, dr)
+        if dr == -1:
+            b[-1] = 0
+        if dr == 1:
+            b[0] = 0
+        for x, y in zip(a[(a > 0) & (b > 0)], b[(a > 0) & (b > 0)]):
+            rx, ry = find(x), find(y)
+            if rx != ry:
+                parent[max(rx, ry)] = min(rx, ry)
+    roots = np.array([find(i) for i in range(count + 1)])
+    uniq, relabel = np.unique(roots, return_inverse=True)
+    return relabel.reshape(-1)[labels], len(uniq) - 1

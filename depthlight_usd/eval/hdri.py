@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from depthlight_usd.core import logs
 from depthlight_usd.core.progress import Progress
 
 METHODS = ("depthlight", "mirror", "oracle-fill", "oracle-elevation")
@@ -76,7 +77,11 @@ def estimate_panorama(params, photo_path, pano_px: int, oracle_ldr_rec709=None, 
     Rec.709, the photo's exposure) or by its mean over azimuth at each row."""
     from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg
     from depthlight_usd.stages.hdr import METHODS as HDR_METHODS
-    from depthlight_usd.stages.panorama import panorama_from_inputs, photo_acescg, project_photo
+    from depthlight_usd.stages.panorama import (
+        panorama_from_inputs,
+        photo_acescg,
+        project_photo,
+    )
 
     if oracle is None:
         ldr, _ = panorama_from_inputs(params, photo_path, pano_px)
@@ -133,7 +138,7 @@ def run_crop(pano_path: Path, hdr: np.ndarray, heading_deg: float, fov_deg: floa
     return result
 
 
-def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=print) -> dict:
+def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=logs.info) -> dict:
     """The hdri suite (module docstring) into the folder ``out``: ``results.json``,
     ``summary.md``, ``crops/`` (photos, probe sheets: truth, then one row per
     method). ``config``: a studio config run as the method ``configured``."""

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from depthlight_usd.core import logs
 from depthlight_usd.core.progress import Progress
 
 METHODS = ("depthlight", "hdri-infinite", "depthlight-oracle", "hdri-infinite-oracle", "mirror")
@@ -104,7 +105,7 @@ def scene_frame_objects(described, frame):
 
 
 def run_case(world, position: str, obj: str, size: dict, work: Path, config=None, objects=None,
-             log=print) -> dict:
+             log=logs.info) -> dict:
     """One world, object and position: truth, every method, their errors.
     ``objects``: name -> (file, scale), :func:`~depthlight_usd.eval.scenes.evaluation_objects`."""
     from depthlight_usd.comp.composite import read_aovs
@@ -270,7 +271,7 @@ def plot_presets(path: Path, cases: list) -> None:
     plt.close(fig)
 
 
-def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=None, log=print) -> dict:
+def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=None, log=logs.info) -> dict:
     """The suite over procedural rooms (``seeds``) and Mitsuba XML scenes
     (``xml_scenes``, paths); see the module docstring. ``config``: a studio
     config (its ONNX models, its outpainter) run as one more method,

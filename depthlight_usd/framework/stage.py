@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from depthlight_usd.core import image_io
+from depthlight_usd.core import image_io, logs
 from depthlight_usd.core.params import ShotParams
 from depthlight_usd.core.presets import QualityPreset
 from depthlight_usd.core.records import layer_record_data, read_layer_record
@@ -128,7 +128,7 @@ class StageContext:
     preset: QualityPreset
     spec: StageSpec
     record: dict
-    log: Callable[[str], None] = print
+    log: Callable[[str], None] = logs.info
     notes: list = field(default_factory=list)
 
     def path(self, rel: str) -> Path:

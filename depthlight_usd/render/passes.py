@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from depthlight_usd.core import colour
+from depthlight_usd.core import colour, logs
 from depthlight_usd.errors import RenderError
 from depthlight_usd.render import lights, mitsuba_scene
 from depthlight_usd.usd.scene import ShotScene
@@ -245,7 +245,7 @@ def _depth_pass(shot: ShotScene, shapes: dict, seed: int) -> np.ndarray:
 
 def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | None = None,
                   sampling: str | None = None, sampler: str | None = None, seed: int = 0, crop: bool = True,
-                  representation: str = "mesh", log=print) -> RenderResult:
+                  representation: str = "mesh", log=logs.info) -> RenderResult:
     """Render every pass of a described shot; see the module docstring."""
     import mitsuba as mi
 

@@ -25,12 +25,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.core import colour, image_io
+from depthlight_usd.core import colour, image_io, layout
 from depthlight_usd.core.presets import get_preset
-from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.core import layout
 from depthlight_usd.errors import InvalidParameterError
-from depthlight_usd.usd.scene import describe_shot, open_shot, shot_aspect, shot_dependencies
+from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.usd.scene import (
+    describe_shot,
+    open_shot,
+    shot_aspect,
+    shot_dependencies,
+)
 
 #: the options ``--set render.KEY=VALUE`` (or ``depthlight render`` flags) may set, with their types
 OPTIONS = {"quality": str, "spp": int, "max_depth": int, "width_px": int, "variant": str, "sampling": str,

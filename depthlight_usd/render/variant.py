@@ -25,6 +25,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from depthlight_usd.core import logs
 from depthlight_usd.errors import InvalidParameterError, RenderError
 
 VARIANTS = ("llvm_ad_rgb", "scalar_rgb")
@@ -143,7 +144,7 @@ def _automatic() -> tuple[str, str]:
     return variant, why
 
 
-def choose_variant(requested: str | None = None, log=print) -> str:
+def choose_variant(requested: str | None = None, log=logs.info) -> str:
     """Set and return the Mitsuba variant: ``requested`` when given (an
     ``llvm_ad_rgb`` request still needs a library that passed the probe),
     else ``llvm_ad_rgb`` with the newest good LLVM, else ``scalar_rgb``.

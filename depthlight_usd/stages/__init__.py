@@ -14,6 +14,7 @@ from depthlight_usd.stages import (
     depth,
     emitter,
     hdr,
+    light,
     objects,
     panorama,
     preview,
@@ -22,7 +23,7 @@ from depthlight_usd.stages import (
 
 #: stage name -> StageSpec of the estimation stages
 SPECS = {module.SPEC.name: module.SPEC
-         for module in (camera, panorama, hdr, depth, emitter, objects, catcher, preview, shot)}
+         for module in (camera, panorama, hdr, depth, light, emitter, objects, catcher, preview, shot)}
 assert tuple(SPECS) == ORDER, "stage modules and core.layout.ORDER disagree"
 
 __all__ = ["ORDER", "SPECS", *ORDER]

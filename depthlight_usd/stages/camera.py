@@ -17,10 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from depthlight_usd.core import conventions, image_io
+from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.usd.authoring import relative_asset
-from depthlight_usd.core import layout
 
 HORIZONTAL_APERTURE_MM = 36.0
 PANO_PLATE_SIZE_PX = (1536, 1024)

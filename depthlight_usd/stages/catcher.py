@@ -27,10 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.core import conventions, image_io
+from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.sampling import point_cloud
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.core import layout
 
 SAME_HEIGHT_M = 0.02
 UP_NORMAL_DEG = 15.0

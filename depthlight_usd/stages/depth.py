@@ -41,12 +41,11 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from depthlight_usd.core import image_io
+from depthlight_usd.core import image_io, layout
 from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.framework.stage import StageSpec, model_inputs
 from depthlight_usd.errors import InputFileError, InvalidParameterError
-from depthlight_usd.core import layout
+from depthlight_usd.framework.stage import StageSpec, model_inputs
 
 METHODS = Registry("depth", default="room-prior")
 MIN_WALL_M = 0.3

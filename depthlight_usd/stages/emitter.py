@@ -44,11 +44,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.core import conventions, image_io
-from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.usd.authoring import relative_asset
-from depthlight_usd.core import layout
 
 MATERIAL_PATH = f"{layout.LOOKS_PATH}/EmitterMaterial"
 HORIZONTAL_KEEP_DEG = 5.0

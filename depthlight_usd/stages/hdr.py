@@ -1,7 +1,9 @@
 """Stage ``hdr``: the LDR panorama becomes an HDR radiance panorama.
 
-Writes ``textures/pano_hdr.exr``: linear ACEScg radiance, 32-bit float, AP1
-chromaticities; a valid UsdLux DomeLight texture as it stands.
+Writes ``textures/pano_hdr_estimate.exr``: linear ACEScg radiance, 32-bit
+float, AP1 chromaticities; a valid UsdLux DomeLight texture as it stands. The
+``light`` stage fits its light intensities to the photo and writes the
+emission texture ``textures/pano_hdr.exr`` from it.
 
 Method ``itm`` (default): inverse tone mapping with light-source boosting.
 Unsaturated pixels keep their linear value, so renders lit by the panorama
@@ -37,12 +39,12 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from depthlight_usd.core import conventions, image_io
+from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_encode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.framework.stage import StageSpec, model_inputs
+from depthlight_usd.core.sampling import label_wrapped
 from depthlight_usd.errors import InvalidParameterError
-from depthlight_usd.core import layout
+from depthlight_usd.framework.stage import StageSpec, model_inputs
 
 METHODS = Registry("hdr", default="itm")
 
@@ -50,36 +52,6 @@ METHODS = Registry("hdr", default="itm")
 def _smoothstep(t):
     t = np.clip(t, 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
-
-
-def label_wrapped(mask: np.ndarray):
-    """8-connected labels of a lat-long mask, joining regions across u = 0/1."""
-    labels, count = ndimage.label(mask, structure=np.ones((3, 3)))
-    if count == 0:
-        return labels, 0
-    parent = np.arange(count + 1)
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    left, right = labels[:, 0], labels[:, -1]
-    for dr in (-1, 0, 1):
-        a = left
-        b = np.roll(right, dr)
-        if dr == -1:
-            b[-1] = 0
-        if dr == 1:
-            b[0] = 0
-        for x, y in zip(a[(a > 0) & (b > 0)], b[(a > 0) & (b > 0)]):
-            rx, ry = find(x), find(y)
-            if rx != ry:
-                parent[max(rx, ry)] = min(rx, ry)
-    roots = np.array([find(i) for i in range(count + 1)])
-    uniq, relabel = np.unique(roots, return_inverse=True)
-    return relabel.reshape(-1)[labels], len(uniq) - 1
 
 
 @METHODS.register("itm", "inverse tone mapping: linear where unclipped, clipped regions boosted by size")
@@ -175,14 +147,14 @@ def _compute(ctx):
             radiance, notes = radiance
         notes = [*notes, f"peak radiance {float(radiance.max()):.3g}"]
     radiance = np.nan_to_num(radiance, nan=0.0, posinf=0.0, neginf=0.0)
-    ctx.write_exr(layout.PANO_HDR, radiance, force_float=True)
+    ctx.write_exr(layout.PANO_HDR_ESTIMATE, radiance, force_float=True)
     return notes
 
 
 SPEC = StageSpec(
     name="hdr",
     version=1,
-    outputs=(layout.PANO_HDR,),
+    outputs=(layout.PANO_HDR_ESTIMATE,),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,

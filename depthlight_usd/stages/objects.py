@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.errors import InputFileError
-from depthlight_usd.usd.authoring import new_stage, relative_asset
 from depthlight_usd.core import layout
+from depthlight_usd.errors import InputFileError
+from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.usd.authoring import new_stage, relative_asset
 
 MESH_EXTENSIONS = (".ply", ".obj")
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
@@ -194,8 +194,9 @@ def mesh_to_usd(src: Path, dst: Path, name: str) -> Path:
     ms = pymeshlab.MeshSet()
     try:
         ms.load_new_mesh(str(src))
-    except Exception as exc:  # pymeshlab raises its own PyMeshLabException
-        raise InputFileError(f"object {src} cannot be read as a mesh: {exc}") from None
+    except (pymeshlab.PyMeshLabException, RuntimeError, ValueError, OSError) as exc:
+        detail = " ".join(str(exc).split())  # pymeshlab's messages span lines; the CLI prints one
+        raise InputFileError(f"object {src} cannot be read as a mesh: {detail}") from None
     loaded = np.asarray(ms.current_mesh().vertex_matrix(), np.float64)
     with np.errstate(over="ignore", invalid="ignore"):
         finite = _raw_positions_finite(src) is not False and np.isfinite(loaded.astype(np.float32)).all()

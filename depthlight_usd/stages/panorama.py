@@ -45,12 +45,15 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
-from depthlight_usd.core import conventions, image_io
+from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.colour import rec709_to_acescg, srgb_decode
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.core.sampling import photo_coordinates, sample_bilinear, sample_panorama
+from depthlight_usd.core.sampling import (
+    photo_coordinates,
+    sample_bilinear,
+    sample_panorama,
+)
 from depthlight_usd.framework.stage import StageSpec, model_inputs
-from depthlight_usd.core import layout
 
 METHODS = Registry("panorama", default="classical")
 

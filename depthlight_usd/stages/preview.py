@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.core import image_io
+from depthlight_usd.core import image_io, layout
 from depthlight_usd.core.colour import acescg_to_display_srgb
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.core import layout
 
 HDR_EXPOSURES_EV = (0.0, -6.0)
 

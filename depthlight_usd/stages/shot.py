@@ -17,8 +17,8 @@ DESIGN.md (``objects.R/G/B/A``, ``shadow.R/G/B``, ``catcher.R/G/B``,
 
 from __future__ import annotations
 
-from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.core import image_io, layout
+from depthlight_usd.framework.stage import StageSpec
 
 
 def author_render_settings(stage, resolution, preset, product_path: str = layout.AOVS):

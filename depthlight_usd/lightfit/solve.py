@@ -1,0 +1,178 @@
+"""The plate-consistent light fit: scales of the light clusters and albedos
+of the seen surfaces such that the reconstructed room re-renders the photo.
+
+Model (one bounce of the radiosity equation over the room's observed
+radiance; Karsch et al. 2011, "Rendering synthetic objects into legacy
+photographs", doi:10.1145/2024156.2024191, refine light intensities the same
+way)::
+
+    B_ic = rho_{r(i) c} / pi * (E0_ic + sum_k s_k E_kic)
+
+``B_ic`` the photo's linear radiance at receiver ``i`` (channel ``c``),
+``E0`` the irradiance from what the photo saw unclipped (fixed: observed),
+``E_k`` the irradiance from basis ``k`` at unit scale (a light cluster, the
+fill of the unseen background, a hypothesis of missing light), ``s_k >= 0``
+its scale and ``rho_rc`` the albedo of region ``r``, in ``[RHO_MIN, RHO_MAX]``.
+
+Least squares on the relative residual ``(model - B) / (B + floor)``,
+robust (Huber at ``DATA_SIGMA``, by iteratively reweighted least squares,
+each round scipy's bounded trust-region solver), with Gaussian priors, kept
+quadratic: ``s_k``
+toward its prior mean (1 for a seen light: today's HDR estimate; lower for
+a copy the fill made, 0 for missing light), ``rho`` toward ``RHO_PRIOR``.
+The data residuals count as ``EFFECTIVE_SAMPLES`` independent samples in
+all (neighbouring pixels share their errors: texture, depth, gloss), so a
+prior is not drowned by the pixel count.
+
+Reported per basis: the scale, its standard error (Gauss-Newton covariance
+``(J^T J)^-1`` at the solution) and whether the data or the prior set it:
+the data, when they at least halve the prior's sigma.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: albedo bounds and prior (interiors: walls 0.3-0.8, floors 0.1-0.4)
+RHO_MIN, RHO_MAX = 0.03, 0.9
+RHO_PRIOR, RHO_SIGMA = 0.4, 0.25
+#: relative model error of one receiver (texture, gloss and depth errors ~10 %)
+DATA_SIGMA = 0.1
+#: the receivers count as this many independent samples in all
+EFFECTIVE_SAMPLES = 200
+#: rounds of iteratively reweighted least squares (Huber weights on the data only)
+IRLS_ROUNDS = 4
+#: relative-residual floor: B below this radiance counts as this (dark pixels are noise)
+RADIANCE_FLOOR = 1e-3
+
+
+@dataclass
+class Basis:
+    """One unknown scale: ``name``, ``kind`` (``seen``, ``copy``, ``fill``,
+    ``missing``), prior mean and sigma, its irradiance ``E (R, 3)`` at the
+    receivers at unit scale."""
+
+    name: str
+    kind: str
+    prior_mean: float
+    prior_sigma: float
+    irradiance: np.ndarray
+
+
+@dataclass
+class FitResult:
+    scales: np.ndarray
+    stderr: np.ndarray
+    set_by: list
+    albedo: np.ndarray            # (n_regions, 3)
+    residual_rel: float           # median |relative residual| at the solution
+    residual_rel_before: float    # the same with every scale at 1 (today's estimate)
+    iterations: int
+    status: str
+    notes: list = field(default_factory=list)
+
+
+def model_radiance(albedo_region, region, e0, bases_e, scales) -> np.ndarray:
+    """``rho/pi * (E0 + sum_k s_k E_k)`` at the receivers, ``(R, 3)``."""
+    total = e0 + np.tensordot(scales, bases_e, axes=(0, 0)) if len(scales) else e0
+    return albedo_region[region] / np.pi * total
+
+
+def best_albedo(observed, region, n_regions, irradiance) -> np.ndarray:
+    """Per-region albedo minimising the relative squared error for a given
+    irradiance, clipped to the bounds: ``rho = pi sum(B E / w) / sum(E^2 / w)``,
+    ``w = (B + floor)^2``."""
+    weight = 1.0 / (observed + RADIANCE_FLOOR) ** 2
+    num = np.zeros((n_regions, 3))
+    den = np.zeros((n_regions, 3))
+    np.add.at(num, region, observed * irradiance / np.pi * weight)
+    np.add.at(den, region, (irradiance / np.pi) ** 2 * weight)
+    rho = np.where(den > 0, num / np.maximum(den, 1e-300), RHO_PRIOR)
+    return np.clip(rho, RHO_MIN, RHO_MAX)
+
+
+def fit(observed: np.ndarray, region: np.ndarray, n_regions: int, e0: np.ndarray, bases: list,
+        max_iterations: int = 200) -> FitResult:
+    """Solve the light fit (module docstring).
+
+    Parameters
+    ----------
+    observed : (R, 3) array
+        Linear radiance of the receivers in the photo (ACEScg).
+    region : (R,) int array
+        Albedo region of each receiver, in ``range(n_regions)``.
+    e0 : (R, 3) array
+        Irradiance from the fixed, observed part of the room.
+    bases : list of Basis
+    """
+    from scipy.optimize import least_squares
+
+    k = len(bases)
+    bases_e = np.stack([b.irradiance for b in bases]) if k else np.zeros((0,) + e0.shape)
+    prior_mean = np.array([b.prior_mean for b in bases], np.float64)
+    prior_sigma = np.array([b.prior_sigma for b in bases], np.float64)
+    n_data = observed.size
+    # each data residual weighs as 1/(n_data/EFFECTIVE_SAMPLES) of an independent sample
+    data_weight = np.sqrt(min(1.0, EFFECTIVE_SAMPLES / max(n_data, 1))) / DATA_SIGMA
+    inv_obs = 1.0 / (observed + RADIANCE_FLOOR)
+
+    def unpack(theta):
+        return theta[:k], theta[k:].reshape(n_regions, 3)
+
+    huber = np.ones_like(observed)  # IRLS weights of the data residuals (the priors stay quadratic)
+
+    def residuals(theta):
+        scales, rho = unpack(theta)
+        data = (model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs * data_weight * huber
+        return np.concatenate([data.ravel(), (scales - prior_mean) / prior_sigma,
+                               ((rho - RHO_PRIOR) / RHO_SIGMA).ravel()])
+
+    def jacobian(theta):
+        scales, rho = unpack(theta)
+        n_rows = n_data + k + 3 * n_regions
+        jac = np.zeros((n_rows, len(theta)))
+        scaled = inv_obs * data_weight * huber                            # (R, 3)
+        for j in range(k):
+            jac[:n_data, j] = (rho[region] / np.pi * bases_e[j] * scaled).ravel()
+        total = e0 + (np.tensordot(scales, bases_e, axes=(0, 0)) if k else 0.0)
+        dr = total / np.pi * scaled                                       # d residual / d rho_(r(i), c)
+        rows = np.arange(n_data).reshape(-1, 3)
+        for c in range(3):
+            jac[rows[:, c], k + region * 3 + c] = dr[:, c]
+        jac[n_data + np.arange(k), np.arange(k)] = 1.0 / prior_sigma
+        jac[n_data + k + np.arange(3 * n_regions), k + np.arange(3 * n_regions)] = 1.0 / RHO_SIGMA
+        return jac
+
+    start_scales = np.clip(prior_mean, 0.0, None)
+    total0 = e0 + (np.tensordot(np.ones(k), bases_e, axes=(0, 0)) if k else 0.0)
+    rho0 = best_albedo(observed, region, n_regions, total0)
+    before = np.abs(model_radiance(rho0, region, e0, bases_e, np.ones(k)) - observed) * inv_obs
+    theta0 = np.concatenate([start_scales, rho0.ravel()])
+    lower = np.concatenate([np.zeros(k), np.full(3 * n_regions, RHO_MIN)])
+    upper = np.concatenate([np.full(k, np.inf), np.full(3 * n_regions, RHO_MAX)])
+    theta0 = np.clip(theta0, lower, np.where(np.isfinite(upper), upper, theta0 + 1))
+    nfev = 0
+    for _irls in range(IRLS_ROUNDS):
+        sol = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper), max_nfev=max_iterations,
+                            x_scale="jac")
+        nfev += sol.nfev
+        scales, rho = unpack(sol.x)
+        raw = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs * data_weight
+        # Huber weights: residuals beyond one sigma count linearly (sqrt of the weight on the residual)
+        huber = np.sqrt(np.where(raw <= 1.0, 1.0, 1.0 / np.maximum(raw, 1e-12)))
+        theta0 = sol.x
+    jac = jacobian(sol.x)
+    try:
+        cov = np.linalg.pinv(jac.T @ jac)
+        stderr = np.sqrt(np.clip(np.diag(cov)[:k], 0.0, None))
+    except np.linalg.LinAlgError:
+        stderr = np.full(k, np.nan)
+    # the data set a scale when they at least halve its prior uncertainty (posterior sd <= sigma / 2,
+    # i.e. the data's Fisher information >= 3x the prior's 1 / sigma^2)
+    set_by = ["data" if stderr[j] <= 0.5 * prior_sigma[j] else "prior" for j in range(k)]
+    after = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs
+    return FitResult(scales=scales, stderr=stderr, set_by=set_by, albedo=rho,
+                     residual_rel=float(np.median(after)), residual_rel_before=float(np.median(before)),
+                     iterations=int(nfev), status=str(sol.message))

@@ -1,0 +1,148 @@
+"""Light transport on the reconstructed room: the irradiance that each
+emitting texel of the panorama sends to a surface point the photo saw.
+
+The room is the depth panorama: texel ``t`` (lat-long pixel) is a small
+patch at ``p_t = c + d_t D_t`` (``c`` the camera, ``d_t`` its direction,
+``D_t`` its depth) with the unit normal ``n_t`` of the depth surface, facing
+the camera, and the area it covers
+
+    A_t = D_t^2 dOmega_t / max(|n_t . d_t|, COS_FLOOR)
+
+(``dOmega_t`` the texel's solid angle seen from the camera). The
+irradiance at a receiver ``(p_i, n_i)`` from radiance ``L_t`` on every texel
+is the discretised form factor of the radiosity equation (Cohen & Wallace,
+"Radiosity and Realistic Image Synthesis", 1993, ch. 4)::
+
+    E_i = sum_t L_t  cos(theta_i) cos(theta_t) A_t / (r^2 + A_t / pi)  V(i, t)
+
+with ``r = |p_t - p_i|`` and the cosines clamped at 0. The ``A_t / pi`` in
+the denominator is the exact on-axis irradiance of a disc of area ``A_t``
+(``pi R^2 / (r^2 + R^2)``), which keeps a texel next to the receiver finite.
+
+Visibility ``V(i, t)`` is exact for the room as the depth panorama models
+it, a surface star-shaped around the camera: a point ``q`` is inside the
+room when ``|q - c| <= D(dir(q - c))``, so the segment between two surface
+points is unoccluded when every sample along it is inside (``SEGMENT_STEPS``
+samples, a relative tolerance ``INSIDE_TOLERANCE`` for the depth's own
+discretisation). This is the same geometry the emissive mesh is built from,
+with no Monte Carlo noise, so the light fit's least squares sees the same
+transport matrix every run (a test compares it with a Mitsuba render of the
+mesh).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from depthlight_usd.core import conventions
+from depthlight_usd.core.sampling import point_cloud
+
+#: floor on |n . d| in the texel-area formula: a wall seen at grazing angle
+#: covers at most 10x the area it would face-on (its depth is unreliable there)
+COS_FLOOR = 0.1
+#: samples along each receiver -> texel segment for the visibility test
+SEGMENT_STEPS = 10
+#: a segment sample counts as inside the room up to this fraction beyond the
+#: depth (the depth panorama is piecewise bilinear; the segment ends sit on it)
+INSIDE_TOLERANCE = 0.03
+
+
+def latlong_block_mean(pano: np.ndarray, factor: int) -> np.ndarray:
+    """Radiance mean over ``factor x factor`` texel blocks, weighted by solid
+    angle, so the downsampled map carries the same power per block
+    (``sum L dOmega`` is kept)."""
+    height, width = pano.shape[:2]
+    if height % factor or width % factor:
+        raise ValueError(f"panorama {width}x{height} is not divisible by {factor}")
+    weight = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
+    extra = pano.shape[2:]
+    w = weight.reshape(height // factor, factor, width // factor, factor)
+    values = pano.reshape(height // factor, factor, width // factor, factor, *extra)
+    wsum = w.sum(axis=(1, 3))
+    if extra:
+        return (values * w[..., None]).sum(axis=(1, 3)) / wsum[..., None]
+    return (values * w).sum(axis=(1, 3)) / wsum
+
+
+class RoomGeometry:
+    """The depth panorama as texel patches (module docstring).
+
+    Parameters
+    ----------
+    depth_m : (H, W) array
+        Distance from the camera along each ray, metres.
+    camera_height_m : float
+    """
+
+    def __init__(self, depth_m: np.ndarray, camera_height_m: float):
+        self.depth_m = np.asarray(depth_m, np.float64)
+        height, width = self.depth_m.shape
+        self.shape = (height, width)
+        self.camera_m = conventions.camera_position_m(camera_height_m)
+        self.dirs = conventions.panorama_directions(width, height)
+        self.points_m, self.normals = point_cloud(self.depth_m, camera_height_m)
+        solid = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
+        facing = np.maximum(np.abs((self.normals * self.dirs).sum(axis=-1)), COS_FLOOR)
+        self.area_m2 = self.depth_m ** 2 * solid / facing
+        # depth padded by one column each side for wrap-around bilinear lookups
+        self._padded = np.concatenate([self.depth_m[:, -1:], self.depth_m, self.depth_m[:, :1]], axis=1)
+
+    def depth_along(self, dirs: np.ndarray) -> np.ndarray:
+        """Bilinear depth of the panorama in world directions ``(..., 3)``."""
+        height, width = self.shape
+        u, v = conventions.direction_to_uv(dirs)
+        col = np.mod(u, 1.0) * width - 0.5 + 1.0
+        row = np.clip(v * height - 0.5, 0.0, height - 1.0)
+        c0 = np.floor(col).astype(np.int64)
+        r0 = np.floor(row).astype(np.int64)
+        fc, fr = col - c0, row - r0
+        c1, r1 = np.minimum(c0 + 1, width + 1), np.minimum(r0 + 1, height - 1)
+        p = self._padded
+        top = p[r0, c0] * (1 - fc) + p[r0, c1] * fc
+        bottom = p[r1, c0] * (1 - fc) + p[r1, c1] * fc
+        return top * (1 - fr) + bottom * fr
+
+    def visible(self, receivers_m: np.ndarray, targets_m: np.ndarray) -> np.ndarray:
+        """``(R, T)`` bool: whether the segment from each receiver to each
+        target stays inside the room (module docstring)."""
+        steps = ((np.arange(SEGMENT_STEPS) + 0.5) / SEGMENT_STEPS * 0.9 + 0.05).astype(np.float32)
+        offset = (targets_m[None] - receivers_m[:, None]).astype(np.float32)            # (R, T, 3)
+        seg = receivers_m[:, None, None, :].astype(np.float32) + offset[:, :, None, :] * steps[None, None, :, None]
+        rel = seg - self.camera_m.astype(np.float32)
+        dist = np.sqrt((rel ** 2).sum(axis=-1))
+        inside = dist <= self.depth_along(rel / np.maximum(dist, 1e-12)[..., None]) * (1 + INSIDE_TOLERANCE)
+        return inside.all(axis=-1)
+
+    def transport(self, receivers_m: np.ndarray, receiver_normals: np.ndarray, block_px: int = 4,
+                  chunk: int = 64) -> np.ndarray:
+        """Form-factor matrix ``G (R, H*W)``: ``E_i = sum_t G[i, t] L_t`` over
+        every texel of the grid.
+
+        Visibility is tested once per ``block_px x block_px`` block of texels
+        (from the texel nearest the block's centre) and shared by the block:
+        it changes slowly across a surface, and the test costs
+        ``SEGMENT_STEPS`` depth lookups per pair.
+        """
+        height, width = self.shape
+        pts = self.points_m.reshape(-1, 3)
+        nrm = self.normals.reshape(-1, 3)
+        area = self.area_m2.reshape(-1)
+        b = max(1, int(block_px))
+        while height % b or width % b:
+            b -= 1
+        rows, cols = np.arange(b // 2, height, b), np.arange(b // 2, width, b)
+        centres = (rows[:, None] * width + cols[None, :]).ravel()
+        block_of = ((np.arange(height)[:, None] // b) * (width // b) + np.arange(width)[None, :] // b).ravel()
+        out = np.zeros((len(receivers_m), height * width), np.float32)
+        for start in range(0, len(receivers_m), chunk):
+            p_i = receivers_m[start:start + chunk, None, :]
+            n_i = receiver_normals[start:start + chunk, None, :]
+            offset = pts[None] - p_i                                   # (C, T, 3)
+            r2 = (offset ** 2).sum(axis=-1)
+            r = np.sqrt(np.maximum(r2, 1e-18))
+            cos_i = np.maximum((offset * n_i).sum(axis=-1) / r, 0.0)
+            cos_t = np.maximum(-(offset * nrm[None]).sum(axis=-1) / r, 0.0)
+            g = cos_i * cos_t * area[None] / (r2 + area[None] / np.pi)
+            vis = self.visible(receivers_m[start:start + chunk], pts[centres])
+            out[start:start + chunk] = g * vis[:, block_of]
+        return out

@@ -1,0 +1,355 @@
+"""Stage ``light``: the HDR estimate's light intensities fitted so that the
+reconstructed room re-renders the photo.
+
+Reads ``textures/pano_hdr_estimate.exr`` (the hdr stage's guess), the LDR
+panorama, its seen mask and the depth; writes ``textures/pano_hdr.exr`` (the
+emission texture every later stage uses) and ``preview/light_fit.png``
+(the seen part of the panorama: photo | the room re-rendered with the fitted
+lights | their difference). The fit goes in the EXR header as
+``depthlight:lightFit`` (JSON: every basis with its scale, standard error
+and whether the data or the prior set it; albedos; residuals; seconds).
+
+Why: a clipped window's radiance is unknown to the photo, but the floor and
+walls it lights are seen unclipped, and how bright they are is set by it.
+
+Methods (``--light-method``):
+
+``fit`` (default)
+    At ``work_width_px`` (128: 8192 texels), with the room of
+    :mod:`depthlight_usd.lightfit.transport` and the bases of
+    :mod:`depthlight_usd.lightfit.clusters`, solve
+    :mod:`depthlight_usd.lightfit.solve` on up to ``max_receivers`` seen,
+    unclipped receivers; then every texel of the full-resolution estimate
+    gets its basis' scale (the seen unclipped background keeps scale 1: it
+    is observed) and the missing-light regions their fitted radiance.
+    Plates that cannot constrain anything (all clipped, all black, fewer
+    than ``MIN_RECEIVERS`` usable receivers) keep the estimate, with a note.
+``none``
+    The estimate unchanged (today's result, for comparison).
+
+The transport is numpy over the depth panorama, not a Mitsuba render: the
+unknowns enter linearly, so one deterministic transport matrix serves every
+basis at once (one render per cluster would cost K renders and add noise to
+the least squares); ``tests/test_light.py`` checks it against a Mitsuba
+render of the emissive mesh.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from depthlight_usd.core import conventions, image_io, layout
+from depthlight_usd.core.colour import acescg_to_display_srgb
+from depthlight_usd.core.registry import Registry
+from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.lightfit import clusters, solve
+from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean
+
+METHODS = Registry("light", default="fit")
+MIN_RECEIVERS = 24
+#: prior of each basis kind: (mean, sigma) of its scale. Seen lights: today's
+#: estimate, loosely; copies a copying fill made: a quarter of it, loosely (a
+#: hypothesis); unseen lights a learned fill predicted: as predicted; missing
+#: light: none unless the data ask for it
+PRIORS = {"seen": (1.0, 2.0), "copy": (0.0, 0.5), "unseen": (1.0, 1.0), "missing": (0.0, 0.2)}
+
+
+class LightFit:
+    """What :func:`fit_lights` returns: the refined panorama, the record of
+    the fit, and the panel arrays (observed / re-rendered, seen crop)."""
+
+    def __init__(self, radiance_acescg, record, notes, panel=None):
+        self.radiance_acescg = radiance_acescg
+        self.record = record
+        self.notes = notes
+        self.panel = panel
+
+
+def _receivers(geometry, ldr_fit, seen_fit, light_fit_mask, max_receivers):
+    """Flat indices of usable receivers: seen, unclipped, not a light or next
+    to one, not black, not at a depth edge; a deterministic subsample."""
+    from scipy import ndimage
+
+    clipped = clusters.clipped_mask(ldr_fit)
+    near_light = ndimage.binary_dilation(light_fit_mask | clipped, iterations=1)
+    depth = geometry.depth_m
+    ratio = np.maximum(depth, 1e-6)
+    edge = np.zeros_like(depth, bool)
+    for axis in (0, 1):
+        jump = np.abs(np.diff(np.log(ratio), axis=axis)) > 0.15
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (0, 1)
+        edge |= np.pad(jump, pad)
+        pad[axis] = (1, 0)
+        edge |= np.pad(jump, pad)
+    luminance = ldr_fit.mean(axis=-1)
+    ok = seen_fit & ~near_light & ~edge & (luminance > 2e-3)
+    index = np.flatnonzero(ok)
+    if len(index) > max_receivers:
+        index = index[np.linspace(0, len(index) - 1, max_receivers).round().astype(int)]
+    return index
+
+
+def _upsample(small_map, small_weight, width, height):
+    """Normalised upsampling of a masked fit-resolution map to ``width x
+    height``: ``resize(map * w) / resize(w)`` (no dark rim where the mask ends)."""
+    num = image_io.resize_area(np.asarray(small_map * small_weight[..., None], np.float32), width, height)
+    den = image_io.resize_area(np.asarray(small_weight, np.float32), width, height)
+    return np.where(den[..., None] > 1e-3, num / np.maximum(den[..., None], 1e-3), 0.0)
+
+
+class _UnseenRoom:
+    """The room's surfaces the photo did not see (outside the lights), lit by
+    the same light as the seen ones: their radiance is the radiosity
+    ``B_u = rho_u / pi * E_u`` of whatever lights them (two bounces among
+    themselves, then the geometric series of the second), not the fill's
+    guess. Solved on one texel per ``2 x 2`` block of the fit grid."""
+
+    def __init__(self, geometry, unseen_fit):
+        height, width = geometry.shape
+        self.shape = geometry.shape
+        blocks = unseen_fit.reshape(height // 2, 2, width // 2, 2).transpose(0, 2, 1, 3).reshape(-1, 4)
+        has = blocks.any(axis=1)
+        first = np.argmax(blocks, axis=1)
+        brow, bcol = np.divmod(np.arange(len(blocks)), width // 2)
+        rows, cols = brow * 2 + first // 2, bcol * 2 + first % 2
+        self.representative = (rows * width + cols)[has]
+        self.block_members = np.flatnonzero(unseen_fit)
+        member_rows, member_cols = np.divmod(self.block_members, width)
+        block_index = np.full(len(blocks), -1)
+        block_index[np.flatnonzero(has)] = np.arange(has.sum())
+        self.member_to_rep = block_index[(member_rows // 2) * (width // 2) + member_cols // 2]
+        self.transport = None
+        if len(self.representative):
+            pts = geometry.points_m.reshape(-1, 3)[self.representative]
+            nrm = geometry.normals.reshape(-1, 3)[self.representative]
+            self.transport = geometry.transport(pts, nrm)
+
+    def scatter(self, values_rep):
+        out = np.zeros((self.shape[0] * self.shape[1], 3))
+        out[self.block_members] = values_rep[self.member_to_rep]
+        return out
+
+    def response(self, source, albedo):
+        """Radiance ``(T, 3)`` the unseen surfaces send back when ``source``
+        (``(T, 3)`` radiance at the fit grid) lights them."""
+        if self.transport is None:
+            return np.zeros_like(source)
+        first = self.scatter(albedo / np.pi * (self.transport @ source))
+        second = self.scatter(albedo / np.pi * (self.transport @ first))
+        ratio = np.clip(second.sum() / max(first.sum(), 1e-30), 0.0, 0.8)
+        return first + second / (1.0 - ratio)
+
+
+def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, *, fill_copies=True,
+               work_width_px=128, max_receivers=1500) -> LightFit:
+    """The ``fit`` method (module docstring); arrays at full resolution."""
+    start = time.perf_counter()
+    height, width = seen_mask.shape
+    factor = max(1, width // int(work_width_px))
+    while width % factor or height % factor or (height // factor) % 2:
+        factor -= 1
+    seen = seen_mask > 0.5
+    found = [(name if fill_copies or kind == "seen" else name.replace("copy", "unseen"),
+              kind if fill_copies or kind == "seen" else "unseen", mask)
+             for name, kind, mask in clusters.light_clusters(pano_ldr_acescg, pano_hdr_acescg, seen)]
+    light_any = np.zeros_like(seen)
+    for _name, _kind, mask in found:
+        light_any |= mask
+
+    def small(a):
+        return latlong_block_mean(np.asarray(a, np.float64), factor)
+
+    geometry = RoomGeometry(small(depth_m), camera_height_m)
+    ldr_fit, seen_fit = small(pano_ldr_acescg), small(seen) > 0.99
+    light_fit = small(light_any) > 0
+    receivers = _receivers(geometry, ldr_fit, seen_fit, light_fit, max_receivers)
+    notes = []
+    record = {"method": "fit", "work_px": list(geometry.shape[::-1]), "receivers": int(len(receivers))}
+    if len(receivers) < MIN_RECEIVERS:
+        notes.append(f"light fit skipped: only {len(receivers)} usable receivers (all clipped, black or unseen); "
+                     "the HDR estimate is kept")
+        record.update(skipped=True, seconds=round(time.perf_counter() - start, 3))
+        return LightFit(np.asarray(pano_hdr_acescg, np.float32), record, notes)
+    points = geometry.points_m.reshape(-1, 3)[receivers]
+    normals = geometry.normals.reshape(-1, 3)[receivers]
+    observed = ldr_fit.reshape(-1, 3)[receivers]
+    transport = geometry.transport(points, normals)                                  # (R, H*W)
+    unseen_fit = (small(~seen & ~light_any) > 0.5) & ~light_fit
+    room = _UnseenRoom(geometry, unseen_fit)
+    seen_bg = small(np.where((seen & ~light_any)[..., None], pano_hdr_acescg, 0.0)).reshape(-1, 3)
+    # (name, kind, radiance (T, 3) at the fit grid at unit scale, full-resolution mask, flat level or None:
+    # a cluster scales the estimate's own radiance, a missing light is a flat radiance over its region)
+    sources = [(name, kind, small(np.where(mask[..., None], pano_hdr_acescg, 0.0)).reshape(-1, 3), mask, None)
+               for name, kind, mask in found]
+    albedo_unseen = np.full(3, solve.RHO_PRIOR)
+    # a missing light's unit: a flat radiance over its region carrying the power of the whole estimate,
+    # so its prior says "up to about half the room's light again" whatever its region's size
+    solid_fit = np.broadcast_to(conventions.pixel_solid_angle_sr(geometry.shape[1], geometry.shape[0]),
+                                geometry.shape).reshape(-1)
+    power_today = float((small(pano_hdr_acescg).reshape(-1, 3).mean(axis=-1) * solid_fit).sum())
+    for name, mask in clusters.missing_light_masks(seen):
+        unit = small(mask[..., None] * np.ones(3)).reshape(-1, 3)
+        level = power_today / max(float((unit[:, 0] * solid_fit).sum()), 1e-12)
+        sources.append((f"missing-{name}", "missing", unit * level, mask, level))
+    region, region_names = clusters.albedo_regions(points, normals, observed)
+    for _round in range(2):  # the unseen room's albedo follows the seen one's fit
+        bg_full = seen_bg + room.response(seen_bg, albedo_unseen)
+        responses = [room.response(src, albedo_unseen) for _n, _k, src, _m, _l in sources]
+        bases = [solve.Basis(n, k, *PRIORS[k], transport @ (src + resp))
+                 for (n, k, src, _m, _l), resp in zip(sources, responses)]
+        result = solve.fit(observed, region, len(region_names), transport @ bg_full, bases)
+        counts = np.bincount(region, minlength=len(region_names)).astype(np.float64)
+        albedo_unseen = (result.albedo * counts[:, None]).sum(axis=0) / counts.sum()
+    unseen_small = bg_full - seen_bg + sum(s * r for s, r in zip(result.scales, responses))
+    refined = np.where((seen & ~light_any)[..., None], pano_hdr_acescg, 0.0)
+    for scale, (_n, _k, _src, mask, level) in zip(result.scales, sources):
+        refined[mask] += scale * (pano_hdr_acescg[mask] if level is None else level)
+    refined = refined + _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, ~seen & ~light_any, factor)
+    refined = np.nan_to_num(np.maximum(refined, 0.0), nan=0.0, posinf=0.0).astype(np.float32)
+    solid = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
+    energy_before = float((pano_hdr_acescg.mean(axis=-1) * solid).sum())
+    energy_after = float((refined.mean(axis=-1) * solid).sum())
+    record.update(
+        skipped=False,
+        bases=[{"name": b.name, "kind": b.kind, "scale": round(float(s), 4), "stderr": round(float(e), 4),
+                "set_by": by, "prior": [b.prior_mean, b.prior_sigma]}
+               for b, s, e, by in zip(bases, result.scales, result.stderr, result.set_by)],
+        albedo={name: [round(float(x), 3) for x in result.albedo[i]] for i, name in enumerate(region_names)},
+        albedo_unseen=[round(float(x), 3) for x in albedo_unseen],
+        residual_rel_median=round(result.residual_rel, 4), residual_rel_median_before=round(result.residual_rel_before, 4),
+        energy_ratio=round(energy_after / max(energy_before, 1e-30), 4), iterations=result.iterations,
+        status=result.status, seconds=round(time.perf_counter() - start, 3))
+    data_set = [f"{b['name']} x{b['scale']:.2f}" for b in record["bases"] if b["set_by"] == "data"]
+    notes.append(f"light fit: {len(receivers)} receivers, residual {100 * result.residual_rel_before:.0f} % -> "
+                 f"{100 * result.residual_rel:.0f} %, energy x{record['energy_ratio']:.2f}; set by the data: "
+                 f"{', '.join(data_set) or 'none'}")
+    panel = _panel_arrays(geometry, region, result, transport @ bg_full, bases, receivers, ldr_fit, seen_fit)
+    return LightFit(refined, record, notes, panel)
+
+
+def _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, unseen_full_mask, factor):
+    """The unseen surfaces' radiance at full resolution: the fit's smooth
+    radiosity, with the fill's texture (its ratio to its own local mean)."""
+    height, width = unseen_full_mask.shape
+    shape = unseen_fit.shape
+    smooth = _upsample(unseen_small.reshape(*shape, 3), unseen_fit.astype(np.float64), width, height)
+    fill = np.where(unseen_full_mask[..., None], pano_hdr_acescg, 0.0)
+    fill_small = latlong_block_mean(fill.astype(np.float64), factor)
+    fill_mean = _upsample(fill_small, unseen_fit.astype(np.float64), width, height)
+    texture = np.clip(np.where(fill_mean > 1e-6, fill / np.maximum(fill_mean, 1e-6), 1.0), 0.25, 4.0)
+    return np.where(unseen_full_mask[..., None], smooth * texture, 0.0)
+
+
+def _panel_arrays(geometry, region, result, e0, bases, receivers, ldr_fit, seen_fit):
+    """Observed and re-rendered radiance on the receivers, scattered into the
+    fit-resolution panorama and cropped to the seen part."""
+    model = solve.model_radiance(result.albedo, region, e0, np.stack([b.irradiance for b in bases]), result.scales)
+    shape = geometry.shape
+    photo = np.where(seen_fit[..., None], ldr_fit, 0.0)
+    rerender = np.zeros(shape + (3,))
+    rerender.reshape(-1, 3)[receivers] = model
+    rows, cols = np.nonzero(seen_fit)
+    if len(rows) == 0:
+        return None
+    crop = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
+    used = np.zeros(shape, bool)
+    used.reshape(-1)[receivers] = True
+    return {"photo": photo[crop], "rerender": rerender[crop], "used": used[crop]}
+
+
+def write_panel(path, panel) -> None:
+    """photo | re-rendered | difference (PNG), receivers only in the last two."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    photo, rerender, used = panel["photo"], panel["rerender"], panel["used"]
+    diff = np.where(used, (rerender.mean(-1) - photo.mean(-1)) / np.maximum(photo.mean(-1), 1e-3), np.nan)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), dpi=80)
+    axes[0].imshow(np.clip(acescg_to_display_srgb(photo), 0, 1), interpolation="nearest")
+    axes[0].set_title("photo (seen part of the panorama)")
+    axes[1].imshow(np.clip(acescg_to_display_srgb(np.where(used[..., None], rerender, photo * 0.25)), 0, 1),
+                   interpolation="nearest")
+    axes[1].set_title("room re-rendered with the fitted lights (receivers)")
+    im = axes[2].imshow(diff, cmap="coolwarm", vmin=-0.5, vmax=0.5, interpolation="nearest")
+    axes[2].set_title("relative difference (re-rendered - photo) / photo")
+    fig.colorbar(im, ax=axes[2], fraction=0.03)
+    for ax in axes:
+        ax.set_axis_off()
+    fig.tight_layout()
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(np.float32) / 255.0
+    plt.close(fig)
+    image_io.write_png(path, rgb)
+
+
+@METHODS.register("fit", "fit light scales and albedos so the room re-renders the photo (default)")
+def method_fit(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, fill_copies, *,
+               work_width_px: int = 128, max_receivers: int = 1500):
+    return fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, fill_copies=fill_copies,
+                      work_width_px=work_width_px, max_receivers=max_receivers)
+
+
+@METHODS.register("none", "keep the HDR estimate as it is (the unfitted light, for comparison)")
+def method_none(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, fill_copies):
+    return LightFit(np.asarray(pano_hdr_acescg, np.float32), {"method": "none"}, [])
+
+
+def default_method(params) -> str:
+    """``fit`` for an estimated HDR; ``none`` where the HDR is measured (a
+    360 HDR input, or the hdr method ``file``: an on-set HDRI), whose
+    intensities are the truth the fit would only blur."""
+    measured = params.input_kind == "pano-hdr" or params.method("hdr") == "file"
+    return "none" if measured else "fit"
+
+
+def fill_copies_lights(params) -> bool:
+    """Whether the panorama fill only copies the photo (``mirror``, ``classical``):
+    then a light in the unseen part is a copy of a seen one, a hypothesis."""
+    return params.input_kind == "photo" and (params.method("panorama") or "classical") in ("classical", "mirror")
+
+
+def _inputs(params, shot_dir):
+    return [layout.PANO_HDR_ESTIMATE, layout.PANO_LDR, layout.PANO_MASK, layout.DEPTH]
+
+
+def _parameters(params, preset):
+    return {"camera_height_m": params.camera_height_m, "options": params.stage_options("light"),
+            "fill_copies": fill_copies_lights(params)}
+
+
+def _compute(ctx):
+    params = ctx.params
+    ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
+    mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
+    estimate = image_io.read_image(ctx.path(layout.PANO_HDR_ESTIMATE))[:, :, :3]
+    depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
+    method = METHODS.get(SPEC.method_of(params))
+    result = method.function(ldr, estimate, mask, depth, params.camera_height_m, fill_copies_lights(params),
+                             **params.stage_options("light"))
+    ctx.write_exr(layout.PANO_HDR, result.radiance_acescg, force_float=True,
+                  attributes={"depthlight:lightFit": json.dumps(result.record, sort_keys=True)})
+    if result.panel is not None:
+        ctx.path(layout.LIGHT_PANEL).parent.mkdir(parents=True, exist_ok=True)
+        write_panel(ctx.path(layout.LIGHT_PANEL), result.panel)
+    elif ctx.path(layout.LIGHT_PANEL).exists():
+        ctx.path(layout.LIGHT_PANEL).unlink()
+    return result.notes
+
+
+SPEC = StageSpec(
+    name="light",
+    version=1,
+    outputs=(layout.PANO_HDR,),
+    inputs=_inputs,
+    parameters=_parameters,
+    compute=_compute,
+    methods=METHODS,
+    method_of=lambda params: params.method("light") or default_method(params),
+    description="light intensities fitted so the reconstructed room re-renders the photo",
+)

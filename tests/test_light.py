@@ -1,0 +1,192 @@
+"""The light stage: its transport against independent truth (the summation
+relation of form factors, a Mitsuba render of the emissive mesh), and the fit
+against rooms whose light is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from render_helpers import make_shot
+
+from depthlight_usd.bench.rooms import box_room_distance
+from depthlight_usd.core import conventions
+from depthlight_usd.core.colour import rec709_to_acescg, srgb_decode
+from depthlight_usd.lightfit import clusters
+from depthlight_usd.lightfit.transport import RoomGeometry
+from depthlight_usd.render.variant import choose_variant
+from depthlight_usd.stages import light
+from depthlight_usd.stages.hdr import inverse_tone_map
+
+
+def _box(width=128, camera_height_m=1.5):
+    dirs = conventions.panorama_directions(width, width // 2)
+    return box_room_distance(dirs, camera_height_m=camera_height_m), camera_height_m
+
+
+def test_form_factors_of_a_closed_room_sum_to_one():
+    """Summation relation: from any point of a closed room, the form factors
+    to all of its surfaces sum to 1, so a room of radiance 1 gives E = pi."""
+    depth, h = _box()
+    room = RoomGeometry(depth, h)
+    idx = np.arange(0, depth.size, 53)
+    sums = room.transport(room.points_m.reshape(-1, 3)[idx], room.normals.reshape(-1, 3)[idx]).sum(axis=1) / np.pi
+    # texel patches at 128 x 64: the median receiver sees 99.7 % of its hemisphere; receivers in a corner
+    # (two planes within a texel) lose up to ~30 %, so only the bulk is held to 2 %
+    assert np.median(sums) == pytest.approx(1.0, abs=0.01)
+    assert np.mean(np.abs(sums - 1.0) < 0.02) > 0.75
+    assert sums.max() < 1.01, "never more light than the hemisphere holds"
+
+
+def test_a_wall_occludes_what_is_behind_it():
+    """Visibility is the room's: a point on the floor does not see a texel
+    hidden from it by a partition (a depth step toward the camera)."""
+    depth, h = _box()
+    room = RoomGeometry(depth, h)
+    floor = np.array([[0.0, 0.0, 1.0]])
+    up = np.array([[0.0, 1.0, 0.0]])
+    ceiling_ahead = np.array([[0.0, 1.3 + h, 3.0]])
+    assert room.visible(floor, ceiling_ahead)[0, 0]
+    below_floor = np.array([[0.0, -2.0, 3.0]])
+    assert not room.visible(floor, below_floor)[0, 0]
+    assert room.transport(floor, up).shape == (1, depth.size)
+
+
+@pytest.mark.skipif(choose_variant(log=lambda *_: None) != "llvm_ad_rgb", reason="needs llvm_ad_rgb")
+def test_transport_matches_a_mitsuba_render_of_the_emitter_mesh(tmp_path):
+    """Irradiance from a lamp patch on the ceiling at floor points: the
+    discretised form factors against Mitsuba's own next-event estimate on the
+    triangulated emissive mesh (an independent geometry and integrator)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from depthlight_usd.render import mitsuba_scene
+    from depthlight_usd.usd.scene import describe_shot, open_shot
+
+    depth, h = _box(128)
+    tex = np.full(depth.shape + (3,), 0.0, np.float32)
+    u, v = conventions.direction_to_uv(np.array([0.3, 1.0, 0.8]) / np.linalg.norm([0.3, 1.0, 0.8]))
+    col, row = int(u * 128), int(v * 64)
+    tex[row - 2:row + 3, col - 3:col + 4] = 10.0
+    shot = make_shot(tmp_path, radiance_acescg=tex, depth_m=depth, camera_height_m=h, face_budget=40000)
+    described = describe_shot(open_shot(shot))
+    scene = mi.load_dict({"type": "scene", **mitsuba_scene.emitter_shapes(
+        described, mitsuba_scene.occluder_shapes(described), "texture")})
+    room = RoomGeometry(depth, h)
+    points = np.array([[0.2, 0.0, 1.0], [-1.0, 0.0, 2.0], [1.5, 0.0, -1.0]])
+    normal = np.array([0.0, 1.0, 0.0])
+    ours = room.transport(points, np.tile(normal, (3, 1))) @ tex.reshape(-1, 3)[:, 0]
+    count = 400_000
+    for p, e_ours in zip(points, ours):
+        it = dr.zeros(mi.SurfaceInteraction3f, count)
+        it.p = mi.Point3f(*map(float, p + 1e-3 * normal))
+        it.n = mi.Normal3f(*map(float, normal))
+        rng = np.random.default_rng(1)
+        ds, weight = scene.sample_emitter_direction(it, mi.Point2f(rng.random(count), rng.random(count)),
+                                                    test_visibility=True)
+        cos = np.maximum(np.array(dr.dot(ds.d, it.n)), 0.0)
+        e_mitsuba = float(np.mean(np.array(weight)[0] * cos))  # Mitsuba works in Rec.709: grey stays grey
+        # the lamp is 35 texels; texel patches against the mesh's triangles and its bilinear texture:
+        # ~5 % apart where the lamp is 1-3 m away (4e5 samples: noise < 1 %)
+        assert e_ours == pytest.approx(e_mitsuba, rel=0.08), (p, e_ours, e_mitsuba)
+
+
+@pytest.fixture(scope="module")
+def room_one():
+    """Procedural room 1 (window, ceiling lamp, table): true panorama and
+    depth at the camera, and what a phone records of it."""
+    from depthlight_usd.eval import scenes
+
+    r = scenes.room(1)
+    frame = scenes.Frame.level(r.camera_height_m)
+    hdr709, dist = scenes.render_panorama(scenes.room_shapes(r), frame, 256, 32, seed=1)
+    exposure = scenes.phone_exposure(hdr709)
+    ldr = rec709_to_acescg(srgb_decode(scenes.phone_ldr(hdr709, exposure))).astype(np.float32)
+    return r, ldr, rec709_to_acescg(exposure * hdr709), dist
+
+
+def _solid():
+    return conventions.pixel_solid_angle_sr(256, 128)
+
+
+def test_fit_recovers_the_window_and_the_floor_albedo(room_one):
+    """A 360 LDR panorama of a room whose window radiance is known: the
+    clipped window's radiance comes back within 15 % (itm alone: 23 %) and the
+    floor albedo within 10 %."""
+    r, ldr, truth, dist = room_one
+    seen = np.ones(ldr.shape[:2], np.float32)
+    estimate = inverse_tone_map(ldr)
+    fit = light.fit_lights(ldr, estimate, seen, dist, r.camera_height_m, fill_copies=False)
+    window = max(clusters.light_clusters(ldr, estimate, seen > 0.5), key=lambda c: float((truth[c[2]]).sum()))[2]
+    true_w = float((truth[window].mean(-1) * np.broadcast_to(_solid(), window.shape)[window]).sum())
+    fit_w = float((fit.radiance_acescg[window].mean(-1) * np.broadcast_to(_solid(), window.shape)[window]).sum())
+    est_w = float((estimate[window].mean(-1) * np.broadcast_to(_solid(), window.shape)[window]).sum())
+    print("window power: true", true_w, "itm", est_w, "fit", fit_w, fit.record["albedo"])
+    assert est_w < 0.5 * true_w, "the clipped plate does not know the window (else this test proves nothing)"
+    assert fit_w == pytest.approx(true_w, rel=0.15)
+    floor_true = float(np.mean(rec709_to_acescg(r.colours["floor"])))
+    assert float(np.mean(fit.record["albedo"]["floor"])) == pytest.approx(floor_true, rel=0.10)
+
+
+def test_a_mirrored_copy_is_not_counted_twice(room_one):
+    """A 90-degree photo of the room, filled by mirroring: the copies of the
+    window behind the camera are hypotheses, and the fit keeps the energy
+    behind the camera near what the seen walls allow (the truth), not the
+    fill's (4x)."""
+    from depthlight_usd.core.sampling import sample_panorama_for_camera
+    from depthlight_usd.stages.panorama import fill_classical, project_photo
+
+    r, ldr, truth, dist = room_one
+    photo = sample_panorama_for_camera(ldr, 90.0, 0.0, 480, 320)
+    seen_pano, mask = project_photo(photo, 90.0, 0.0, 256)
+    filled = fill_classical(photo, seen_pano, mask, 90.0, 0.0, 256)
+    estimate = inverse_tone_map(filled)
+    fit = light.fit_lights(filled, estimate, mask, dist, r.camera_height_m, fill_copies=True)
+    back = conventions.panorama_directions(256, 128)[..., 2] < 0
+    weight = np.broadcast_to(_solid(), back.shape) * back
+
+    def power(x):
+        return float((x.mean(-1) * weight).sum())
+
+    print("behind the camera: true", power(truth), "estimate", power(estimate), "fit", power(fit.radiance_acescg))
+    assert power(estimate) > 2.5 * power(truth), "the fill copies the window behind (else nothing is tested)"
+    # the walls behind are lit by the fitted lights: within 30 % of the truth (measured 0.9x)
+    assert power(fit.radiance_acescg) == pytest.approx(power(truth), rel=0.3)
+    copies = [b for b in fit.record["bases"] if b["kind"] == "copy"]
+    assert copies and all(b["scale"] < 0.5 for b in copies)
+
+
+def test_a_light_the_plate_cannot_see_keeps_its_prior():
+    """Camera looking down at the floor; a small lamp on the floor behind it,
+    which a learned fill predicted (not a copy): it sends no light straight to
+    anything the photo saw (coplanar with every receiver), so the data hardly
+    constrain it and it is reported as set by the prior."""
+    depth, h = _box(128)
+    dirs = conventions.panorama_directions(128, 64)
+    radiance = np.where((dirs[..., 1] < -0.3)[..., None], 0.2, 0.4) * np.ones(3)
+    lamp = (dirs[..., 2] < -0.5) & (dirs[..., 1] < -0.75) & (np.abs(dirs[..., 0]) < 0.06)
+    radiance[lamp] = 1.0
+    seen = (dirs[..., 2] > 0.2) & (dirs[..., 1] < -0.5)
+    ldr = radiance.astype(np.float32)
+    fit = light.fit_lights(ldr, inverse_tone_map(ldr), seen.astype(np.float32), depth, h, fill_copies=False,
+                           work_width_px=128)
+    lamp_basis = [b for b in fit.record["bases"] if b["kind"] == "unseen"]
+    assert lamp_basis, "the lamp behind the camera is a cluster of the unseen part"
+    b = lamp_basis[0]
+    mean, sigma = light.PRIORS["unseen"]
+    assert b["set_by"] == "prior" and b["stderr"] > 0.5 * sigma, "the data hardly narrowed its prior"
+    # only its light bounced off the unseen walls reaches the floor: the scale stays within the prior's width
+    assert abs(b["scale"] - mean) < sigma
+
+
+@pytest.mark.parametrize("plate", ["all clipped", "all black", "nothing seen"])
+def test_degenerate_plates_keep_the_estimate_with_one_note(plate):
+    depth, h = _box(64)
+    value = {"all clipped": 1.0, "all black": 0.0, "nothing seen": 0.3}[plate]
+    ldr = np.full(depth.shape + (3,), value, np.float32)
+    seen = np.zeros(depth.shape, np.float32) if plate == "nothing seen" else np.ones(depth.shape, np.float32)
+    estimate = inverse_tone_map(ldr)
+    fit = light.fit_lights(ldr, estimate, seen, depth, h)
+    assert np.isfinite(fit.radiance_acescg).all()
+    np.testing.assert_array_equal(fit.radiance_acescg, estimate)
+    assert len(fit.notes) == 1 and "light fit skipped" in fit.notes[0]
+    assert fit.record["skipped"] is True
