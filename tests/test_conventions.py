@@ -1,4 +1,4 @@
-"""DESIGN.md conventions: panorama mapping, DomeLight orientation, camera."""
+"""The conventions of docs/conventions.md: panorama mapping, DomeLight orientation, camera."""
 
 import numpy as np
 import pytest

@@ -112,3 +112,18 @@ def test_a_hand_authored_shot_renders_as_a_furnace(tmp_path, capsys):
     depth = aovs["depth"][..., 0]
     # the ball's front is 2.1 m from the camera (2.5 m to its centre minus its 0.4 m radius)
     assert abs(float(np.median(depth[inside])) - 2.15) < 0.1
+
+
+def test_a_hand_edit_of_a_foreign_shot_renders_again(tmp_path, capsys):
+    """Its root layer is an input of the render: moving the ball re-renders."""
+    from pxr import Gf, Usd, UsdGeom
+
+    shot = author_shot(tmp_path / "foreign")
+    assert main(["render", str(shot), "--width", "32", "--spp", "4"]) == 0
+    assert main(["render", str(shot), "--width", "32", "--spp", "4"]) == 0
+    assert "skipped (unchanged)" in capsys.readouterr().out
+    stage = Usd.Stage.Open(str(shot / "shot.usda"))
+    UsdGeom.Xformable(stage.GetPrimAtPath("/World/Objects/Ball")).GetOrderedXformOps()[0].Set(Gf.Vec3d(0.3, 1.0, 2.5))
+    stage.GetRootLayer().Save()
+    assert main(["render", str(shot), "--width", "32", "--spp", "4"]) == 0
+    assert "skipped (unchanged)" not in capsys.readouterr().out

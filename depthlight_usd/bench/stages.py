@@ -3,7 +3,7 @@
 Each preset builds a full shot from the photo (best of ``repeats`` runs,
 each into a fresh temporary folder, so nothing is skipped) and prints one
 row per preset: every stage's seconds, the estimation stages' sum (camera,
-panorama, hdr, depth) and the total.
+panorama, hdr, depth, light) and the total.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 from depthlight_usd.core.layout import ORDER
 
-ESTIMATION = ("camera", "panorama", "hdr", "depth")
+ESTIMATION = ("camera", "panorama", "hdr", "depth", "light")
 
 
 def bench_stages(photo, *, presets=("draft", "preview", "final"), repeats: int = 3, fov_deg: float = 90.0,

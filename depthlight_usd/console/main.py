@@ -173,6 +173,8 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--hdr-method", help="LDR -> HDR method")
     p.add_argument("--depth-method", help="depth method")
     p.add_argument("--depth-file", help="depth EXR for --depth-method file (lat-long, metres)")
+    p.add_argument("--light-method", help="light fit: fit (default for an estimated HDR: the light intensities are "
+                                          "fitted so the reconstructed room re-renders the photo) or none")
     p.add_argument("--panorama-model", help="ONNX inpainting model for --panorama-method onnx (docs/models.md)")
     p.add_argument("--panorama-command", metavar="'PROGRAM ARGS'",
                    help="outpainter for --panorama-method command, with {input} {mask} {output} {fov} "
@@ -205,9 +207,10 @@ def _add_render_flags(p, quality: bool = False):
     p.add_argument("--sampling", choices=["objects", "texture", "uniform"],
                    help="light sampling: by radiance x solid angle seen from the objects (default), by texture "
                         "radiance per texel, or uniformly by area (the baseline)")
-    p.add_argument("--light", choices=["mesh", "envmap"],
-                   help="the room's light as the emissive mesh (default) or the same HDR panorama infinitely far "
-                        "(envmap: the regular HDRI approach, for comparison)")
+    p.add_argument("--light", choices=["mesh", "mesh-only", "envmap"],
+                   help="the room's light as the emissive mesh with the same panorama at infinity behind its holes "
+                        "(default), the mesh alone (mesh-only: holes are black, the paper's form) or the panorama "
+                        "infinitely far (envmap: the regular HDRI approach, for comparison)")
     p.add_argument("--sampler", choices=["multijitter", "independent"],
                    help="pixel sampler: correlated multi-jittered (default) or independent")
     p.add_argument("--seed", type=int, help="sampler seed (default 0)")
@@ -252,7 +255,7 @@ def _cmd_run(args) -> int:
     from depthlight_usd.pipeline import ObjectSpec, run_shot
 
     methods = {k: v for k, v in (("panorama", args.panorama_method), ("hdr", args.hdr_method),
-                                  ("depth", args.depth_method)) if v}
+                                  ("depth", args.depth_method), ("light", args.light_method)) if v}
     if args.depth_file and "depth" not in methods:
         methods["depth"] = "file"
     for stage, flag in (("panorama", "panorama_model"), ("hdr", "hdr_model"), ("depth", "depth_model")):
@@ -402,6 +405,17 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_eval(args) -> int:
+    if args.suite != "hdr" and (args.calibrate or args.outdoor):
+        return _fail("--calibrate and --outdoor go with --suite hdr")
+    if args.suite == "hdr":
+        if args.config or args.seeds or args.scene:
+            return _fail("--suite hdr takes --panorama, --size, --outdoor and --calibrate (not --config, --seeds, "
+                         "--scene)")
+        from depthlight_usd.eval.hdr_suite import eval_calibrate, eval_hdr
+
+        run = eval_calibrate if args.calibrate else eval_hdr
+        run(args.out, size=args.size, panoramas=args.panorama, outdoor=args.outdoor, log=LOGGER.info)
+        return 0
     if args.suite == "hdri":
         from depthlight_usd.eval.hdri import eval_hdri
 
@@ -494,22 +508,32 @@ def _add_eval_parser(sub) -> argparse.ArgumentParser:
                        description="Render procedural rooms (plate, true insertion), run the pipeline from the "
                                    "plate, and compare depthlight, hdri-infinite (the same panorama infinitely far) "
                                    "and mirror (Khan et al. 2006) composites with the truth; or (--suite hdri) light "
-                                   "probe spheres from crops of real HDR panoramas. Writes results.json, "
-                                   "summary.md and contact sheets.")
-    e.add_argument("--suite", default="scenes", choices=["scenes", "hdri"],
+                                   "probe spheres from crops of real HDR panoramas; or (--suite hdr) the HDR and "
+                                   "light stages on whole real panoramas exposed like a phone (energy and probe "
+                                   "irradiance against the truth; --calibrate fits the itm gain law). Writes "
+                                   "results.json, summary.md and contact sheets.")
+    e.add_argument("--suite", default="scenes", choices=["scenes", "hdri", "hdr"],
                    help="scenes: procedural rooms with exact truth (default); hdri: crops of real HDR panoramas, "
-                        "lighting compared on probe spheres")
-    e.add_argument("--panorama", action="append", help="hdri: an HDR panorama (repeatable; default the CC0 ones "
-                                                       "in ../shared/data/hdri)")
+                        "lighting compared on probe spheres; hdr: whole real panoramas as a phone records them, "
+                        "the hdr stage (itm) and the light fit compared with the true energy")
+    e.add_argument("--panorama", action="append", help="hdri/hdr: an HDR panorama (repeatable; default the CC0 "
+                                                       "ones in ../shared/data/hdri)")
     e.add_argument("--out", required=True, help="report folder (results.json, summary.md, cases/)")
     e.add_argument("--size", default="small", choices=["small", "full"],
-                   help="scenes small: 2 rooms at 160 px (about a minute), full: 6 rooms at 480 px; hdri small: "
-                        "3 headings at 75 degrees, full: 8 headings x 60/75/90 degrees")
+                   help="scenes small: 2 rooms at 160 px (about 10 min on 2 cores), full: 6 rooms at 480 px; hdri small: "
+                        "3 headings at 75 degrees, full: 8 headings x 60/75/90 degrees; hdr small: 4 panoramas "
+                        "(2 indoor, the outdoor ones) at 512 px, full: all at 1024 px")
     e.add_argument("--seeds", help="scenes: procedural room seeds, comma-separated (default: the size's)")
     e.add_argument("--config", help="also run the pipeline with this studio config (its ONNX models, its "
                                     "outpainter) as the method 'configured'; hdri reads its [panorama] and [hdr]")
     e.add_argument("--scene", action="append", help="scenes: a Mitsuba XML scene (file or folder, repeatable), "
                                                     "e.g. ../shared/data/scenes/cornell-box")
+    e.add_argument("--outdoor", action="append", metavar="NAME",
+                   help="hdr: file stems of outdoor panoramas (repeatable or comma-separated; default "
+                        "kiara_1_dawn,venice_sunset); the others are indoor")
+    e.add_argument("--calibrate", action="store_true",
+                   help="hdr: fit the itm gain law (light_gain, size_exponent) to the panoramas' true clipped "
+                        "energy, leave-one-out, into calibration.json and calibration.md (no pipeline run)")
     return e
 
 

@@ -1,4 +1,4 @@
-"""The fixed conventions of DESIGN.md: world axes, panorama mapping, camera.
+"""The fixed conventions (docs/conventions.md): world axes, panorama mapping, camera.
 
 World: Y up, metres, floor at y = 0, camera at (0, h, 0) looking toward +Z.
 Panorama (equirectangular, latitude-longitude, as UsdLux DomeLight reads it)::

@@ -1,7 +1,7 @@
 """Quality presets: the speed/accuracy trade in one name.
 
-Each preset fixes the panorama resolution, the emitter's face budget and the
-render settings (samples per pixel, path depth, render width). The benchmark
+Each preset fixes the panorama resolution, the emitter's face budget, the
+resolution of the light fit and the render settings (samples per pixel, path depth, render width). The benchmark
 (``depthlight bench``) measures what each costs and how far it is from a
 high-quality reference.
 """
@@ -21,6 +21,7 @@ class QualityPreset:
     spp: int                 # samples per pixel of the lighting render
     max_depth: int           # path depth of the lighting render
     render_width_px: int     # render width; height follows the plate's aspect
+    light_fit_width_px: int  # panorama width at which the light stage fits the light to the photo
 
     @property
     def pano_height_px(self) -> int:
@@ -31,9 +32,9 @@ class QualityPreset:
 
 
 PRESETS = {
-    "draft": QualityPreset("draft", 512, 20_000, 16, 3, 480),
-    "preview": QualityPreset("preview", 2048, 100_000, 256, 4, 960),
-    "final": QualityPreset("final", 2048, 400_000, 256, 6, 1920),
+    "draft": QualityPreset("draft", 512, 20_000, 16, 3, 480, 128),
+    "preview": QualityPreset("preview", 2048, 100_000, 256, 4, 960, 128),
+    "final": QualityPreset("final", 2048, 400_000, 256, 6, 1920, 128),
 }
 DEFAULT_QUALITY = "preview"
 

@@ -35,6 +35,24 @@ class Room:
     window: dict
     lamp: dict
     table: dict
+    feature: str = "standard"
+    extra: dict | None = None
+
+    @property
+    def unseen_light(self) -> bool:
+        """Whether light the camera never sees matters here: the photo cannot know it."""
+        return self.feature in UNSEEN_FEATURES
+
+
+#: the hard rooms (seeds 7 and up, in turn): a window onto a sky 100-1000x the walls, a skylight over the
+#: objects the camera never sees, a lamp behind the camera, a sun patch on the floor (a spot light through
+#: the window: the patch is seen, the sun is not)
+HARD_FEATURES = ("bright-window", "skylight", "lamp-behind", "sunlit")
+UNSEEN_FEATURES = ("skylight", "lamp-behind", "sunlit")
+
+
+def feature_of(seed: int) -> str:
+    return "standard" if seed < 7 else HARD_FEATURES[(seed - 7) % len(HARD_FEATURES)]
 
 
 def room(seed: int) -> Room:
@@ -52,7 +70,22 @@ def room(seed: int) -> Room:
             "radiance": rng.uniform(30.0, 60.0) * np.array([1.0, 0.85, 0.65])}
     table = {"x_m": side * rng.uniform(0.8, half_w - 0.6), "z_m": rng.uniform(2.0, front - 1.0),
              "half_size_m": (0.5, 0.37, 0.35), "colour": rng.uniform(0.3, 0.6, 3)}
-    return Room(seed, half_w, back, front, height, rng.uniform(1.2, 1.6), colours, window, lamp, table)
+    feature = feature_of(seed)
+    extra = None
+    if feature == "bright-window":
+        window["radiance"] = window["radiance"] * 12.0  # a sky 200-400, the walls ~0.3-1: 300-1000x
+    elif feature == "skylight":
+        # over the floor between the camera and the objects (z 0.85-1.55 m: above 40 deg elevation, out of view)
+        extra = {"centre_m": (0.0, height - 1e-3, 1.2), "half_size_m": 0.35, "radiance": np.array([40.0, 42.0, 46.0])}
+    elif feature == "lamp-behind":
+        extra = {"centre_m": (0.0, height - 1e-3, -0.9 * back), "half_size_m": 0.25,
+                 "radiance": np.array([60.0, 50.0, 38.0])}
+    elif feature == "sunlit":
+        target = (window["x_m"] * 0.4, 0.0, 2.4)
+        extra = {"origin_m": (window["x_m"], window["y_m"], front - 0.05), "target_m": target,
+                 "intensity": np.array([300.0, 285.0, 250.0])}
+    return Room(seed, half_w, back, front, height, rng.uniform(1.2, 1.6), colours, window, lamp, table, feature,
+                extra)
 
 
 def _rect(centre, u_half, v_half, normal, bsdf=None, radiance=None):
@@ -124,6 +157,16 @@ def room_shapes(r: Room) -> dict:
     s = lamp["half_size_m"]
     shapes["lamp"] = _rect([lamp["x_m"], h - 1e-3, lamp["z_m"]], [s, 0, 0], [0, 0, s], [0, -1, 0],
                            radiance=lamp["radiance"])
+    if r.feature in ("skylight", "lamp-behind"):
+        e = r.extra
+        s = e["half_size_m"]
+        shapes["extra_light"] = _rect(list(e["centre_m"]), [s, 0, 0], [0, 0, s], [0, -1, 0], radiance=e["radiance"])
+    elif r.feature == "sunlit":
+        e = r.extra
+        shapes["sun"] = {"type": "spot", "cutoff_angle": 9.0, "beam_width": 7.0,
+                         "intensity": {"type": "rgb", "value": [float(x) for x in e["intensity"]]},
+                         "to_world": mi.ScalarTransform4f().look_at(origin=list(e["origin_m"]),
+                                                                    target=list(e["target_m"]), up=[0, 1, 0])}
     t = r.table
     tx, ty, tz = t["half_size_m"]
     shapes["table"] = {"type": "cube", "bsdf": _diffuse(t["colour"]),

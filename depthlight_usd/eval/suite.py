@@ -104,6 +104,20 @@ def scene_frame_objects(described, frame):
     return object_shapes(replace(described, objects=moved))
 
 
+def energy_ratio(estimate_exr, truth_exr) -> float:
+    """Mean radiance over the sphere (solid-angle weighted, channel mean) of
+    an estimated panorama (ACEScg) over the truth's (linear Rec.709, in the
+    plate's exposure), at the estimate's size: how much light the shot holds."""
+    from depthlight_usd.core import conventions, image_io
+    from depthlight_usd.core.colour import rec709_to_acescg
+
+    estimate = image_io.read_image(estimate_exr)[..., :3]
+    height, width = estimate.shape[:2]
+    truth = rec709_to_acescg(image_io.resize_area(image_io.read_image(truth_exr)[..., :3], width, height))
+    weight = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
+    return float((estimate.mean(axis=-1) * weight).sum() / max((truth.mean(axis=-1) * weight).sum(), 1e-30))
+
+
 def run_case(world, position: str, obj: str, size: dict, work: Path, config=None, objects=None,
              log=logs.info) -> dict:
     """One world, object and position: truth, every method, their errors.
@@ -131,7 +145,7 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     image_io.write_exr(case / "true_pano.exr", exposure * pano, force_float=True)
     image_io.write_exr(case / "true_depth.exr", distance, channels=["Z"], force_float=True)
     result = {"world": world.name, "object": obj, "position": position, "at_m": list(at), "exposure": exposure,
-              "methods": {}}
+              "unseen_light": bool(world.unseen_light), "methods": {}}
     comps, aovs, seconds = {}, {}, {}
     render_options = {"width_px": width, "spp": size["render_spp"]}
     runs = {"depthlight": ("shot", {}, {}, None), "mirror": ("mirror", {"panorama": "mirror"}, {}, None),
@@ -176,6 +190,11 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
         est_shadow = np.where((aovs[method]["mask"][..., 0] <= 0) & near & (est < SHADOW_RATIO), est, 1.0)
         result["methods"][method] = {**_errors(comps[method], truth, object_px, shadow_px, est_shadow, true_shadow,
                                                contact, min_offset_px), "seconds": seconds[method]}
+        shot = case / (runs[method][0] if method in runs else ("oracle" if method.endswith("oracle") else "shot"))
+        result["methods"][method]["energy_ratio"] = energy_ratio(shot / "textures" / "pano_hdr.exr",
+                                                                 case / "true_pano.exr")
+    result["methods"]["depthlight"]["energy_ratio_unfitted"] = energy_ratio(
+        case / "shot" / "textures" / "pano_hdr_estimate.exr", case / "true_pano.exr")
     result["object_px"], result["shadow_px"] = int(object_px.sum()), int(shadow_px.sum())
     result["presets"] = {}
     for preset in size["presets"]:  # the speed / accuracy trade: depthlight at each preset's own spp
@@ -205,8 +224,8 @@ def _contact_sheet(path, plate, truth, comps) -> None:
 def summarise(cases: list) -> dict:
     summary = {}
     for method in cases[0]["methods"]:
-        for key in ("objects_rmse", "shadow_rmse", "shadow_direction_deg", "seconds"):
-            values = np.array([c["methods"][method][key] for c in cases], dtype=float)
+        for key in ("objects_rmse", "shadow_rmse", "shadow_direction_deg", "seconds", "energy_ratio"):
+            values = np.array([c["methods"][method].get(key, np.nan) for c in cases], dtype=float)
             finite = values[np.isfinite(values)]
             summary.setdefault(method, {})[key] = {"mean": float(finite.mean()) if finite.size else None,
                                                    "worst": float(finite.max()) if finite.size else None}
@@ -214,6 +233,13 @@ def summarise(cases: list) -> dict:
                               ("depthlight-oracle", "hdri-infinite-oracle", "oracle_objects_rmse_ratio_vs_hdri_infinite")):
         a, b = summary[ours]["objects_rmse"]["mean"], summary[theirs]["objects_rmse"]["mean"]
         summary[key] = a / b if a is not None and b else None
+    for label, subset in (("photo_sees_its_lights", [c for c in cases if not c.get("unseen_light")]),
+                          ("unseen_lights", [c for c in cases if c.get("unseen_light")])):
+        if subset:
+            mean = {m: float(np.mean([c["methods"][m]["objects_rmse"] for c in subset])) for m in subset[0]["methods"]}
+            summary[label] = {"cases": len(subset), "objects_rmse_mean": mean,
+                              "ratio_vs_hdri_infinite": mean["depthlight"] / max(mean["hdri-infinite"], 1e-30),
+                              "ratio_vs_oracle": mean["depthlight"] / max(mean["depthlight-oracle"], 1e-30)}
     return summary
 
 
@@ -224,7 +250,7 @@ def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
                                                   "summary": summary}, indent=2, default=float))
     lines = [f"# Synthetic rooms ({size_name}): {len(cases)} cases", "",
              "| method | object RMSE mean | worst | shadow RMSE mean | worst | shadow direction deg mean | "
-             "worst | seconds mean |", "|---|---|---|---|---|---|---|---|"]
+             "worst | energy ratio mean | seconds mean |", "|---|---|---|---|---|---|---|---|---|"]
 
     def cell(v):
         return "-" if v is None else f"{v:.4g}"
@@ -234,16 +260,25 @@ def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
         lines.append(f"| {method} | {cell(m['objects_rmse']['mean'])} | {cell(m['objects_rmse']['worst'])} | "
                      f"{cell(m['shadow_rmse']['mean'])} | {cell(m['shadow_rmse']['worst'])} | "
                      f"{cell(m['shadow_direction_deg']['mean'])} | {cell(m['shadow_direction_deg']['worst'])} | "
-                     f"{cell(m['seconds']['mean'])} |")
+                     f"{cell(m['energy_ratio']['mean'])} | {cell(m['seconds']['mean'])} |")
     ratio = summary["objects_rmse_ratio_vs_hdri_infinite"]
     oracle = summary["oracle_objects_rmse_ratio_vs_hdri_infinite"]
     lines += ["", f"depthlight / hdri-infinite object RMSE: {cell(ratio)} (target <= 0.7)",
-              f"with oracle panorama and depth, depthlight / hdri-infinite: {cell(oracle)} (target <= 0.5)", "",
-              "| case | " + " | ".join(f"{m} obj RMSE" for m in methods) + " |",
-              "|---|" + "---|" * len(methods)]
+              f"with oracle panorama and depth, depthlight / hdri-infinite: {cell(oracle)} (target <= 0.5)"]
+    for label, what in (("photo_sees_its_lights", "rooms whose lights the photo sees (directly or by what they light)"),
+                        ("unseen_lights", "rooms with light the photo cannot know (skylight, lamp behind, sun)")):
+        if label in summary:
+            part = summary[label]
+            lines.append(f"{what}: {part['cases']} cases, depthlight / hdri-infinite {cell(part['ratio_vs_hdri_infinite'])}, "
+                         f"depthlight / depthlight-oracle {cell(part['ratio_vs_oracle'])}")
+    lines += ["",
+              "| case | " + " | ".join(f"{m} obj RMSE" for m in methods) + " | energy ratio (unfitted -> fitted) |",
+              "|---|" + "---|" * (len(methods) + 1)]
     for c in cases:
+        d = c["methods"]["depthlight"]
         lines.append(f"| {c['world']} {c['object']} {c['position']} | "
-                     + " | ".join(cell(c["methods"][m]["objects_rmse"]) for m in methods) + " |")
+                     + " | ".join(cell(c["methods"][m]["objects_rmse"]) for m in methods)
+                     + f" | {cell(d.get('energy_ratio_unfitted'))} -> {cell(d.get('energy_ratio'))} |")
     lines += ["", "| preset | seconds per case | object RMSE |", "|---|---|---|"]
     lines += [f"| {p} | {cell(v['seconds'])} | {cell(v['objects_rmse'])} |" for p, v in summary["presets"].items()]
     (out / "summary.md").write_text("\n".join(lines) + "\n")

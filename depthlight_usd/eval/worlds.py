@@ -33,6 +33,8 @@ class World:
     positions: dict
     seed: int = 0
     aspect: float = 0.75  # plate height / width
+    #: light the camera never sees matters (a skylight, a lamp behind it, a sun): the photo cannot know it
+    unseen_light: bool = False
 
 
 def object_positions(r, fov_deg: float) -> dict:
@@ -55,8 +57,9 @@ def procedural(seed: int, fov_deg: float) -> World:
     from depthlight_usd.eval import scenes
 
     r = scenes.room(seed)
-    return World(f"room{seed}", scenes.room_shapes(r), scenes.Frame.level(r.camera_height_m), fov_deg,
-                 object_positions(r, fov_deg), seed)
+    name = f"room{seed}" if r.feature == "standard" else f"room{seed}-{r.feature}"
+    return World(name, scenes.room_shapes(r), scenes.Frame.level(r.camera_height_m), fov_deg,
+                 object_positions(r, fov_deg), seed, unseen_light=r.unseen_light)
 
 
 def from_xml(path) -> World:

@@ -32,7 +32,7 @@ import numpy as np
 from scipy import ndimage
 
 from depthlight_usd.core import conventions
-from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
+from depthlight_usd.core.colour import acescg_to_rec709_matrix, srgb_decode
 from depthlight_usd.core.sampling import label_wrapped
 
 CLIP_LEVEL = 0.98
@@ -45,8 +45,11 @@ SECTORS = ("front", "left", "back", "right")
 
 
 def clipped_mask(pano_ldr_acescg: np.ndarray) -> np.ndarray:
-    """Texels the photo clipped: sRGB-encoded maximum at or above ``CLIP_LEVEL``."""
-    return srgb_encode(acescg_to_rec709(pano_ldr_acescg)).max(axis=-1) >= CLIP_LEVEL
+    """Texels the photo clipped: sRGB-encoded maximum at or above ``CLIP_LEVEL``
+    (compared in linear Rec.709, the transfer function being monotonic)."""
+    to_rec709 = acescg_to_rec709_matrix().astype(np.float32)
+    rec709 = np.asarray(pano_ldr_acescg, np.float32) @ to_rec709.T
+    return rec709.max(axis=-1) >= float(srgb_decode(CLIP_LEVEL))
 
 
 def light_clusters(pano_ldr_acescg: np.ndarray, pano_hdr_acescg: np.ndarray, seen: np.ndarray) -> list:

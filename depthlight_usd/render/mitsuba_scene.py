@@ -140,9 +140,16 @@ def catcher_shapes(shot: ShotScene) -> dict:
             for i, c in enumerate(shot.catchers)}
 
 
-#: how the room's light is represented: ``mesh`` (DepthLight: the emissive mesh at its depth) or
-#: ``envmap`` (the same HDR panorama infinitely far: the regular HDRI approach, a baseline)
-LIGHT_REPRESENTATIONS = ("mesh", "envmap")
+#: how the room's light is represented: ``mesh`` (DepthLight: the emissive mesh at its depth, and the same
+#: panorama at infinity behind it, seen only through the mesh's holes), ``mesh-only`` (the mesh alone: a
+#: hole is black, the paper's representation), ``envmap`` (the same HDR panorama infinitely far: the
+#: regular HDRI approach, a baseline)
+LIGHT_REPRESENTATIONS = ("mesh", "mesh-only", "envmap")
+#: share of light samples the far field behind the mesh's holes gets (the mesh takes the rest): a
+#: one-viewpoint mesh seen from the objects has holes where the camera saw past a depth edge (15-35 %
+#: of the sphere from objects 5-10 m into the modern-hall scene); light through them is mostly
+#: occluded from the samples' point of view, so it gets few samples
+FAR_FIELD_SAMPLING_WEIGHT = 0.15
 
 
 def occluder_shapes(shot: ShotScene, representation: str = "mesh") -> dict:
@@ -160,22 +167,28 @@ def emitter_shapes(shot: ShotScene, occluders: dict, sampling: str | None = None
     """The emitter mesh with its area light (radiance texture sampled as
     ``sampling`` says, see :mod:`depthlight_usd.render.lights`, which reads the
     geometry of ``occluders``, from :func:`occluder_shapes`).
-    ``representation="envmap"``: the HDR panorama as an infinitely distant
+    ``representation="mesh"`` adds the same panorama at infinity, which only
+    rays leaving through the mesh's holes reach; ``"mesh-only"`` leaves the
+    holes black; ``"envmap"``: the HDR panorama as an infinitely distant
     ``envmap`` instead (nothing occludes: there is no room geometry)."""
     import mitsuba as mi
 
     if shot.emitter is None:
         return {}
+    # Mitsuba's envmap lat-long mapping is ours (docs/conventions.md) with the identity to_world:
+    # checked against the emissive mesh 1 km away (tests/test_render_physics.py)
+    environment = {"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(shot.emitter.radiance_rec709,
+                                                                              dtype=np.float32))}
     if representation == "envmap":
-        # Mitsuba's envmap lat-long mapping is ours (docs/conventions.md) with the identity to_world:
-        # checked against the emissive mesh 1 km away (tests/test_render_physics.py)
-        bitmap = mi.Bitmap(np.ascontiguousarray(shot.emitter.radiance_rec709, dtype=np.float32))
-        return {"environment": {"type": "envmap", "bitmap": bitmap}}
+        return {"environment": environment}
     mesh: MeshData = shot.emitter.mesh
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "clamp"})
     radiance = lights.radiance_texture(bitmap, shot, occluders["emitter_occluder"], sampling)
     emitter = mi.load_dict({"type": "area", "radiance": radiance})
-    return {"emitter": make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)}
+    shapes = {"emitter": make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)}
+    if representation == "mesh":
+        shapes["far_field"] = {**environment, "sampling_weight": FAR_FIELD_SAMPLING_WEIGHT}
+    return shapes
 
 
 def build_scene(sensor: dict, shapes: dict):

@@ -2,7 +2,7 @@
 
 Reads the composed ``shot.usda`` (never the layer files one by one), renders
 the passes of :mod:`depthlight_usd.render.passes` and writes
-``render/aovs.exr`` (channels of DESIGN.md, ACEScg chromaticities, the
+``render/aovs.exr`` (channels of docs/conventions.md, ACEScg chromaticities, the
 camera's ``worldToCamera`` / ``worldToNDC``, 32-bit float) and two previews,
 ``render/objects.png`` (objects over black) and ``render/shadow.png``.
 
@@ -75,7 +75,7 @@ def _inputs(params, shot_dir):
     """Every file the composed shot reads (layers, textures, assets, the
     plate), found by USD's own dependency walk, so a shot written by any tool
     re-renders when one of them changes."""
-    return shot_dependencies(shot_dir / layout.SHOT, shot_dir)
+    return shot_dependencies(shot_dir / layout.SHOT, shot_dir, with_root=not params.input_path)
 
 
 def _parameters(params, preset):

@@ -66,8 +66,17 @@ def inverse_tone_map(pano_ldr_acescg: np.ndarray, *, clip_threshold: float = 0.9
         sRGB-encoded level from which a channel counts as clipped.
     light_gain : float
         Peak gain of a region of solid angle ``reference_sr`` steradians.
+        Calibrated (``depthlight eval --suite hdr --size full --calibrate``,
+        docs/eval.md) on the 10 CC0 panoramas of ../shared/data/hdri at 1024
+        px, exposed like a phone: the fit of every clipped region's energy
+        (log ratio, weighted by true energy) gives light_gain 45 with
+        size_exponent 0, which leave-one-out worsens the sphere's energy
+        (RMS log ratio 0.24 -> 1.11; 9 -> 2 of 10 panoramas in range); a fit
+        of each panorama's clipped energy gives 19 and 0.44 (0.24 -> 0.34;
+        9 -> 7 of 10). Neither beats 20 and 0.5, which are kept.
     size_exponent : float
-        How fast the gain falls with region size (0: same gain for all).
+        How fast the gain falls with region size (0: same gain for all);
+        0.5, see ``light_gain``.
     max_gain : float
         Upper bound of any gain (keeps a one-pixel region finite).
     ramp : float

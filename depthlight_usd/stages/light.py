@@ -23,7 +23,8 @@ Methods (``--light-method``):
     gets its basis' scale (the seen unclipped background keeps scale 1: it
     is observed) and the missing-light regions their fitted radiance.
     Plates that cannot constrain anything (all clipped, all black, fewer
-    than ``MIN_RECEIVERS`` usable receivers) keep the estimate, with a note.
+    than ``MIN_RECEIVERS_AT_128`` usable receivers at 128 px, scaled by area)
+    keep the estimate, with a note.
 ``none``
     The estimate unchanged (today's result, for comparison).
 
@@ -49,7 +50,13 @@ from depthlight_usd.lightfit import clusters, solve
 from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean
 
 METHODS = Registry("light", default="fit")
-MIN_RECEIVERS = 24
+#: fewer usable receivers than this (at 128 px; scaled by the work resolution's area) and the fit is skipped
+MIN_RECEIVERS_AT_128 = 50
+#: the unseen room's albedo (from the seen regions' fit) is kept in this range, and the share of light its
+#: second bounce returns below MAX_BOUNCE_RATIO: a fit whose seen albedos run to their bound would
+#: otherwise let the unseen room amplify its own light without end
+UNSEEN_ALBEDO = (0.05, 0.7)
+MAX_BOUNCE_RATIO = 0.6
 #: prior of each basis kind: (mean, sigma) of its scale. Seen lights: today's
 #: estimate, loosely; copies a copying fill made: a quarter of it, loosely (a
 #: hypothesis); unseen lights a learned fill predicted: as predicted; missing
@@ -138,9 +145,9 @@ class _UnseenRoom:
         (``(T, 3)`` radiance at the fit grid) lights them."""
         if self.transport is None:
             return np.zeros_like(source)
-        first = self.scatter(albedo / np.pi * (self.transport @ source))
-        second = self.scatter(albedo / np.pi * (self.transport @ first))
-        ratio = np.clip(second.sum() / max(first.sum(), 1e-30), 0.0, 0.8)
+        first = self.scatter(albedo / np.pi * (self.transport @ source.astype(np.float32)))
+        second = self.scatter(albedo / np.pi * (self.transport @ first.astype(np.float32)))
+        ratio = np.clip(second.sum() / max(first.sum(), 1e-30), 0.0, MAX_BOUNCE_RATIO)
         return first + second / (1.0 - ratio)
 
 
@@ -169,7 +176,8 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     receivers = _receivers(geometry, ldr_fit, seen_fit, light_fit, max_receivers)
     notes = []
     record = {"method": "fit", "work_px": list(geometry.shape[::-1]), "receivers": int(len(receivers))}
-    if len(receivers) < MIN_RECEIVERS:
+    min_receivers = max(16, int(MIN_RECEIVERS_AT_128 * (geometry.shape[1] / 128) ** 2))
+    if len(receivers) < min_receivers:
         notes.append(f"light fit skipped: only {len(receivers)} usable receivers (all clipped, black or unseen); "
                      "the HDR estimate is kept")
         record.update(skipped=True, seconds=round(time.perf_counter() - start, 3))
@@ -180,10 +188,16 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     transport = geometry.transport(points, normals)                                  # (R, H*W)
     unseen_fit = (small(~seen & ~light_any) > 0.5) & ~light_fit
     room = _UnseenRoom(geometry, unseen_fit)
-    seen_bg = small(np.where((seen & ~light_any)[..., None], pano_hdr_acescg, 0.0)).reshape(-1, 3)
+    # what the photo recorded is a floor under every seen texel: a clipped light is at least as bright as
+    # its clipped pixels, so only the estimate's boost above them is scaled (a copy or an unseen light is
+    # a hypothesis as a whole)
+    recorded = np.where(seen[..., None], np.minimum(pano_ldr_acescg, pano_hdr_acescg), 0.0)
+    boost = np.maximum(pano_hdr_acescg - recorded, 0.0)
+    seen_bg = small(np.where(seen[..., None], recorded, 0.0)).reshape(-1, 3)
     # (name, kind, radiance (T, 3) at the fit grid at unit scale, full-resolution mask, flat level or None:
-    # a cluster scales the estimate's own radiance, a missing light is a flat radiance over its region)
-    sources = [(name, kind, small(np.where(mask[..., None], pano_hdr_acescg, 0.0)).reshape(-1, 3), mask, None)
+    # a cluster scales the estimate's radiance (its boost, where seen), a missing light is a flat radiance)
+    sources = [(name, kind, small(np.where(mask[..., None], boost if kind == "seen" else pano_hdr_acescg,
+                                           0.0)).reshape(-1, 3), mask, None)
                for name, kind, mask in found]
     albedo_unseen = np.full(3, solve.RHO_PRIOR)
     # a missing light's unit: a flat radiance over its region carrying the power of the whole estimate,
@@ -199,15 +213,19 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     for _round in range(2):  # the unseen room's albedo follows the seen one's fit
         bg_full = seen_bg + room.response(seen_bg, albedo_unseen)
         responses = [room.response(src, albedo_unseen) for _n, _k, src, _m, _l in sources]
-        bases = [solve.Basis(n, k, *PRIORS[k], transport @ (src + resp))
+        bases = [solve.Basis(n, k, *PRIORS[k], (transport @ (src + resp).astype(np.float32)).astype(np.float64))
                  for (n, k, src, _m, _l), resp in zip(sources, responses)]
-        result = solve.fit(observed, region, len(region_names), transport @ bg_full, bases)
+        e0 = (transport @ bg_full.astype(np.float32)).astype(np.float64)
+        result = solve.fit(observed, region, len(region_names), e0, bases)
         counts = np.bincount(region, minlength=len(region_names)).astype(np.float64)
-        albedo_unseen = (result.albedo * counts[:, None]).sum(axis=0) / counts.sum()
+        albedo_unseen = np.clip((result.albedo * counts[:, None]).sum(axis=0) / counts.sum(), *UNSEEN_ALBEDO)
     unseen_small = bg_full - seen_bg + sum(s * r for s, r in zip(result.scales, responses))
-    refined = np.where((seen & ~light_any)[..., None], pano_hdr_acescg, 0.0)
-    for scale, (_n, _k, _src, mask, level) in zip(result.scales, sources):
-        refined[mask] += scale * (pano_hdr_acescg[mask] if level is None else level)
+    refined = recorded.copy()
+    for scale, (_n, kind, _src, mask, level) in zip(result.scales, sources):
+        if level is not None:
+            refined[mask] += scale * level
+        else:
+            refined[mask] += scale * (boost[mask] if kind == "seen" else pano_hdr_acescg[mask])
     refined = refined + _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, ~seen & ~light_any, factor)
     refined = np.nan_to_num(np.maximum(refined, 0.0), nan=0.0, posinf=0.0).astype(np.float32)
     solid = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
@@ -224,10 +242,16 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         energy_ratio=round(energy_after / max(energy_before, 1e-30), 4), iterations=result.iterations,
         status=result.status, seconds=round(time.perf_counter() - start, 3))
     data_set = [f"{b['name']} x{b['scale']:.2f}" for b in record["bases"] if b["set_by"] == "data"]
+    at_bound = float(np.mean(result.albedo >= solve.RHO_MAX - 1e-6))
+    missing_power = float(sum(s for b, s in zip(bases, result.scales) if b.kind == "missing"))
+    if at_bound >= 0.5:
+        notes.append(f"the seen surfaces are brighter than the seen lights explain (albedo at its {solve.RHO_MAX} bound "
+                     f"on {100 * at_bound:.0f} % of regions): light the photo does not see; "
+                     f"{100 * missing_power:.0f} % of the estimate's power was added where it does not look")
     notes.append(f"light fit: {len(receivers)} receivers, residual {100 * result.residual_rel_before:.0f} % -> "
                  f"{100 * result.residual_rel:.0f} %, energy x{record['energy_ratio']:.2f}; set by the data: "
                  f"{', '.join(data_set) or 'none'}")
-    panel = _panel_arrays(geometry, region, result, transport @ bg_full, bases, receivers, ldr_fit, seen_fit)
+    panel = _panel_arrays(geometry, region, result, e0, bases, receivers, ldr_fit, seen_fit)
     return LightFit(refined, record, notes, panel)
 
 
@@ -318,8 +342,16 @@ def _inputs(params, shot_dir):
     return [layout.PANO_HDR_ESTIMATE, layout.PANO_LDR, layout.PANO_MASK, layout.DEPTH]
 
 
+def _method_options(params, preset) -> dict:
+    """The method's options; ``fit`` works at the preset's resolution unless told otherwise."""
+    options = params.stage_options("light")
+    if SPEC.method_of(params) == "fit":
+        options.setdefault("work_width_px", preset.light_fit_width_px)
+    return options
+
+
 def _parameters(params, preset):
-    return {"camera_height_m": params.camera_height_m, "options": params.stage_options("light"),
+    return {"camera_height_m": params.camera_height_m, "options": _method_options(params, preset),
             "fill_copies": fill_copies_lights(params)}
 
 
@@ -331,7 +363,7 @@ def _compute(ctx):
     depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
     method = METHODS.get(SPEC.method_of(params))
     result = method.function(ldr, estimate, mask, depth, params.camera_height_m, fill_copies_lights(params),
-                             **params.stage_options("light"))
+                             **_method_options(params, ctx.preset))
     ctx.write_exr(layout.PANO_HDR, result.radiance_acescg, force_float=True,
                   attributes={"depthlight:lightFit": json.dumps(result.record, sort_keys=True)})
     if result.panel is not None:

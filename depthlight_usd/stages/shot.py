@@ -11,7 +11,7 @@ folder can be moved or zipped). It carries ``upAxis = Y``,
 ``layers/render.usda`` declares ``/Render/Settings`` (camera, resolution of
 the preset at the plate's aspect, ``depthlight:spp`` / ``depthlight:maxDepth``)
 with one product ``render/aovs.exr`` whose RenderVars are the AOVs of
-DESIGN.md (``objects.R/G/B/A``, ``shadow.R/G/B``, ``catcher.R/G/B``,
+docs/conventions.md (``objects.R/G/B/A``, ``shadow.R/G/B``, ``catcher.R/G/B``,
 ``mask.A``, ``depth.Z``), so Houdini/Karma users see them.
 """
 

@@ -20,7 +20,7 @@ What is read
       Other prim types are skipped with a note.
 
 Colour
-    Colour values in the shot are ACEScg (the working space, DESIGN.md)
+    Colour values in the shot are ACEScg (the working space, docs/conventions.md)
     unless an attribute's ``colorSpace`` says otherwise. Textures are decoded
     by their colour space (``sRGB`` / ``srgb_rec709_scene`` decoded to linear
     Rec.709, ``lin_ap1_scene`` converted from ACEScg, ``raw`` kept), and every
@@ -153,20 +153,22 @@ def open_shot(shot_path):
     return stage
 
 
-def shot_dependencies(shot_path, shot_dir) -> list:
+def shot_dependencies(shot_path, shot_dir, *, with_root: bool = False) -> list:
     """Every file a shot's composition reads below its root layer (the
     sublayers, the layers they reference, the textures and assets they name,
     the plate), by ``UsdUtils.ComputeAllDependencies``: shot-relative paths
     for files inside ``shot_dir``, absolute ones outside. The root layer
-    itself is left out: DepthLight rewrites it to record parameters (its
-    sublayer list is what matters, and a changed list changes this one)."""
+    itself is left out unless ``with_root``: DepthLight rewrites it to record
+    parameters (its sublayer list is what matters, and a changed list changes
+    this one); a shot another tool wrote keeps it (its own opinions count)."""
     from pxr import UsdUtils
 
     shot_dir = Path(shot_dir).resolve()
     root = Path(shot_path).resolve()
     layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(str(shot_path))
     files = {Path(layer.realPath) for layer in layers if layer.realPath} | {Path(a) for a in assets if a}
-    files.discard(root)
+    if not with_root:
+        files.discard(root)
     out = []
     for path in sorted(files):
         path = path.resolve()
