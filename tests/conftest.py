@@ -6,33 +6,10 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
+from helpers import SAMPLES, synthetic_photo, write_photo  # noqa: E402
 
 import depthlight_usd  # noqa: F401  (registers the schema plugin)
-from depthlight_usd.core import image_io
-
-ROOT = Path(__file__).resolve().parents[1]
-SAMPLES = ROOT / "samples"
-SHARED_DATA = ROOT.parent / "shared" / "data"
-
-
-def synthetic_photo(width=96, height=64, seed=0, window=True) -> np.ndarray:
-    """sRGB-encoded room-like photo: a darker floor band, a wall, and a
-    clipped 'window' (values 1.0) on the left."""
-    rng = np.random.default_rng(seed)
-    img = np.zeros((height, width, 3), np.float32)
-    img[:] = np.array([0.45, 0.42, 0.40])
-    img[int(height * 0.62):] = np.array([0.25, 0.22, 0.20])
-    img += rng.normal(0, 0.01, img.shape).astype(np.float32)
-    if window:
-        img[int(height * 0.15):int(height * 0.5), int(width * 0.05):int(width * 0.2)] = 1.0
-    return np.clip(img, 0, 1)
-
-
-def write_photo(path: Path, pixels: np.ndarray) -> Path:
-    image_io.write_png(path, pixels)
-    return path
 
 
 @pytest.fixture

@@ -5,9 +5,9 @@ import hashlib
 
 import numpy as np
 import pytest
+from helpers import SAMPLES, synthetic_photo, write_photo
 
 from depthlight_usd.console.main import main
-from tests.conftest import SAMPLES, synthetic_photo, write_photo
 
 
 def _digest(path):

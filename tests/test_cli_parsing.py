@@ -161,7 +161,7 @@ def test_methods_lists_render_and_comp(capsys):
     assert render[1] == "    sampling (--sampling):"
     assert [line.split()[0] for line in render[2:5]] == ["objects", "texture", "uniform"]
     assert [line.endswith("(default)") for line in render[2:5]] == [True, False, False]
-    assert "    light (--light): mesh (default), envmap" in render
+    assert "    light (--light): mesh (default), mesh-only, envmap" in render
     assert render[-1].startswith("    options: bleeding, view")
     assert not any("(default) (default)" in line for line in lines)
 
@@ -185,8 +185,9 @@ def _screen(text: str) -> list:
 def test_log_lines_land_above_a_live_progress_bar(quiet, tmp_path, monkeypatch):
     import sys
 
+    from test_progress import FakeStream
+
     from depthlight_usd.core.progress import Progress
-    from tests.test_progress import FakeStream
 
     def fake_eval_scenes(out, *, log, **_):
         progress = Progress(2, log, prefix="[t]", width=4, clock=lambda: 0.0)

@@ -112,20 +112,18 @@ def test_the_suite_on_two_made_up_panoramas(tmp_path, capsys):
     assert results["summary"]["indoor"]["count"] == 1 and results["summary"]["outdoor"]["count"] == 1
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="light stage: fit_lights has no basis on an unclipped, fully seen panorama and "
-                          "np.stack([]) fails in _panel_arrays (reported; remove this mark once fixed)")
 def test_an_unclipped_panorama_comes_back_as_the_truth(tmp_path):
     plain = _room(tmp_path, "plain_room")
     out = tmp_path / "report"
     assert main(["eval", "--suite", "hdr", "--panorama", str(plain), "--out", str(out)]) == 0
     row = json.loads((out / "results.json").read_text())["panoramas"][0]
     assert row["clipped_share"] == 0
-    # nothing clipped: itm keeps the linear values, so the estimate is the truth up to 8 bits
-    # (an sRGB step near 0.47 is 0.4 % of the linear value)
+    # nothing clipped: itm keeps the linear values, so the estimate is the truth up to 8 bits: rounding to
+    # the nearest of 255 sRGB steps near 0.46 moves the linear value by up to half a step, 2.4 x 0.5 / 255 /
+    # 0.46 = 1.0 % (d ln L / d E = 2.4 / E for the sRGB curve)
     for column in row["columns"].values():
-        assert column["energy_ratio"] == pytest.approx(1.0, abs=5e-3)
-        assert column["irradiance_rel_rmse"] < 5e-3
+        assert column["energy_ratio"] == pytest.approx(1.0, abs=0.011)
+        assert column["irradiance_rel_rmse"] < 0.011
 
 
 def test_without_panoramas_and_without_shared_it_says_to_pass_one(tmp_path, monkeypatch, capsys):

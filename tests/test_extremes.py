@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from helpers import synthetic_photo, write_photo
 
 import depthlight_usd
 from depthlight_usd.core import image_io
-from tests.conftest import synthetic_photo, write_photo
 
 OUTPUTS = ("textures/pano_ldr.exr", "textures/pano_mask.exr", "textures/pano_hdr.exr", "textures/depth.exr")
 

@@ -10,10 +10,10 @@ import pytest
 pytest.importorskip("onnx")
 
 import onnx_models as om  # noqa: E402
+from helpers import synthetic_photo, write_photo  # noqa: E402
 
 from depthlight_usd.console.main import main  # noqa: E402
 from depthlight_usd.pipeline import load_params, run_shot  # noqa: E402
-from tests.conftest import synthetic_photo, write_photo  # noqa: E402
 
 FILL_MEAN = """
 import sys

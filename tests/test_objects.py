@@ -3,12 +3,12 @@ meshes converted and cleaned (every point used, unit normals, manifold)."""
 
 import numpy as np
 import pytest
+from helpers import SAMPLES, SHARED_DATA
 from pxr import Gf, Usd, UsdGeom, UsdShade, UsdUtils
 
 import depthlight_usd
 from depthlight_usd.errors import InputFileError
 from depthlight_usd.stages.objects import _unit_vertex_normals, mesh_to_usd
-from tests.conftest import SAMPLES, SHARED_DATA
 
 
 def _zup_cm_cube(path):

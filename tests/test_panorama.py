@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from helpers import synthetic_photo
 
 from depthlight_usd.core import conventions, sampling
 from depthlight_usd.stages import panorama
-from tests.conftest import synthetic_photo
 
 PANO_W = 256
 

@@ -109,7 +109,7 @@ def test_every_stage_records_its_hash(sample_shot):
 
 
 def test_rerun_skips_unchanged_stages_and_redoes_changed_ones(shot_copy):
-    from tests.conftest import SAMPLES
+    from helpers import SAMPLES
 
     objects = [depthlight_usd.ObjectSpec(str(SAMPLES / "bunny.ply"), (0.4, 0.76, 2.2), 1.5)]
     same = depthlight_usd.run_shot(SAMPLES / "classroom.jpg", out=shot_copy, camera_height_m=1.2, fov_deg=90.0,

@@ -271,7 +271,8 @@ def _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, unseen_full_mask, fa
 def _panel_arrays(geometry, region, result, e0, bases, receivers, ldr_fit, seen_fit):
     """Observed and re-rendered radiance on the receivers, scattered into the
     fit-resolution panorama and cropped to the seen part."""
-    model = solve.model_radiance(result.albedo, region, e0, np.stack([b.irradiance for b in bases]), result.scales)
+    bases_e = np.stack([b.irradiance for b in bases]) if bases else np.zeros((0,) + e0.shape)
+    model = solve.model_radiance(result.albedo, region, e0, bases_e, result.scales)
     shape = geometry.shape
     photo = np.where(seen_fit[..., None], ldr_fit, 0.0)
     rerender = np.zeros(shape + (3,))
