@@ -14,7 +14,7 @@ import onnx_models as om  # noqa: E402
 
 from depthlight_usd.bench.rooms import box_room_distance, box_room_panorama  # noqa: E402
 from depthlight_usd.core import conventions  # noqa: E402
-from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg  # noqa: E402
+from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_encode  # noqa: E402
 from depthlight_usd.errors import ModelError  # noqa: E402
 from depthlight_usd.models import depth, hdr, inpaint, runtime  # noqa: E402
 from depthlight_usd.models.command import run_outpainter  # noqa: E402
@@ -249,6 +249,9 @@ def test_command_outpainter_fills_the_unseen_part(outpainter):
     assert np.array_equal(filled[mask > 0], seen[mask > 0])
     # the mean of the seen sRGB pixels, through 8-bit PNG: within 1/255 in sRGB, ~1 % in linear
     assert np.ptp(filled[mask <= 0], axis=0).max() < 1e-6
+    fill_srgb = srgb_encode(acescg_to_rec709(filled[mask <= 0]))
+    seen_srgb_mean = srgb_encode(acescg_to_rec709(seen[mask > 0])).mean(axis=0)
+    assert np.abs(fill_srgb - seen_srgb_mean).max() <= 1 / 255
     assert np.isfinite(filled).all()
 
 

@@ -177,12 +177,26 @@ def test_extreme_radiance_scales_linearly(tmp_path, scale):
 
 
 def test_one_pixel_wide_light_is_found_and_finite(tmp_path):
+    """One texel of 1e5 at the horizon on the camera's left (+X), 3 m away, in a
+    dim room: it lights the sphere's left side (the image's left half) far above
+    the ambient. Its power: ``L A cos / r^2`` with the texel's 0.0217 m2 at 3 m
+    gives ~200 at the sphere point facing it, radiance ~64 for a white sphere."""
     tex = np.full((64, 128, 3), 0.01, np.float32)
-    tex[31, 64] = 1e5  # one texel straight ahead (behind the sphere's lit side): a 1-pixel-wide light
+    tex[31, 32] = 1e5  # u = 0.25: world +X, the camera's left
     shot = make_shot(tmp_path, radiance_acescg=tex, resolution=(24, 24), fov_deg=40.0, face_budget=20000,
                      spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6}])
-    result = render(shot, spp=16)
+    result = render(shot, spp=64)
     assert all(np.isfinite(a).all() for a in result.aovs.values())
+    inside = sphere_pixels(result)
+    lum = result.aovs["objects"][..., :3].mean(axis=-1)
+    left, right = lum[:, :8][inside[:, :8]], lum[:, 16:][inside[:, 16:]]
+    # found: the lit side is thousands of times the 0.01 ambient (a missed texel leaves ~0.01)
+    assert left.max() > 10.0
+    # on the right side of the sphere, the one facing it: the image's left third (+X is image left);
+    # the right third is past the terminator (measured 0.01-0.4 there against ~50)
+    assert left.mean() > 50 * right.mean()
+    # the analytic peak ~64 (measured 65; 64 spp and the texel's bilinear spread: within 2x)
+    assert 32.0 < left.max() < 128.0
 
 
 def test_object_touching_the_camera_and_empty_objects(tmp_path):

@@ -118,21 +118,75 @@ def energy_ratio(estimate_exr, truth_exr) -> float:
     return float((estimate.mean(axis=-1) * weight).sum() / max((truth.mean(axis=-1) * weight).sum(), 1e-30))
 
 
+def _method_runs(case: Path) -> dict:
+    """method -> (shot folder, methods, options, depth file) of the pipeline runs."""
+    return {"depthlight": ("shot", {}, {}, None), "mirror": ("mirror", {"panorama": "mirror"}, {}, None),
+            "depthlight-oracle": ("oracle", {"hdr": "file", "depth": "file"},
+                                  {"hdr": {"path": str(case / "true_pano.exr")}}, case / "true_depth.exr"),
+            "configured": ("configured", {}, {}, None)}
+
+
+def _shot_of(case: Path, method: str) -> Path:
+    runs = _method_runs(case)
+    if method in runs:
+        return case / runs[method][0]
+    return case / ("oracle" if method.endswith("oracle") else "shot")
+
+
+def _run_methods(methods_here, case, plate, world, size, obj_spec, config) -> tuple:
+    """Every method's shot, rendered and composited: ``(comps, aovs, seconds)``."""
+    from depthlight_usd.comp.composite import read_aovs
+    from depthlight_usd.pipeline import run_shot, run_stage
+
+    comps, aovs, seconds = {}, {}, {}
+    render_options = {"width_px": size["width_px"], "spp": size["render_spp"]}
+    for method in methods_here:
+        start = time.perf_counter()
+        shot = _shot_of(case, method)
+        if method.startswith("hdri-infinite"):
+            run_stage("render", shot, options={"light": "envmap"}, log=lambda *_: None)
+            run_stage("comp", shot, log=lambda *_: None)
+        else:
+            _folder, methods, options, depth_file = _method_runs(case)[method]
+            run_shot(plate, out=shot, camera_height_m=world.frame.camera_height_m, fov_deg=world.fov_deg,
+                     quality=size["quality"], objects=[obj_spec], options={**options, "render": render_options},
+                     methods=methods, depth_file=depth_file, config=config if method == "configured" else None,
+                     render=True, comp=True, force=True, log=lambda *_: None)
+        seconds[method] = time.perf_counter() - start
+        comps[method] = _comp_rec709(shot)
+        aovs[method] = read_aovs(shot / "render" / "aovs.exr")
+    return comps, aovs, seconds
+
+
+def _preset_trade(presets, plate, world, size, obj_spec, truth, object_px, case) -> dict:
+    """The speed / accuracy trade: depthlight at each preset's own spp, its seconds and object RMSE."""
+    from depthlight_usd.pipeline import run_shot
+
+    out = {}
+    for preset in presets:
+        shot = case / f"preset_{preset}"
+        start = time.perf_counter()
+        run_shot(plate, out=shot, camera_height_m=world.frame.camera_height_m, fov_deg=world.fov_deg, quality=preset,
+                 objects=[obj_spec], options={"render": {"width_px": size["width_px"]}},
+                 render=True, comp=True, force=True, log=lambda *_: None)
+        error = float(np.sqrt(np.mean((_comp_rec709(shot) - truth)[object_px] ** 2)))
+        out[preset] = {"seconds": time.perf_counter() - start, "objects_rmse": error}
+    return out
+
+
 def run_case(world, position: str, obj: str, size: dict, work: Path, config=None, objects=None,
              log=logs.info) -> dict:
     """One world, object and position: truth, every method, their errors.
     ``objects``: name -> (file, scale), :func:`~depthlight_usd.eval.scenes.evaluation_objects`."""
-    from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.core import image_io
     from depthlight_usd.eval import scenes
-    from depthlight_usd.pipeline import ObjectSpec, run_shot, run_stage
+    from depthlight_usd.pipeline import ObjectSpec
     from depthlight_usd.render.passes import project_points
     from depthlight_usd.usd.scene import describe_shot, open_shot
 
     width = size["width_px"]
     resolution = (width, int(round(width * world.aspect)))
     fov, frame, shapes, seed = world.fov_deg, world.frame, world.shapes, world.seed
-    camera_height_m = frame.camera_height_m
     case = work / f"{world.name}_{obj}_{position}"
     case.mkdir(parents=True, exist_ok=True)
     plate_hdr = scenes.render_view(shapes, frame, fov, resolution, size["spp"], seed=seed)
@@ -141,34 +195,14 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     image_io.write_png(plate, scenes.phone_ldr(plate_hdr, exposure))
     obj_file, obj_scale = (objects or scenes.evaluation_objects(work / "objects"))[obj]
     at = world.positions[position]
+    obj_spec = ObjectSpec(str(obj_file), at, obj_scale)
     pano, distance = scenes.render_panorama(shapes, frame, size["pano_px"], size["pano_spp"], seed=seed)
     image_io.write_exr(case / "true_pano.exr", exposure * pano, force_float=True)
     image_io.write_exr(case / "true_depth.exr", distance, channels=["Z"], force_float=True)
     result = {"world": world.name, "object": obj, "position": position, "at_m": list(at), "exposure": exposure,
               "unseen_light": bool(world.unseen_light), "methods": {}}
-    comps, aovs, seconds = {}, {}, {}
-    render_options = {"width_px": width, "spp": size["render_spp"]}
-    runs = {"depthlight": ("shot", {}, {}, None), "mirror": ("mirror", {"panorama": "mirror"}, {}, None),
-            "depthlight-oracle": ("oracle", {"hdr": "file", "depth": "file"},
-                                  {"hdr": {"path": str(case / "true_pano.exr")}}, case / "true_depth.exr"),
-            "configured": ("configured", {}, {}, None)}
     methods_here = METHODS + (("configured",) if config else ())
-    for method in methods_here:
-        start = time.perf_counter()
-        if method.startswith("hdri-infinite"):
-            shot = case / ("oracle" if method.endswith("oracle") else "shot")
-            run_stage("render", shot, options={"light": "envmap"}, log=lambda *_: None)
-            run_stage("comp", shot, log=lambda *_: None)
-        else:
-            folder, methods, options, depth_file = runs[method]
-            shot = case / folder
-            run_shot(plate, out=shot, camera_height_m=camera_height_m, fov_deg=fov, quality=size["quality"],
-                     objects=[ObjectSpec(str(obj_file), at, obj_scale)], options={**options, "render": render_options},
-                     methods=methods, depth_file=depth_file, config=config if method == "configured" else None,
-                     render=True, comp=True, force=True, log=lambda *_: None)
-        seconds[method] = time.perf_counter() - start
-        comps[method] = _comp_rec709(shot)
-        aovs[method] = read_aovs(shot / "render" / "aovs.exr")
+    comps, aovs, seconds = _run_methods(methods_here, case, plate, world, size, obj_spec, config)
     described = describe_shot(open_shot(case / "shot"))
     with_objects = scenes.render_view({**shapes, **scene_frame_objects(described, frame)}, frame, fov, resolution,
                                       size["spp"], seed=seed)
@@ -189,26 +223,18 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
         est = aovs[method]["shadow"].mean(axis=-1)
         est_shadow = np.where((aovs[method]["mask"][..., 0] <= 0) & near & (est < SHADOW_RATIO), est, 1.0)
         result["methods"][method] = {**_errors(comps[method], truth, object_px, shadow_px, est_shadow, true_shadow,
-                                               contact, min_offset_px), "seconds": seconds[method]}
-        shot = case / (runs[method][0] if method in runs else ("oracle" if method.endswith("oracle") else "shot"))
-        result["methods"][method]["energy_ratio"] = energy_ratio(shot / "textures" / "pano_hdr.exr",
-                                                                 case / "true_pano.exr")
+                                               contact, min_offset_px), "seconds": seconds[method],
+                                     "energy_ratio": energy_ratio(_shot_of(case, method) / "textures" / "pano_hdr.exr",
+                                                                  case / "true_pano.exr")}
     result["methods"]["depthlight"]["energy_ratio_unfitted"] = energy_ratio(
         case / "shot" / "textures" / "pano_hdr_estimate.exr", case / "true_pano.exr")
     result["object_px"], result["shadow_px"] = int(object_px.sum()), int(shadow_px.sum())
-    result["presets"] = {}
-    for preset in size["presets"]:  # the speed / accuracy trade: depthlight at each preset's own spp
-        shot = case / f"preset_{preset}"
-        start = time.perf_counter()
-        run_shot(plate, out=shot, camera_height_m=camera_height_m, fov_deg=fov, quality=preset,
-                 objects=[ObjectSpec(str(obj_file), at, obj_scale)], options={"render": {"width_px": width}},
-                 render=True, comp=True, force=True, log=lambda *_: None)
-        error = float(np.sqrt(np.mean((_comp_rec709(shot) - truth)[object_px] ** 2)))
-        result["presets"][preset] = {"seconds": time.perf_counter() - start, "objects_rmse": error}
+    result["presets"] = _preset_trade(size["presets"], plate, world, size, obj_spec, truth, object_px, case)
     _contact_sheet(case / "contact.png", np.clip(exposure * plate_hdr, 0, 1), truth, comps)
     row = result["methods"]
     log(f"{world.name} {obj} {position:<5}: object RMSE "
-        + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in methods_here))
+        + ", ".join(f"{m} {row[m]['objects_rmse']:.4f}" for m in methods_here)
+        + f"; energy ratio {row['depthlight']['energy_ratio_unfitted']:.2f} -> {row['depthlight']['energy_ratio']:.2f}")
     return result
 
 

@@ -56,6 +56,12 @@ MIN_RECEIVERS_AT_128 = 50
 #: second bounce returns below MAX_BOUNCE_RATIO: a fit whose seen albedos run to their bound would
 #: otherwise let the unseen room amplify its own light without end
 UNSEEN_ALBEDO = (0.05, 0.7)
+#: texels at least this far are the far field: kept as estimated (see :func:`fit_lights`)
+FAR_FIELD_M = 50.0
+#: a receiver whose radiance needs an albedo above this under the estimate's light emits: not a receiver
+MAX_IMPLIED_ALBEDO = 1.0
+#: missing light is let in when the seen lights alone leave the seen surfaces this much too dark (median)
+MISSING_TRIGGER = 0.1
 MAX_BOUNCE_RATIO = 0.6
 #: prior of each basis kind: (mean, sigma) of its scale. Seen lights: today's
 #: estimate, loosely; copies a copying fill made: a quarter of it, loosely (a
@@ -151,6 +157,26 @@ class _UnseenRoom:
         return first + second / (1.0 - ratio)
 
 
+def _fit_with_missing_last(observed, region, n_regions, e0, bases):
+    """The fit with the missing-light bases held at 0 first; only when that
+    leaves the seen surfaces brighter than the seen lights explain (the
+    model's median relative residual below ``-MISSING_TRIGGER``, or half the
+    albedos at their upper bound) are they let in. Returns ``(result,
+    whether missing light was let in)``."""
+    from dataclasses import replace
+
+    held = [replace(b, prior_sigma=1e-6) if b.kind == "missing" else b for b in bases]
+    first = solve.fit(observed, region, n_regions, e0, held)
+    if not any(b.kind == "missing" for b in bases):
+        return first, False
+    model = solve.model_radiance(first.albedo, region, e0, np.stack([b.irradiance for b in held]), first.scales)
+    signed = float(np.median(((model - observed) / (observed + solve.RADIANCE_FLOOR)).mean(axis=-1)))
+    at_bound = float(np.mean(first.albedo >= solve.RHO_MAX - 1e-6))
+    if signed > -MISSING_TRIGGER and at_bound < 0.5:
+        return first, False
+    return solve.fit(observed, region, n_regions, e0, bases), True
+
+
 def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, *, fill_copies=True,
                work_width_px=128, max_receivers=1500) -> LightFit:
     """The ``fit`` method (module docstring); arrays at full resolution."""
@@ -160,9 +186,13 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     while width % factor or height % factor or (height // factor) % 2:
         factor -= 1
     seen = seen_mask > 0.5
+    # the far field (a sky, a sun, a hall's far end) lights the room's surfaces alike wherever they are:
+    # their pattern cannot tell its brightness, so it is kept as estimated and only lights the receivers
+    far = np.asarray(depth_m) >= FAR_FIELD_M
     found = [(name if fill_copies or kind == "seen" else name.replace("copy", "unseen"),
-              kind if fill_copies or kind == "seen" else "unseen", mask)
+              kind if fill_copies or kind == "seen" else "unseen", mask & ~far)
              for name, kind, mask in clusters.light_clusters(pano_ldr_acescg, pano_hdr_acescg, seen)]
+    found = [c for c in found if c[2].any()]
     light_any = np.zeros_like(seen)
     for _name, _kind, mask in found:
         light_any |= mask
@@ -182,18 +212,33 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
                      "the HDR estimate is kept")
         record.update(skipped=True, seconds=round(time.perf_counter() - start, 3))
         return LightFit(np.asarray(pano_hdr_acescg, np.float32), record, notes)
+    transport = geometry.transport(geometry.points_m.reshape(-1, 3)[receivers],
+                                   geometry.normals.reshape(-1, 3)[receivers])       # (R, H*W)
+    # a receiver brighter than any diffuse surface could be under the estimate's whole light (albedo > 1:
+    # a sky, a lamp shade, a screen) emits rather than reflects: it is no evidence of the light
+    today = transport @ small(pano_hdr_acescg).reshape(-1, 3).astype(np.float32)
+    implied = np.pi * ldr_fit.reshape(-1, 3)[receivers].mean(axis=-1) / np.maximum(today.mean(axis=-1), 1e-12)
+    reflecting = implied <= MAX_IMPLIED_ALBEDO
+    receivers, transport = receivers[reflecting], transport[reflecting]
+    record["receivers"] = int(len(receivers))
+    record["self_luminous_receivers"] = int((~reflecting).sum())
+    if len(receivers) < min_receivers:
+        notes.append(f"light fit skipped: {len(receivers)} receivers reflect light (the others are brighter than "
+                     "the estimate's light could make any surface: sky or lamps); the HDR estimate is kept")
+        record.update(skipped=True, seconds=round(time.perf_counter() - start, 3))
+        return LightFit(np.asarray(pano_hdr_acescg, np.float32), record, notes)
     points = geometry.points_m.reshape(-1, 3)[receivers]
     normals = geometry.normals.reshape(-1, 3)[receivers]
     observed = ldr_fit.reshape(-1, 3)[receivers]
-    transport = geometry.transport(points, normals)                                  # (R, H*W)
-    unseen_fit = (small(~seen & ~light_any) > 0.5) & ~light_fit
+    unseen_fit = (small(~seen & ~light_any & ~far) > 0.5) & ~light_fit
     room = _UnseenRoom(geometry, unseen_fit)
     # what the photo recorded is a floor under every seen texel: a clipped light is at least as bright as
     # its clipped pixels, so only the estimate's boost above them is scaled (a copy or an unseen light is
     # a hypothesis as a whole)
-    recorded = np.where(seen[..., None], np.minimum(pano_ldr_acescg, pano_hdr_acescg), 0.0)
-    boost = np.maximum(pano_hdr_acescg - recorded, 0.0)
-    seen_bg = small(np.where(seen[..., None], recorded, 0.0)).reshape(-1, 3)
+    recorded = np.where(far[..., None], pano_hdr_acescg,
+                        np.where(seen[..., None], np.minimum(pano_ldr_acescg, pano_hdr_acescg), 0.0))
+    boost = np.where(far[..., None], 0.0, np.maximum(pano_hdr_acescg - recorded, 0.0))
+    seen_bg = small(recorded).reshape(-1, 3)
     # (name, kind, radiance (T, 3) at the fit grid at unit scale, full-resolution mask, flat level or None:
     # a cluster scales the estimate's radiance (its boost, where seen), a missing light is a flat radiance)
     sources = [(name, kind, small(np.where(mask[..., None], boost if kind == "seen" else pano_hdr_acescg,
@@ -205,7 +250,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     solid_fit = np.broadcast_to(conventions.pixel_solid_angle_sr(geometry.shape[1], geometry.shape[0]),
                                 geometry.shape).reshape(-1)
     power_today = float((small(pano_hdr_acescg).reshape(-1, 3).mean(axis=-1) * solid_fit).sum())
-    for name, mask in clusters.missing_light_masks(seen):
+    for name, mask in clusters.missing_light_masks(seen | far):
         unit = small(mask[..., None] * np.ones(3)).reshape(-1, 3)
         level = power_today / max(float((unit[:, 0] * solid_fit).sum()), 1e-12)
         sources.append((f"missing-{name}", "missing", unit * level, mask, level))
@@ -216,7 +261,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         bases = [solve.Basis(n, k, *PRIORS[k], (transport @ (src + resp).astype(np.float32)).astype(np.float64))
                  for (n, k, src, _m, _l), resp in zip(sources, responses)]
         e0 = (transport @ bg_full.astype(np.float32)).astype(np.float64)
-        result = solve.fit(observed, region, len(region_names), e0, bases)
+        result, missing_used = _fit_with_missing_last(observed, region, len(region_names), e0, bases)
         counts = np.bincount(region, minlength=len(region_names)).astype(np.float64)
         albedo_unseen = np.clip((result.albedo * counts[:, None]).sum(axis=0) / counts.sum(), *UNSEEN_ALBEDO)
     unseen_small = bg_full - seen_bg + sum(s * r for s, r in zip(result.scales, responses))
@@ -226,7 +271,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
             refined[mask] += scale * level
         else:
             refined[mask] += scale * (boost[mask] if kind == "seen" else pano_hdr_acescg[mask])
-    refined = refined + _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, ~seen & ~light_any, factor)
+    refined = refined + _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, ~seen & ~light_any & ~far, factor)
     refined = np.nan_to_num(np.maximum(refined, 0.0), nan=0.0, posinf=0.0).astype(np.float32)
     solid = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
     energy_before = float((pano_hdr_acescg.mean(axis=-1) * solid).sum())
@@ -237,7 +282,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
                 "set_by": by, "prior": [b.prior_mean, b.prior_sigma]}
                for b, s, e, by in zip(bases, result.scales, result.stderr, result.set_by)],
         albedo={name: [round(float(x), 3) for x in result.albedo[i]] for i, name in enumerate(region_names)},
-        albedo_unseen=[round(float(x), 3) for x in albedo_unseen],
+        albedo_unseen=[round(float(x), 3) for x in albedo_unseen], missing_light_let_in=missing_used,
         residual_rel_median=round(result.residual_rel, 4), residual_rel_median_before=round(result.residual_rel_before, 4),
         energy_ratio=round(energy_after / max(energy_before, 1e-30), 4), iterations=result.iterations,
         status=result.status, seconds=round(time.perf_counter() - start, 3))
