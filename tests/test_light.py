@@ -190,3 +190,13 @@ def test_degenerate_plates_keep_the_estimate_with_one_note(plate):
     np.testing.assert_array_equal(fit.radiance_acescg, estimate)
     assert len(fit.notes) == 1 and "light fit skipped" in fit.notes[0]
     assert fit.record["skipped"] is True
+
+
+@pytest.mark.parametrize("option, value", [("work_width_px", 0), ("work_width_px", 4096), ("max_receivers", 3)])
+def test_out_of_range_options_are_one_clear_error(option, value):
+    from depthlight_usd.errors import InvalidParameterError
+
+    depth, h = _box(64)
+    ldr = np.full(depth.shape + (3,), 0.3, np.float32)
+    with pytest.raises(InvalidParameterError, match=f"light.{option} must be"):
+        light.fit_lights(ldr, ldr, np.ones(depth.shape), depth, h, **{option: value})

@@ -45,6 +45,7 @@ import numpy as np
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.colour import acescg_to_display_srgb
 from depthlight_usd.core.registry import Registry
+from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.lightfit import clusters, solve
 from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean
@@ -182,6 +183,11 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     """The ``fit`` method (module docstring); arrays at full resolution."""
     start = time.perf_counter()
     height, width = seen_mask.shape
+    if not 16 <= int(work_width_px) <= min(width, 512):
+        raise InvalidParameterError(f"light.work_width_px must be 16..{min(width, 512)} (the panorama is {width} px "
+                                    f"wide), got {work_width_px}")
+    if int(max_receivers) < 16:
+        raise InvalidParameterError(f"light.max_receivers must be at least 16, got {max_receivers}")
     factor = max(1, width // int(work_width_px))
     while width % factor or height % factor or (height // factor) % 2:
         factor -= 1
