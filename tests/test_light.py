@@ -199,4 +199,4 @@ def test_out_of_range_options_are_one_clear_error(option, value):
     depth, h = _box(64)
     ldr = np.full(depth.shape + (3,), 0.3, np.float32)
     with pytest.raises(InvalidParameterError, match=f"light.{option} must be"):
-        light.fit_lights(ldr, ldr, np.ones(depth.shape), depth, h, **{option: value})
+        light.fit_lights(ldr, ldr, np.ones(depth.shape), depth, h, **{"work_width_px": 64, option: value})
