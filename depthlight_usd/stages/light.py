@@ -183,9 +183,9 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     """The ``fit`` method (module docstring); arrays at full resolution."""
     start = time.perf_counter()
     height, width = seen_mask.shape
-    if not 16 <= int(work_width_px) <= min(width, 512):
-        raise InvalidParameterError(f"light.work_width_px must be 16..{min(width, 512)} (the panorama is {width} px "
-                                    f"wide), got {work_width_px}")
+    if not 16 <= int(work_width_px) <= 512:
+        raise InvalidParameterError(f"light.work_width_px must be 16..512 (a panorama narrower than it is fitted at "
+                                    f"its own width), got {work_width_px}")
     if int(max_receivers) < 16:
         raise InvalidParameterError(f"light.max_receivers must be at least 16, got {max_receivers}")
     factor = max(1, width // int(work_width_px))
