@@ -259,8 +259,10 @@ def summarise(cases: list) -> dict:
                               ("depthlight-oracle", "hdri-infinite-oracle", "oracle_objects_rmse_ratio_vs_hdri_infinite")):
         a, b = summary[ours]["objects_rmse"]["mean"], summary[theirs]["objects_rmse"]["mean"]
         summary[key] = a / b if a is not None and b else None
-    for label, subset in (("photo_sees_its_lights", [c for c in cases if not c.get("unseen_light")]),
-                          ("unseen_lights", [c for c in cases if c.get("unseen_light")])):
+    # a case whose object no pixel shows (hidden behind real geometry) has no object error: left out
+    scored = [c for c in cases if np.isfinite(c["methods"]["depthlight"]["objects_rmse"])]
+    for label, subset in (("photo_sees_its_lights", [c for c in scored if not c.get("unseen_light")]),
+                          ("unseen_lights", [c for c in scored if c.get("unseen_light")])):
         if subset:
             mean = {m: float(np.mean([c["methods"][m]["objects_rmse"] for c in subset])) for m in subset[0]["methods"]}
             summary[label] = {"cases": len(subset), "objects_rmse_mean": mean,
@@ -360,8 +362,8 @@ def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=N
         progress.step(f"case {world.name}, {obj} {position}")
         cases.append(run_case(world, position, obj, settings, work, config=config, objects=objects, log=log))
     summary = summarise(cases)
-    summary["presets"] = {p: {k: float(np.mean([c["presets"][p][k] for c in cases])) for k in ("seconds", "objects_rmse")}
-                          for p in settings["presets"]}
+    summary["presets"] = {p: {k: float(np.nanmean([c["presets"][p][k] for c in cases]))
+                              for k in ("seconds", "objects_rmse")} for p in settings["presets"]}
     write_report(out, cases, summary, size)
     plot_presets(out / "error_vs_time.png", cases)
     progress.done(f"{len(cases)} cases")

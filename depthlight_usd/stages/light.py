@@ -52,7 +52,7 @@ from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean
 
 METHODS = Registry("light", default="fit")
 #: fewer usable receivers than this (at 128 px; scaled by the work resolution's area) and the fit is skipped
-MIN_RECEIVERS_AT_128 = 50
+MIN_RECEIVERS_AT_128 = 40
 #: the unseen room's albedo (from the seen regions' fit) is kept in this range, and the share of light its
 #: second bounce returns below MAX_BOUNCE_RATIO: a fit whose seen albedos run to their bound would
 #: otherwise let the unseen room amplify its own light without end
