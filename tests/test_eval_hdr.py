@@ -12,6 +12,7 @@ import pytest
 
 from depthlight_usd.console.main import main
 from depthlight_usd.core import image_io
+from depthlight_usd.core.sampling import sphere_mean_radiance
 from depthlight_usd.eval import hdr_suite
 from depthlight_usd.stages.hdr import inverse_tone_map
 
@@ -21,7 +22,7 @@ def test_a_uniform_panorama_has_energy_L_and_irradiance_pi_L():
     radiance = 0.7
     pano = np.full((64, 128, 3), radiance)
     # the rows' solid angles sum to 4 pi exactly, so the mean radiance is exact
-    assert hdr_suite.sphere_energy(pano) == pytest.approx(radiance, rel=1e-12)
+    assert sphere_mean_radiance(pano) == pytest.approx(radiance, rel=1e-12)
     irradiance = hdr_suite.probe_irradiance(pano)
     assert set(irradiance) == {"+x", "-x", "+y", "-y", "+z", "-z"}
     # E(n) = integral of L cos over a hemisphere = pi L for every normal; the pixel sum is a

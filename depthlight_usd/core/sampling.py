@@ -109,3 +109,13 @@ def label_wrapped(mask: np.ndarray):
     roots = np.array([find(i) for i in range(count + 1)])
     uniq, relabel = np.unique(roots, return_inverse=True)
     return relabel.reshape(-1)[labels], len(uniq) - 1
+
+
+def sphere_mean_radiance(pano: np.ndarray) -> float:
+    """Mean radiance of a lat-long panorama over the sphere, channel mean:
+    ``sum L dOmega / 4 pi`` (``dOmega`` from
+    :func:`~depthlight_usd.core.conventions.pixel_solid_angle_sr`)."""
+    pano = np.asarray(pano, np.float64)
+    radiance = pano.mean(axis=-1) if pano.ndim == 3 else pano
+    height, width = radiance.shape
+    return float((radiance * conventions.pixel_solid_angle_sr(width, height)).sum() / (4.0 * np.pi))

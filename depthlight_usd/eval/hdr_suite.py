@@ -50,6 +50,7 @@ import numpy as np
 
 from depthlight_usd.core import logs
 from depthlight_usd.core.progress import Progress
+from depthlight_usd.core.sampling import sphere_mean_radiance
 from depthlight_usd.eval import hdri
 
 #: the folder of the default panoramas (the hdri suite's); tests point it elsewhere
@@ -109,15 +110,6 @@ def _radiance(pano: np.ndarray) -> np.ndarray:
     return pano.mean(axis=-1) if pano.ndim == 3 else pano
 
 
-def sphere_energy(pano: np.ndarray) -> float:
-    """Mean radiance over the sphere, ``sum L dOmega / 4 pi`` (channel mean)."""
-    from depthlight_usd.core.conventions import pixel_solid_angle_sr
-
-    radiance = _radiance(pano)
-    height, width = radiance.shape
-    return float((radiance * pixel_solid_angle_sr(width, height)).sum() / (4.0 * np.pi))
-
-
 def probe_irradiance(pano: np.ndarray) -> dict:
     """Irradiance ``E(n) = sum L max(n . d, 0) dOmega`` on a diffuse probe at
     the camera for each normal of :data:`NORMALS`."""
@@ -139,7 +131,7 @@ def compare(estimate: np.ndarray, truth: np.ndarray) -> dict:
     e_est, e_true = probe_irradiance(estimate), probe_irradiance(truth)
     est, true = np.array(list(e_est.values())), np.array(list(e_true.values()))
     ratios = est / np.maximum(true, 1e-30)
-    energy_est, energy_true = sphere_energy(estimate), sphere_energy(truth)
+    energy_est, energy_true = sphere_mean_radiance(estimate), sphere_mean_radiance(truth)
     return {"energy": energy_est, "energy_true": energy_true,
             "energy_ratio": energy_est / max(energy_true, 1e-30),
             "irradiance": e_est, "irradiance_true": e_true,

@@ -108,14 +108,14 @@ def energy_ratio(estimate_exr, truth_exr) -> float:
     """Mean radiance over the sphere (solid-angle weighted, channel mean) of
     an estimated panorama (ACEScg) over the truth's (linear Rec.709, in the
     plate's exposure), at the estimate's size: how much light the shot holds."""
-    from depthlight_usd.core import conventions, image_io
+    from depthlight_usd.core import image_io
     from depthlight_usd.core.colour import rec709_to_acescg
+    from depthlight_usd.core.sampling import sphere_mean_radiance
 
     estimate = image_io.read_image(estimate_exr)[..., :3]
     height, width = estimate.shape[:2]
     truth = rec709_to_acescg(image_io.resize_area(image_io.read_image(truth_exr)[..., :3], width, height))
-    weight = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
-    return float((estimate.mean(axis=-1) * weight).sum() / max((truth.mean(axis=-1) * weight).sum(), 1e-30))
+    return sphere_mean_radiance(estimate) / max(sphere_mean_radiance(truth), 1e-30)
 
 
 def _method_runs(case: Path) -> dict:

@@ -42,9 +42,10 @@ import time
 
 import numpy as np
 
-from depthlight_usd.core import conventions, image_io, layout
+from depthlight_usd.core import image_io, layout
 from depthlight_usd.core.colour import acescg_to_display_srgb
 from depthlight_usd.core.registry import Registry
+from depthlight_usd.core.sampling import sphere_mean_radiance
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.lightfit import clusters, solve
@@ -222,7 +223,8 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
                                    geometry.normals.reshape(-1, 3)[receivers])       # (R, H*W)
     # a receiver brighter than any diffuse surface could be under the estimate's whole light (albedo > 1:
     # a sky, a lamp shade, a screen) emits rather than reflects: it is no evidence of the light
-    today = transport @ small(pano_hdr_acescg).reshape(-1, 3).astype(np.float32)
+    hdr_fit = small(pano_hdr_acescg)
+    today = transport @ hdr_fit.reshape(-1, 3).astype(np.float32)
     implied = np.pi * ldr_fit.reshape(-1, 3)[receivers].mean(axis=-1) / np.maximum(today.mean(axis=-1), 1e-12)
     reflecting = implied <= MAX_IMPLIED_ALBEDO
     receivers, transport = receivers[reflecting], transport[reflecting]
@@ -253,13 +255,11 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     albedo_unseen = np.full(3, solve.RHO_PRIOR)
     # a missing light's unit: a flat radiance over its region carrying the power of the whole estimate,
     # so its prior says "up to about half the room's light again" whatever its region's size
-    solid_fit = np.broadcast_to(conventions.pixel_solid_angle_sr(geometry.shape[1], geometry.shape[0]),
-                                geometry.shape).reshape(-1)
-    power_today = float((small(pano_hdr_acescg).reshape(-1, 3).mean(axis=-1) * solid_fit).sum())
+    power_today = sphere_mean_radiance(hdr_fit)
     for name, mask in clusters.missing_light_masks(seen | far):
-        unit = small(mask[..., None] * np.ones(3)).reshape(-1, 3)
-        level = power_today / max(float((unit[:, 0] * solid_fit).sum()), 1e-12)
-        sources.append((f"missing-{name}", "missing", unit * level, mask, level))
+        unit = small(mask[..., None] * np.ones(3))
+        level = power_today / max(sphere_mean_radiance(unit), 1e-12)
+        sources.append((f"missing-{name}", "missing", unit.reshape(-1, 3) * level, mask, level))
     region, region_names = clusters.albedo_regions(points, normals, observed)
     for _round in range(2):  # the unseen room's albedo follows the seen one's fit
         bg_full = seen_bg + room.response(seen_bg, albedo_unseen)
@@ -279,9 +279,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
             refined[mask] += scale * (boost[mask] if kind == "seen" else pano_hdr_acescg[mask])
     refined = refined + _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, ~seen & ~light_any & ~far, factor)
     refined = np.nan_to_num(np.maximum(refined, 0.0), nan=0.0, posinf=0.0).astype(np.float32)
-    solid = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
-    energy_before = float((pano_hdr_acescg.mean(axis=-1) * solid).sum())
-    energy_after = float((refined.mean(axis=-1) * solid).sum())
+    energy_before, energy_after = sphere_mean_radiance(pano_hdr_acescg), sphere_mean_radiance(refined)
     record.update(
         skipped=False,
         bases=[{"name": b.name, "kind": b.kind, "scale": round(float(s), 4), "stderr": round(float(e), 4),
