@@ -16,7 +16,11 @@ Method ``room-prior`` (default)
     seen column below the horizon the row of strongest vertical luminance
     edge (after a small blur) is the boundary candidate, kept when it stands
     out (``edge_contrast`` times the column's median gradient); it gives the
-    floor point at horizontal distance ``h / tan(-lat_b)``. An axis-aligned
+    floor point at horizontal distance ``h / tan(-lat_b)``. Edges within
+    ``LIGHT_MARGIN_PX`` rows of a clipped pixel are not candidates: a window
+    or lamp reaching below the horizon has the strongest edge of its column
+    (its lower rim), which is no floor line; taken as one it put a 4 m wall
+    at 22-24 m (eval rooms 1 and 7), and the lights with it. An axis-aligned
     box (walls at +-X, +-Z) is fitted to those points (each assigned to the
     wall its azimuth hits first, each wall set to the median of its points,
     three rounds); walls with no points keep ``wall_distance_m``. Where the
@@ -46,9 +50,13 @@ from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
 from depthlight_usd.core.registry import Registry
 from depthlight_usd.errors import InputFileError, InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec, model_inputs
+from depthlight_usd.lightfit.clusters import clipped_mask
 
 METHODS = Registry("depth", default="room-prior")
 MIN_WALL_M = 0.3
+#: rows around a clipped pixel where no floor/wall boundary is looked for: the blur (sigma 1.5 px) spreads
+#: a light's rim over about 3 rows either side
+LIGHT_MARGIN_PX = 4
 
 
 def detect_floor_boundary(pano_ldr: np.ndarray, mask: np.ndarray, *, edge_contrast: float = 3.0,
@@ -62,7 +70,8 @@ def detect_floor_boundary(pano_ldr: np.ndarray, mask: np.ndarray, *, edge_contra
     seen = (mask[:-1] > 0) & (mask[1:] > 0)
     lat_edge = np.pi * (0.5 - (np.arange(1, height)) / height)  # latitude of the edge between rows
     band = (np.degrees(lat_edge) > search_lat_deg[0]) & (np.degrees(lat_edge) < search_lat_deg[1])
-    valid = seen & band[:, None]
+    near_light = ndimage.binary_dilation(clipped_mask(pano_ldr), iterations=LIGHT_MARGIN_PX)
+    valid = seen & band[:, None] & ~(near_light[:-1] | near_light[1:])
     g = np.where(valid, grad, 0.0)
     best = g.argmax(axis=0)
     peak = g[best, np.arange(width)]
