@@ -91,3 +91,49 @@ def test_tiny_budget_is_refused():
 
     with pytest.raises(InvalidParameterError):
         emitter.build_mesh(_room(), 1.2, 4)
+
+
+def _solid_angle_sr(a, b, c):
+    """Solid angle of the triangles (a, b, c) (rows: vectors from the apex), by Van Oosterom and
+    Strackee's formula, tan(omega / 2) = |a . (b x c)| / (abc + (a.b)c + (a.c)b + (b.c)a),
+    doi:10.1109/TBME.1983.325207."""
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+    num = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
+    den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb
+           + np.einsum("ij,ij->i", b, c) * la)
+    return 2.0 * np.arctan2(num, den)
+
+
+def test_holes_at_depth_edges_are_filled_behind_the_edge():
+    # a box close to the camera: the triangles across its silhouette are culled; without a fill the
+    # camera would see through the emitter there (black stripes in a DCC's camera view)
+    d = _room()
+    d[40:80, 100:140] = 0.8
+    mesh = emitter.build_mesh(d, 1.2, 20_000)
+    assert mesh["filled"] == mesh["culled"] > 0
+    centre = conventions.camera_position_m(1.2)
+    rays = mesh["points"].astype(np.float64)[mesh["faces"]] - centre
+    # a closed emitter around the camera covers the whole sphere of directions, 4 pi sr, once;
+    # float32 points: measured 3e-10 relative; one missing 20k-face-grid triangle is ~6e-5 of 4 pi
+    total = _solid_angle_sr(rays[:, 0], rays[:, 1], rays[:, 2]).sum()
+    assert total == pytest.approx(4.0 * np.pi, rel=1e-6)
+    # each fill triangle lies at one depth, the farthest of the triangle it replaces: a box at 0.8 m
+    # in a 3 m room puts it on the wall behind (beyond 2 m)
+    fills = rays[-mesh["filled"]:]
+    depth_m = np.linalg.norm(fills, axis=2)
+    np.testing.assert_allclose(depth_m, np.repeat(depth_m.max(axis=1, keepdims=True), 3, axis=1), rtol=1e-5)  # float32
+    assert (depth_m.min(axis=1) > 2.0).all()
+
+
+def test_face_normals_are_unit_and_point_at_the_camera():
+    d = _room()
+    d[40:80, 100:140] = 0.8
+    mesh = emitter.build_mesh(d, 1.2, 20_000)
+    normals = mesh["normals"].astype(np.float64)
+    assert normals.shape == mesh["faces"].shape
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)  # float32 unit vectors
+    tri = mesh["points"].astype(np.float64)[mesh["faces"]]
+    winding = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    # the normal is the winding's (right-handed), and that side faces the camera
+    assert ((normals * winding).sum(axis=1) > 0).all()
+    assert ((normals * (conventions.camera_position_m(1.2) - tri.mean(axis=1))).sum(axis=1) > 0).all()

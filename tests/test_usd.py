@@ -63,7 +63,11 @@ def test_emitter_material_follows_design(sample_shot):
     file_input = texture.GetInput("file")
     assert file_input.Get().path == "../textures/pano_hdr.exr"
     assert file_input.GetAttr().GetColorSpace() == "lin_ap1_scene"
-    assert texture.GetInput("sourceColorSpace").Get() == "raw"
+    # unauthored (fallback "auto"): Blender 5.0 then imports the EXR as ACEScg from its chromaticities;
+    # authored "raw" it reads Non-Color, authored "auto" sRGB (measured, docs/usd.md)
+    assert not texture.GetInput("sourceColorSpace")
+    assert Usd.ColorSpaceAPI(material.GetPrim()).GetColorSpaceNameAttr().Get() == "lin_ap1_scene"
+    assert (texture.GetInput("wrapS").Get(), texture.GetInput("wrapT").Get()) == ("repeat", "clamp")
     reader = UsdShade.Shader(texture.GetInput("st").GetConnectedSources()[0][0].source.GetPrim())
     assert reader.GetIdAttr().Get() == "UsdPrimvarReader_float2"
     assert reader.GetInput("varname").GetTypeName() == Sdf.ValueTypeNames.String
@@ -129,3 +133,91 @@ def test_one_stage_alone_records_the_change(shot_copy):
     from depthlight_usd.pipeline import load_params
 
     assert load_params(shot_copy).options["depth"]["ceiling_height_m"] == 3.5
+
+
+def test_camera_lens_is_authored_in_tenths_of_a_scene_unit(sample_shot):
+    # UsdGeomCamera: focalLength and apertures are in tenths of a scene unit; this stage is in metres,
+    # so a tenth is 100 mm. --fov 90 on a 36 mm back is f = 18 / tan(45 deg) = 18 mm -> 0.18.
+    from depthlight_usd.usd.scene import describe_camera
+
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    camera = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera"))
+    # float32 attributes: 0.18 is stored to ~1e-8
+    assert camera.GetFocalLengthAttr().Get() == pytest.approx(0.18, rel=1e-6)
+    assert camera.GetHorizontalApertureAttr().Get() == pytest.approx(0.36, rel=1e-6)
+    described = describe_camera(stage, "/World/Camera", (960, 640))
+    assert described.focal_length_mm == pytest.approx(18.0, rel=1e-6)
+    assert described.aperture_mm[0] == pytest.approx(36.0, rel=1e-6)
+    assert described.fov_x_deg == pytest.approx(90.0, abs=1e-4)  # float32 lens values: 1e-5 deg
+
+
+def test_lens_units_follow_meters_per_unit(tmp_path):
+    # the schema's own example: on the fallback centimetre stage (metersPerUnit 0.01) the tenths
+    # are millimetres, so focalLength 50 is a 50 mm lens
+    from depthlight_usd.usd.scene import describe_camera
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "cm.usda"))
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    camera = UsdGeom.Camera.Define(stage, "/Camera")
+    camera.CreateFocalLengthAttr(50.0)
+    camera.CreateHorizontalApertureAttr(36.0)
+    described = describe_camera(stage, "/Camera", (300, 200))
+    assert described.focal_length_mm == pytest.approx(50.0) and described.aperture_mm[0] == pytest.approx(36.0)
+
+
+def test_every_prim_is_typed_and_every_looks_is_a_scope(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    untyped = [str(p.GetPath()) for p in stage.Traverse() if not p.GetTypeName()]
+    assert untyped == []
+    looks = [p for p in stage.Traverse() if p.GetName() == "Looks"]
+    assert len(looks) >= 3  # the emitter's, the catchers', the bunny's
+    assert all(p.IsA(UsdGeom.Scope) for p in looks)
+
+
+def test_heavy_arrays_live_in_crate_layers_and_text_layers_stay_small(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    for path in ("/World/DepthLight/Emitter", "/World/Objects/bunny/Geom"):
+        mesh = stage.GetPrimAtPath(path)
+        for name in ("points", "faceVertexIndices", "normals"):
+            layers = [spec.layer for spec in mesh.GetAttribute(name).GetPropertyStack()]
+            assert len(layers) == 1 and Sdf.FileFormat.FindByExtension("usdc") == layers[0].GetFileFormat(), (path, name)
+    # the draft emitter alone is 20k triangles (> 1 MB as text); every text layer now holds prims,
+    # materials and records only
+    sizes = {str(p.relative_to(sample_shot)): p.stat().st_size for p in sample_shot.rglob("*.usda")}
+    assert max(sizes.values()) < 32_000, sizes
+    assert (sample_shot / "layers/emitter_geometry.usdc").is_file()
+    assert (sample_shot / "assets/bunny/bunny_geometry.usdc").is_file()
+
+
+def test_emitter_normals_are_unit_face_normals_facing_the_camera(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/DepthLight/Emitter"))
+    normals = np.array(mesh.GetNormalsAttr().Get(), dtype=np.float64)
+    points = np.array(mesh.GetPointsAttr().Get(), dtype=np.float64)
+    faces = np.array(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    assert mesh.GetNormalsInterpolation() == UsdGeom.Tokens.uniform and len(normals) == len(faces)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)  # float32 unit vectors
+    tri = points[faces]
+    camera = np.array([0.0, 1.2, 0.0])
+    assert ((normals * (camera - tri.mean(axis=1))).sum(axis=1) > 0).all()
+    assert mesh.GetDoubleSidedAttr().Get() is False
+
+
+def test_catchers_carry_renderer_hints_and_a_rec709_preview_surface(sample_shot):
+    from depthlight_usd.core.colour import acescg_to_rec709
+
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    catchers = [p for p in stage.Traverse() if p.HasAPI("DepthLightShadowCatcherAPI")]
+    assert catchers
+    for prim in catchers:
+        primvars = UsdGeom.PrimvarsAPI(prim)
+        karma = primvars.GetPrimvar("karma:object:holdoutmode")
+        cycles = primvars.GetPrimvar("cycles:object:is_shadow_catcher")
+        assert karma.Get() == 2 and karma.GetInterpolation() == UsdGeom.Tokens.constant  # Karma "Background"
+        assert cycles.Get() is True and cycles.GetInterpolation() == UsdGeom.Tokens.constant
+        material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+        diffuse = material.ComputeSurfaceSource()[0].GetInput("diffuseColor")
+        assert diffuse.GetAttr().GetColorSpace() == "lin_rec709_scene"
+        albedo = np.array(prim.GetAttribute("depthlight:albedo").Get(), dtype=np.float64)
+        expected = np.clip(acescg_to_rec709(albedo), 0.0, 1.0)
+        np.testing.assert_allclose(np.array(diffuse.Get()), expected, atol=1e-6)  # float32 colour

@@ -31,6 +31,7 @@ EPILOG = """examples:
   depthlight run pano.hdr --input-kind pano-hdr --camera-height 1.6 --out shots/x
   depthlight render shots/classroom/shot.usda --quality preview
   depthlight comp shots/classroom/shot.usda
+  depthlight package shots/classroom                          # -> shots/classroom/shot.usdz
   depthlight run samples/classroom.jpg ... --render --comp      # photo to composite in one go
   depthlight stage depth shots/classroom --method room-prior
   depthlight run photo.jpg --camera-height 1.5 --out shots/y --depth-model da2.onnx   # your ONNX model
@@ -188,11 +189,23 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
                    help="any method option, e.g. --set emitter.dome=true --set depth.wall_distance_m=4")
     p.add_argument("--force", action="store_true", help="update an existing shot folder (unchanged stages skip)")
+    _add_safety_flags(p)
     p.add_argument("--render", action="store_true", help="also render the AOVs with Mitsuba (render/aovs.exr)")
     p.add_argument("--comp", action="store_true", help="also composite into the plate (comp/; needs --render)")
+    p.add_argument("--package", action="store_true", help="also write the shot as one shot.usdz (layers, assets, "
+                                                         "textures; see 'depthlight package')")
     _add_render_flags(p)
     p.add_argument("--bleeding", action="store_true", help="comp: additive form with the catcher term")
     return p
+
+
+def _add_safety_flags(p) -> None:
+    """``--no-wait`` and ``--force-overwrite``, for every command that writes a shot."""
+    p.add_argument("--no-wait", dest="no_wait", action="store_true",
+                   help="fail at once when another depthlight is writing this shot (default: wait for it)")
+    p.add_argument("--force-overwrite", dest="force_overwrite", action="store_true",
+                   help="replace files edited by hand since their stage wrote them (default: keep them and stop; "
+                        "see 'depthlight status')")
 
 
 def _add_render_flags(p, quality: bool = False):
@@ -270,7 +283,13 @@ def _cmd_run(args) -> int:
     result = run_shot(args.input, out=args.out, camera_height_m=args.camera_height_m, fov_deg=args.fov_deg,
                       tilt_deg=args.tilt_deg, input_kind=args.input_kind, quality=args.quality, objects=objects,
                       methods=methods, options=_collect_options(args), depth_file=args.depth_file,
-                      config=args.config, force=args.force, render=args.render, comp=args.comp, log=LOGGER.info)
+                      config=args.config, force=args.force, render=args.render, comp=args.comp, log=LOGGER.info,
+                      wait=not args.no_wait, force_overwrite=args.force_overwrite)
+    if args.package:
+        from depthlight_usd.usd.package import package_shot
+
+        # run_shot refused an existing folder without --force, so this package is the run's own output
+        package_shot(result["shot"], force=True)
     _print_written(Path(args.out))
     print(f"shot: {result['shot']}")
     return 0
@@ -279,7 +298,9 @@ def _cmd_run(args) -> int:
 def _print_written(shot_dir: Path) -> None:
     print(f"wrote {shot_dir}/:")
     for path in sorted(p for p in shot_dir.rglob("*") if p.is_file()):
-        print(f"  {path.relative_to(shot_dir)}  ({path.stat().st_size / 1024:.0f} KiB)")
+        rel = path.relative_to(shot_dir)
+        if rel.parts[0] != ".depthlight":  # the manifest: bookkeeping, not a result
+            print(f"  {rel}  ({path.stat().st_size / 1024:.0f} KiB)")
 
 
 def _cmd_stage(args) -> int:
@@ -298,7 +319,8 @@ def _cmd_stage(args) -> int:
     if args.model:
         options["model"] = str(Path(args.model).expanduser().resolve())
         method = method or "onnx"
-    result = run_stage(args.name, args.shot, method=method, options=options, log=LOGGER.info)
+    result = run_stage(args.name, args.shot, method=method, options=options, log=LOGGER.info,
+                       wait=not args.no_wait, force_overwrite=args.force_overwrite)
     if result["stale"]:
         print(f"out of date now: {', '.join(result['stale'])} "
               f"(run 'depthlight stage NAME {args.shot}' for each, in that order)")
@@ -315,7 +337,8 @@ def _cmd_render(args) -> int:
     from depthlight_usd.pipeline import run_stage
 
     shot = _shot_dir(args.shot)
-    result = run_stage("render", shot, options=_render_options(args), force=args.force, log=LOGGER.info)
+    result = run_stage("render", shot, options=_render_options(args), force=args.force, log=LOGGER.info,
+                       wait=not args.no_wait, force_overwrite=args.force_overwrite)
     _print_outputs(shot, ["render/aovs.exr", "render/objects.png", "render/shadow.png"])
     print(f"next: depthlight comp {result['shot']}")
     return 0
@@ -330,7 +353,8 @@ def _cmd_comp(args) -> int:
     options = {"bleeding": bool(args.bleeding)}
     if args.view:
         options["view"] = args.view
-    run_stage("comp", shot, options=options, force=args.force, log=LOGGER.info)
+    run_stage("comp", shot, options=options, force=args.force, log=LOGGER.info, wait=not args.no_wait,
+              force_overwrite=args.force_overwrite)
     _print_outputs(shot, ["comp/comp.exr", "comp/comp.png", "comp/comp.nk", "comp/plate.exr"])
     return 0
 
@@ -447,6 +471,7 @@ def _add_stage_parser(sub) -> argparse.ArgumentParser:
                    help="a method option of this stage")
     s.add_argument("--model", help="ONNX model for the stage's onnx method (implies --method onnx)")
     s.add_argument("--config", help="take this stage's method and options from a TOML config ([NAME] table)")
+    _add_safety_flags(s)
     return s
 
 
@@ -459,6 +484,7 @@ def _add_render_parser(sub) -> argparse.ArgumentParser:
     r.add_argument("shot", help="shot.usda or the shot folder")
     _add_render_flags(r, quality=True)
     r.add_argument("--force", action="store_true", help="render even when nothing changed")
+    _add_safety_flags(r)
     return r
 
 
@@ -471,7 +497,53 @@ def _add_comp_parser(sub) -> argparse.ArgumentParser:
                    help="additive form: objects + (1 - A) * (plate + catcher), with the objects' bounce light")
     c.add_argument("--view", help="OCIO view of 'sRGB - Display' for comp.png (default Un-tone-mapped)")
     c.add_argument("--force", action="store_true", help="composite even when nothing changed")
+    _add_safety_flags(c)
     return c
+
+
+def _add_package_parser(sub) -> argparse.ArgumentParser:
+    k = sub.add_parser("package", help="write the shot as one .usdz file (every layer, asset and texture inside)",
+                       description="Package shot.usda and everything it depends on (layers, the crate geometry, "
+                                   "assets, EXR textures, the plate) into one uncompressed .usdz that opens in "
+                                   "usdview, Houdini or Blender. Written under a temporary name, then renamed.")
+    k.add_argument("shot", help="shot.usda or the shot folder")
+    k.add_argument("--out", help="the .usdz to write (default SHOT/shot.usdz)")
+    k.add_argument("--force", action="store_true", help="replace an existing package")
+    return k
+
+
+def _cmd_package(args) -> int:
+    from depthlight_usd.usd.package import package_shot
+
+    path = package_shot(args.shot, args.out, force=args.force)
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)")
+    return 0
+
+
+def _add_status_parser(sub) -> argparse.ArgumentParser:
+    t = sub.add_parser("status", help="list a shot's stale, hand-edited and missing files",
+                       description="For each stage: ok, stale (its inputs or parameters changed since it ran), "
+                                   "edited (its output changed since it wrote it: kept by later runs unless "
+                                   "--force-overwrite), missing, or not run. Reads only. Exit status 0 when every "
+                                   "stage is ok or not run, 3 otherwise.")
+    t.add_argument("shot", help="shot.usda or the shot folder")
+    return t
+
+
+#: ``depthlight status``'s exit status when something is stale, edited or missing
+STATUS_NOT_CLEAN = 3
+
+
+def _cmd_status(args) -> int:
+    from depthlight_usd.pipeline import shot_status
+
+    result = shot_status(_shot_dir(args.shot))
+    print(f"shot: {result['shot']}")
+    for row in result["stages"]:
+        files = f": {', '.join(row['files'])}" if row["files"] else ""
+        print(f"  {row['stage']:<9} {row['state']}{files}")
+    clean = all(row["state"] in ("ok", "not run") for row in result["stages"])
+    return 0 if clean else STATUS_NOT_CLEAN
 
 
 def _add_methods_parser(sub) -> argparse.ArgumentParser:
@@ -547,7 +619,8 @@ def _add_log_flags(parser: argparse.ArgumentParser, default) -> None:
                         help="print only warnings, errors and the final summary (= --log-level warning)")
 
 
-SUBCOMMANDS = (_add_run_parser, _add_stage_parser, _add_render_parser, _add_comp_parser, _add_methods_parser,
+SUBCOMMANDS = (_add_run_parser, _add_stage_parser, _add_render_parser, _add_comp_parser, _add_package_parser,
+               _add_status_parser, _add_methods_parser,
                _add_bench_parser, _add_eval_parser)
 
 
@@ -617,8 +690,8 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, or the one line of _Parser.error
         return 0 if exc.code in (0, None) else 1
-    handlers = {"run": _cmd_run, "stage": _cmd_stage, "render": _cmd_render, "comp": _cmd_comp,
-                "methods": _cmd_methods, "bench": _cmd_bench, "eval": _cmd_eval}
+    handlers = {"run": _cmd_run, "stage": _cmd_stage, "render": _cmd_render, "comp": _cmd_comp, "package": _cmd_package,
+                "status": _cmd_status, "methods": _cmd_methods, "bench": _cmd_bench, "eval": _cmd_eval}
     if args.command is None:
         parser.print_help()
         return 0
@@ -627,11 +700,24 @@ def main(argv=None) -> int:
             return handlers[args.command](args)
     except DepthLightError as exc:
         return _fail(str(exc))
-    except KeyboardInterrupt:
-        return _fail("interrupted; nothing was written")
+    except KeyboardInterrupt:  # main() called in-process; the depthlight command takes signals in core.interrupts
+        return _fail("interrupted; the shot is as it was, or complete if the interrupt came after its commit")
+    except OSError as exc:  # outside a shot's transaction (e.g. an eval or bench report folder)
+        where = f" {exc.filename}" if exc.filename else ""
+        return _fail(f"cannot write or read{where}: {exc.strerror or exc} (check the path, its permissions and the "
+                     f"free disk space)")
+    except Exception as exc:  # a bug: one line, the traceback only when asked for
+        LOGGER.debug("traceback", exc_info=True)
+        return _fail(f"internal error {type(exc).__name__}: {' '.join(str(exc).split())[:300]} (a bug: please "
+                     f"report it with the command line; --log-level debug shows the traceback)")
 
 
 def entry() -> None:
+    """The ``depthlight`` command: interrupts are taken by
+    :mod:`depthlight_usd.core.interrupts` before anything heavy is imported."""
+    from depthlight_usd.core import interrupts
+
+    interrupts.install()
     sys.exit(main())
 
 

@@ -5,11 +5,13 @@ A shot folder (docs/usd.md)::
 
     shot.usda                 sublayers, strongest first (SUBLAYERS)
     layers/*.usda             one per stage that authors USD
+    layers/*.usdc             the heavy mesh arrays in crate, sublayered by their .usda
     textures/*.exr            panoramas (ACEScg) and depth (metres)
     source/, plate/           the input and the plate
     preview/contact.png       the estimates at a glance
     render/aovs.exr           the Mitsuba delegate's passes (AOV_CHANNELS)
     comp/                     the composite (EXR, PNG, Nuke script, plate)
+    shot.usdz                 the packaged shot (``depthlight package``)
 
 Stage modules, the render delegate and the compositor take their paths from
 here, never from each other, so none of them imports another.
@@ -23,6 +25,8 @@ SHOT = "shot.usda"
 
 CAMERA_LAYER = "layers/camera.usda"
 EMITTER_LAYER = "layers/emitter.usda"
+#: the emitter mesh's arrays in crate (binary), sublayered by EMITTER_LAYER
+EMITTER_GEOMETRY = "layers/emitter_geometry.usdc"
 CATCHER_LAYER = "layers/catcher.usda"
 OBJECTS_LAYER = "layers/objects.usda"
 RENDER_LAYER = "layers/render.usda"
@@ -37,6 +41,8 @@ PANO_HDR_ESTIMATE = "textures/pano_hdr_estimate.exr"
 PANO_HDR = "textures/pano_hdr.exr"
 DEPTH = "textures/depth.exr"
 ASSETS = "assets"
+#: the packaged shot (``depthlight package``): every layer and texture in one zip
+USDZ = "shot.usdz"
 CONTACT_SHEET = "preview/contact.png"
 LIGHT_PANEL = "preview/light_fit.png"
 
@@ -87,6 +93,12 @@ AOV_MEANING = {
 def aov_channel_names() -> list:
     """``layer.channel`` names in file order."""
     return [f"{layer}.{c}" for layer, chans in AOV_CHANNELS.items() for c in chans]
+
+
+def asset_layers(name: str) -> tuple:
+    """A converted (PLY / OBJ) object's text layer and the crate layer of its
+    mesh arrays that the text layer sublayers, shot-relative."""
+    return f"{ASSETS}/{name}/{name}.usda", f"{ASSETS}/{name}/{name}_geometry.usdc"
 
 
 def source_relpath(input_path: str) -> str:

@@ -7,7 +7,9 @@ a perspective view of the panorama (field of view ``fov_deg``, 3:2) for
 panorama inputs, written to ``plate/plate.png`` / ``plate/plate.exr``.
 
 Lens: a horizontal aperture of 36 mm (full-frame), focal length
-``f = (36 / 2) / tan(fov / 2)`` mm, vertical aperture ``36 * H / W`` mm.
+``f = (36 / 2) / tan(fov / 2)`` mm, vertical aperture ``36 * H / W`` mm,
+authored in USD's unit for them, tenths of a scene unit: on the metres stage
+18 mm is ``focalLength = 0.18`` (:func:`depthlight_usd.usd.authoring.lens_units_from_mm`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.usd.authoring import relative_asset
+from depthlight_usd.usd.authoring import lens_units_from_mm, relative_asset
 
 HORIZONTAL_APERTURE_MM = 36.0
 PANO_PLATE_SIZE_PX = (1536, 1024)
@@ -64,9 +66,9 @@ def _compute(ctx) -> list:
     xf.AddRotateYOp().Set(180.0)
     xf.AddRotateXOp().Set(float(params.tilt_deg))
     cam.CreateProjectionAttr(UsdGeom.Tokens.perspective)
-    cam.CreateHorizontalApertureAttr(HORIZONTAL_APERTURE_MM)
-    cam.CreateVerticalApertureAttr(HORIZONTAL_APERTURE_MM * height_px / width_px)
-    cam.CreateFocalLengthAttr(float(focal_length_mm(params.fov_deg)))
+    cam.CreateHorizontalApertureAttr(lens_units_from_mm(HORIZONTAL_APERTURE_MM))
+    cam.CreateVerticalApertureAttr(lens_units_from_mm(HORIZONTAL_APERTURE_MM * height_px / width_px))
+    cam.CreateFocalLengthAttr(lens_units_from_mm(focal_length_mm(params.fov_deg)))
     cam.CreateClippingRangeAttr(Gf.Vec2f(*CLIPPING_RANGE_M))
     prim = cam.GetPrim()
     plate_attr = prim.CreateAttribute("depthlight:plate", Sdf.ValueTypeNames.Asset, custom=True)
@@ -98,7 +100,7 @@ def _write_pano_plate(ctx, source: Path) -> None:
 
 SPEC = StageSpec(
     name="camera",
-    version=1,
+    version=2,
     outputs=(layout.CAMERA_LAYER,),
     inputs=_inputs,
     parameters=_parameters,

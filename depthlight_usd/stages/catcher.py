@@ -21,6 +21,15 @@ plate's outgoing radiance ``L`` (median, linear ACEScg). The irradiance from
 the HDR panorama, taken as distant, is ``E = sum L_hdr(d) max(d_y, 0) dOmega``.
 A Lambertian surface has ``L = albedo E / pi``, so ``albedo = pi L / E``,
 clipped to [0.02, 0.95]. With no seen pixel or no light the albedo is 0.5.
+
+What other renderers read. The schema (``schemas/schema.usda``) is the
+source of truth: ``depthlight:albedo`` in ACEScg. Each catcher also carries
+a ``UsdPreviewSurface`` of that albedo in linear Rec.709 (``diffuseColor``
+with ``colorSpace = "lin_rec709_scene"``: what Blender's importer and most
+DCCs take a colour value to be), and the per-renderer hints of
+:data:`RENDERER_HINTS` (Karma's holdout mode "Background", the Cycles Hydra
+delegate's ``is_shadow_catcher``), constant primvars those renderers read;
+docs/usd.md lists who honours which.
 """
 
 from __future__ import annotations
@@ -31,6 +40,14 @@ from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.sampling import point_cloud
 from depthlight_usd.framework.stage import StageSpec
 
+#: constant primvars that make a catcher a shadow catcher in renderers that define one:
+#: Karma's holdout mode 2 = "Background" (receives shadows and reflections, is the plate
+#: where nothing falls on it: what Houdini's Background Plate LOP sets), and the Cycles Hydra
+#: delegate's per-object settings ("cycles:object:<socket>", the socket is_shadow_catcher)
+RENDERER_HINTS = (
+    ("karma:object:holdoutmode", "Int", 2),
+    ("cycles:object:is_shadow_catcher", "Bool", True),
+)
 SAME_HEIGHT_M = 0.02
 UP_NORMAL_DEG = 15.0
 DEFAULT_ALBEDO = 0.5
@@ -128,6 +145,7 @@ def _parameters(params, preset):
 def _compute(ctx):
     from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
+    from depthlight_usd.core.colour import acescg_to_rec709
     from depthlight_usd.usd.schema import SHADOW_CATCHER_API
 
     options = ctx.params.stage_options("catcher")
@@ -143,6 +161,7 @@ def _compute(ctx):
     stage = ctx.new_layer(layout.CATCHER_LAYER)
     UsdGeom.Scope.Define(stage, "/World/DepthLight")
     UsdGeom.Scope.Define(stage, layout.CATCHERS_PATH)
+    UsdGeom.Scope.Define(stage, f"{layout.CATCHERS_PATH}/Looks")
     notes = []
     counts = {}
     for g in groups:
@@ -160,16 +179,24 @@ def _compute(ctx):
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(cx - s, y, cz - s), Gf.Vec3f(cx + s, y, cz + s)]))
         colour = Gf.Vec3f(*map(float, albedo))
-        mesh.CreateDisplayColorAttr(Vt.Vec3fArray([colour]))
+        # a reflectance: the Rec.709 value of a saturated ACEScg albedo can leave [0, 1]
+        colour_rec709 = Gf.Vec3f(*map(float, np.clip(acescg_to_rec709(np.asarray(albedo, np.float64)), 0.0, 1.0)))
+        display = mesh.CreateDisplayColorAttr(Vt.Vec3fArray([colour_rec709]))
+        display.SetColorSpace("lin_rec709_scene")
         prim = mesh.GetPrim()
         prim.ApplyAPI(SHADOW_CATCHER_API)
         prim.GetAttribute("depthlight:albedo").Set(colour)
         prim.GetAttribute("depthlight:support").Set(g["kind"])
         prim.GetRelationship("depthlight:objects").SetTargets([Sdf.Path(o[0]) for o in g["objects"]])
+        primvars = UsdGeom.PrimvarsAPI(prim)
+        for hint, type_name, value in RENDERER_HINTS:
+            primvars.CreatePrimvar(hint, getattr(Sdf.ValueTypeNames, type_name), UsdGeom.Tokens.constant).Set(value)
         material = UsdShade.Material.Define(stage, f"{layout.CATCHERS_PATH}/Looks/{name}Material")
         shader = UsdShade.Shader.Define(stage, f"{material.GetPath()}/PreviewSurface")
         shader.CreateIdAttr("UsdPreviewSurface")
-        shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(colour)
+        diffuse = shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+        diffuse.Set(colour_rec709)
+        diffuse.GetAttr().SetColorSpace("lin_rec709_scene")
         shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
         material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
         UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
@@ -184,7 +211,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="catcher",
-    version=1,
+    version=2,
     outputs=(layout.CATCHER_LAYER,),
     inputs=_inputs,
     parameters=_parameters,

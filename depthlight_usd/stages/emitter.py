@@ -20,13 +20,34 @@ Tessellation
     Vertex i of ring j sits at ``camera + depth(u, v) * d(u, v)``, depth
     sampled bilinearly; pole vertices take the mean depth of the polar row.
     Triangles face the camera (their normals point inward).
-Discontinuity culling
+Discontinuity culling and hole filling
     A triangle stretched across a depth discontinuity (say a table edge in
     front of a far wall) is seen almost edge-on from the camera. Triangles
     whose normal makes more than ``max_incidence_deg`` (default 85) degrees
     with the ray to their centroid are dropped, except horizontal ones
     (normal within 5 degrees of vertical: a floor seen at grazing angles is
-    real, not a discontinuity).
+    real, not a discontinuity). Each dropped triangle leaves a hole through
+    which nothing emits; it is filled by the same triangle pushed back along
+    its rays to its farthest vertex, ``q_k = c + d_k * max_k r_k`` (c the
+    camera, d_k and r_k the direction and depth of vertex k): it covers the
+    same solid angle with the same texture coordinates, on the surface
+    behind the edge, and faces the camera like the rest (scaling about c
+    keeps the winding seen from c). The vertex already at that depth is
+    reused; the others are new points, one per (vertex, depth) pair.
+Normals
+    Per face (``uniform``), the unit normal of each triangle, pointing at the
+    camera: the emitter is flat-shaded, its normals are its geometry.
+Layers
+    ``layers/emitter.usda`` holds the prim, its material and the record; the
+    mesh arrays (points, face lists, normals, st) are in the crate layer
+    ``layers/emitter_geometry.usdc`` it sublayers.
+Colour
+    The texture's ``inputs:file`` says ``colorSpace = "lin_ap1_scene"`` and
+    the material applies ``ColorSpaceAPI`` with ``colorSpace:name =
+    "lin_ap1_scene"``; ``sourceColorSpace`` is left unauthored (its fallback,
+    ``auto``): authored ``raw`` makes Blender read the EXR as Non-Color and
+    authored ``auto`` as sRGB, while unauthored it reads the EXR's own
+    chromaticities (AP1) and imports it as ACEScg (docs/usd.md).
 MeshLightAPI
     Not applied by default: under UsdLux a mesh light's emission is its
     ``inputs:color`` x ``inputs:intensity``, uniform over the mesh; the
@@ -47,10 +68,12 @@ import numpy as np
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.usd.authoring import relative_asset
+from depthlight_usd.usd.authoring import add_crate_sublayer, relative_asset
 
 MATERIAL_PATH = f"{layout.LOOKS_PATH}/EmitterMaterial"
 HORIZONTAL_KEEP_DEG = 5.0
+#: the emission texture's colour space (docs/conventions.md), as OpenUSD names it
+ACESCG_SPACE = "lin_ap1_scene"
 
 
 def grid_rings_for_budget(face_budget: int) -> int:
@@ -67,7 +90,9 @@ def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *,
     -------
     dict with ``points`` (V, 3) metres, ``faces`` (F, 3) vertex indices,
     ``st`` (F, 3, 2) face-varying texture coordinates (USD: t = 1 - v),
-    ``culled`` number of triangles dropped, ``grid`` (W_m, H_m).
+    ``normals`` (F, 3) unit face normals toward the camera, ``culled``
+    number of triangles dropped at depth edges, ``filled`` how many of them
+    were put back behind the edge (all of them), ``grid`` (W_m, H_m).
     """
     if not (0.0 < max_incidence_deg <= 90.0):
         raise InvalidParameterError(f"max_incidence_deg must be in (0, 90], got {max_incidence_deg}")
@@ -130,40 +155,79 @@ def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *,
     facing = np.abs((unit_n * ray).sum(axis=1))
     horizontal = np.abs(unit_n[:, 1]) > np.cos(np.radians(HORIZONTAL_KEEP_DEG))
     keep = (area2 > 1e-12) & (horizontal | (facing >= np.cos(np.radians(max_incidence_deg))))
+    culled = (area2 > 1e-12) & ~keep
+    fill_faces, fill_points = _fill_holes(points, faces[culled], centre, len(points))
+    points = np.concatenate([points, fill_points])
+    faces = np.concatenate([faces[keep], fill_faces])
+    st_idx = np.concatenate([st_idx[keep], st_idx[culled]])
+    tri = points[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     return {
         "points": points.astype(np.float32),
-        "faces": faces[keep].astype(np.int32),
-        "st": st_values[st_idx[keep]].astype(np.float32),
+        "faces": faces.astype(np.int32),
+        "normals": normal.astype(np.float32),
+        "st": st_values[st_idx].astype(np.float32),
         "st_values": st_values.astype(np.float32),
-        "st_indices": st_idx[keep].astype(np.int32),
+        "st_indices": st_idx.astype(np.int32),
         "culled": int((~keep).sum()),
+        "filled": int(culled.sum()),
         "grid": (cols, rings),
     }
 
 
-def author_emitter(stage, mesh: dict, texture_asset: str, *, mesh_light: bool = False, dome: bool = False):
-    """Author the emitter mesh, its material and (optionally) a dome light."""
-    from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdShade, Vt
+def _fill_holes(points, culled_faces, centre, first_index):
+    """The culled triangles pushed back along their rays to their farthest
+    vertex (module docstring): ``(faces (K, 3) indices into points + new
+    points, new points (N, 3))``; new points are numbered from
+    ``first_index``."""
+    if len(culled_faces) == 0:
+        return np.zeros((0, 3), np.int64), np.zeros((0, 3), points.dtype)
+    rays = points[culled_faces] - centre
+    depth = np.linalg.norm(rays, axis=2)
+    far = depth.max(axis=1, keepdims=True)
+    pushed = depth < far  # the farthest vertex keeps its own index
+    keys = np.stack([culled_faces[pushed], np.broadcast_to(far, depth.shape)[pushed]], axis=1)
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    vertex = unique[:, 0].astype(np.int64)
+    ray = points[vertex] - centre
+    new_points = centre + ray / np.linalg.norm(ray, axis=1, keepdims=True) * unique[:, 1:2]
+    faces = culled_faces.astype(np.int64).copy()
+    faces[pushed] = first_index + inverse.ravel()
+    return faces, new_points
+
+
+def author_emitter(stage, mesh: dict, texture_asset: str, *, geometry_layer=None, mesh_light: bool = False,
+                   dome: bool = False):
+    """Author the emitter mesh, its material and (optionally) a dome light;
+    the mesh arrays go to ``geometry_layer`` (a crate sublayer of ``stage``,
+    see :func:`depthlight_usd.usd.authoring.add_crate_sublayer`) when given."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
     UsdGeom.Scope.Define(stage, "/World/DepthLight")
     geom = UsdGeom.Mesh.Define(stage, layout.EMITTER_PATH)
-    points = mesh["points"]
-    geom.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
-    geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(mesh["faces"]), 3, np.int32)))
-    geom.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh["faces"].ravel()))
     geom.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     geom.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
     geom.CreateDoubleSidedAttr(False)
+    points = mesh["points"]
     lo, hi = points.min(axis=0), points.max(axis=0)
     geom.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
-    st = UsdGeom.PrimvarsAPI(geom).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
-    st.Set(Vt.Vec2fArray.FromNumpy(mesh["st_values"]))
-    st.SetIndices(Vt.IntArray.FromNumpy(mesh["st_indices"].ravel()))
+    with Usd.EditContext(stage, geometry_layer or stage.GetRootLayer()):
+        geom.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+        geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(mesh["faces"]), 3, np.int32)))
+        geom.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh["faces"].ravel()))
+        geom.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(mesh["normals"]))
+        geom.SetNormalsInterpolation(UsdGeom.Tokens.uniform)
+        st = UsdGeom.PrimvarsAPI(geom).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                     UsdGeom.Tokens.faceVarying)
+        st.Set(Vt.Vec2fArray.FromNumpy(mesh["st_values"]))
+        st.SetIndices(Vt.IntArray.FromNumpy(mesh["st_indices"].ravel()))
     prim = geom.GetPrim()
     prim.SetCustomDataByKey("depthlight:role", "emitter")
 
     UsdGeom.Scope.Define(stage, layout.LOOKS_PATH)
     material = UsdShade.Material.Define(stage, MATERIAL_PATH)
+    Usd.ColorSpaceAPI.Apply(material.GetPrim()).CreateColorSpaceNameAttr(ACESCG_SPACE)
     surface = UsdShade.Shader.Define(stage, f"{MATERIAL_PATH}/PreviewSurface")
     surface.CreateIdAttr("UsdPreviewSurface")
     surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
@@ -177,8 +241,7 @@ def author_emitter(stage, mesh: dict, texture_asset: str, *, mesh_light: bool = 
     texture.CreateIdAttr("UsdUVTexture")
     file_input = texture.CreateInput("file", Sdf.ValueTypeNames.Asset)
     file_input.Set(Sdf.AssetPath(texture_asset))
-    file_input.GetAttr().SetColorSpace("lin_ap1_scene")
-    texture.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+    file_input.GetAttr().SetColorSpace(ACESCG_SPACE)
     texture.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("repeat")
     texture.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
     texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
@@ -192,7 +255,7 @@ def author_emitter(stage, mesh: dict, texture_asset: str, *, mesh_light: bool = 
         light.CreateMaterialSyncModeAttr("materialGlowTintsLight")
     if dome:
         dome_light = UsdLux.DomeLight.Define(stage, "/World/DepthLight/Dome")
-        dome_light.CreateTextureFileAttr(Sdf.AssetPath(texture_asset))
+        dome_light.CreateTextureFileAttr(Sdf.AssetPath(texture_asset)).SetColorSpace(ACESCG_SPACE)
         dome_light.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
     return geom
 
@@ -213,16 +276,20 @@ def _compute(ctx):
     mesh = build_mesh(depth, ctx.params.camera_height_m, budget,
                       max_incidence_deg=float(options.get("max_incidence_deg", 85.0)))
     stage = ctx.new_layer(layout.EMITTER_LAYER)
+    geometry = add_crate_sublayer(stage, ctx.path(layout.EMITTER_GEOMETRY))
     author_emitter(stage, mesh, relative_asset(ctx.path(layout.PANO_HDR), ctx.path(layout.EMITTER_LAYER)),
-                   mesh_light=bool(options.get("mesh_light", False)), dome=bool(options.get("dome", False)))
+                   geometry_layer=geometry, mesh_light=bool(options.get("mesh_light", False)),
+                   dome=bool(options.get("dome", False)))
+    geometry.Save()
     ctx.save_stage(stage, layout.EMITTER_LAYER)
-    return [f"{len(mesh['faces'])} triangles ({mesh['grid'][0]}x{mesh['grid'][1]} grid, {mesh['culled']} culled at depth edges)"]
+    return [f"{len(mesh['faces'])} triangles ({mesh['grid'][0]}x{mesh['grid'][1]} grid; {mesh['culled']} at depth "
+            f"edges moved behind the edge)"]
 
 
 SPEC = StageSpec(
     name="emitter",
-    version=1,
-    outputs=(layout.EMITTER_LAYER,),
+    version=2,
+    outputs=(layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,

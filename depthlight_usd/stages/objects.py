@@ -6,7 +6,10 @@ Writes ``layers/objects.usda`` with one ``/World/Objects/<name>`` Xform per
 
 - USD files are copied with their dependencies (``UsdUtils.LocalizeAsset``);
 - PLY / OBJ meshes (read by pymeshlab) become a USD mesh layer
-  ``assets/<name>/<name>.usda`` with a grey (0.8) UsdPreviewSurface.
+  ``assets/<name>/<name>.usda`` with a grey (0.8) UsdPreviewSurface; the
+  mesh arrays (points, face lists, normals) are in the crate layer
+  ``assets/<name>/<name>_geometry.usdc`` that it sublayers, so the text
+  layer stays small.
 
 Placement: ``--at`` is where the object's base (the bottom centre of its
 bounding box) rests, in metres in the world frame. The transform is
@@ -25,7 +28,7 @@ import numpy as np
 from depthlight_usd.core import layout
 from depthlight_usd.errors import InputFileError
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.usd.authoring import new_stage, relative_asset
+from depthlight_usd.usd.authoring import add_crate_sublayer, new_stage, relative_asset
 
 MESH_EXTENSIONS = (".ply", ".obj")
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
@@ -185,11 +188,12 @@ def mesh_to_usd(src: Path, dst: Path, name: str) -> Path:
     The mesh is cleaned with pymeshlab first (see :func:`_clean_mesh`), its
     per-vertex normals recomputed and written at unit length; what the
     cleaning did is recorded as ``customData["depthlight:cleaning"]`` on the
-    Mesh prim."""
+    Mesh prim. The arrays go to the crate layer ``<dst stem>_geometry.usdc``
+    beside ``dst``, which ``dst`` sublayers (``core.layout.asset_layers``)."""
     from importlib.metadata import version
 
     import pymeshlab
-    from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
     ms = pymeshlab.MeshSet()
     try:
@@ -221,13 +225,15 @@ def mesh_to_usd(src: Path, dst: Path, name: str) -> Path:
     root = UsdGeom.Xform.Define(stage, f"/{name}")
     stage.SetDefaultPrim(root.GetPrim())
     geom = UsdGeom.Mesh.Define(stage, f"/{name}/Geom")
-    geom.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
-    geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
-    geom.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.ravel()))
     geom.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    if normals is not None:
-        geom.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals))
-        geom.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    geometry = add_crate_sublayer(stage, dst.with_name(f"{dst.stem}_geometry.usdc"))
+    with Usd.EditContext(stage, geometry):
+        geom.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+        geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
+        geom.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.ravel()))
+        if normals is not None:
+            geom.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals))
+            geom.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
     geom.GetPrim().SetCustomDataByKey("depthlight:cleaning", cleaning)
     lo, hi = points.min(axis=0), points.max(axis=0)
     geom.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
@@ -240,6 +246,7 @@ def mesh_to_usd(src: Path, dst: Path, name: str) -> Path:
     shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.6)
     material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
     UsdShade.MaterialBindingAPI.Apply(geom.GetPrim()).Bind(material)
+    geometry.Save()
     stage.GetRootLayer().Save()
     return dst
 
@@ -248,7 +255,7 @@ def ingest_asset(src: Path, asset_dir: Path, name: str) -> Path:
     """Bring an object file into the shot; returns the root layer to reference."""
     asset_dir.mkdir(parents=True, exist_ok=True)
     if src.suffix.lower() in MESH_EXTENSIONS:
-        return mesh_to_usd(src, asset_dir / f"{name}.usda", name)
+        return mesh_to_usd(src, asset_dir / Path(layout.asset_layers(name)[0]).name, name)
     from pxr import UsdUtils
 
     if not UsdUtils.LocalizeAsset(str(src), str(asset_dir)):
@@ -320,7 +327,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="objects",
-    version=1,
+    version=2,
     outputs=(layout.OBJECTS_LAYER,),
     inputs=_inputs,
     parameters=_parameters,

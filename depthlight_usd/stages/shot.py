@@ -24,7 +24,8 @@ from depthlight_usd.framework.stage import StageSpec
 def author_render_settings(stage, resolution, preset, product_path: str = layout.AOVS):
     from pxr import Gf, Sdf, UsdGeom, UsdRender
 
-    UsdGeom.Scope.Define(stage, "/Render")
+    for scope in ("/Render", "/Render/Products", "/Render/Vars"):
+        UsdGeom.Scope.Define(stage, scope)  # typed: an untyped `def` is an error to validators
     settings = UsdRender.Settings.Define(stage, "/Render/Settings")
     settings.CreateCameraRel().SetTargets([Sdf.Path("/World/Camera")])
     settings.CreateResolutionAttr(Gf.Vec2i(*resolution))
@@ -83,7 +84,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="shot",
-    version=1,
+    version=2,
     outputs=(layout.SHOT, layout.RENDER_LAYER),
     inputs=_inputs,
     parameters=_parameters,

@@ -28,6 +28,43 @@ def new_stage(path: Path):
     return stage
 
 
+def add_crate_sublayer(stage, crate_path: Path):
+    """A new binary (crate, ``.usdc``) layer at ``crate_path`` (overwritten),
+    appended to the sublayers of ``stage``'s root layer by a relative path.
+
+    The heavy arrays of a mesh (points, face lists, normals, texture
+    coordinates) go there, under an ``Usd.EditContext(stage, layer)``, so the
+    text layer keeps the prims, materials and records readable and small; the
+    composed stage is the same. Save it with ``layer.Save()``."""
+    from pxr import Sdf
+
+    crate_path = Path(crate_path)
+    crate_path.parent.mkdir(parents=True, exist_ok=True)
+    existing = Sdf.Layer.Find(str(crate_path))
+    if existing is not None:
+        existing.Clear()
+    if crate_path.exists():
+        crate_path.unlink()
+    layer = Sdf.Layer.CreateNew(str(crate_path))
+    root = stage.GetRootLayer()
+    root.subLayerPaths.append(relative_asset(crate_path, Path(root.realPath)))
+    return layer
+
+
+def lens_units_from_mm(length_mm: float, meters_per_unit: float = METERS_PER_UNIT) -> float:
+    """A lens or filmback length (``focalLength``, the apertures) in USD's unit
+    for them: tenths of a scene unit (UsdGeomCamera, "Units of Measure for
+    Camera Properties"). One tenth of a unit is ``100 * metersPerUnit`` mm, so
+    ``value = length_mm / (100 * metersPerUnit)``: 18 mm is 0.18 on a metres
+    stage, 1.8 on a decimetre one and 18 on a centimetre one."""
+    return float(length_mm) / (100.0 * float(meters_per_unit))
+
+
+def lens_units_to_mm(value: float, meters_per_unit: float = METERS_PER_UNIT) -> float:
+    """Inverse of :func:`lens_units_from_mm`: ``length_mm = value * 100 * metersPerUnit``."""
+    return float(value) * 100.0 * float(meters_per_unit)
+
+
 def relative_asset(target: Path, layer_path: Path) -> str:
     """``target`` as a path relative to the folder of ``layer_path`` (with ./
     or ../ so USD anchors it to the layer)."""

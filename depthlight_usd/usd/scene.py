@@ -55,7 +55,10 @@ REC709_SPACES = ("lin_rec709_scene", "lin_rec709", "linear rec.709 (srgb)", "lin
 @dataclass
 class Camera:
     """``to_world_usd``: 4x4 USD local-to-world (row vectors; the camera looks
-    down its local -Z). ``fov_x_deg``: horizontal field of view."""
+    down its local -Z). ``fov_x_deg``: horizontal field of view.
+    ``aperture_mm`` (horizontal, vertical as authored) and ``focal_length_mm``
+    are millimetres: USD authors them in tenths of a scene unit, so
+    ``mm = value * 100 * metersPerUnit``."""
 
     path: str
     to_world_usd: np.ndarray
@@ -210,6 +213,8 @@ def _transform_normals(normals, m):
 def describe_camera(stage, camera_path: str, resolution) -> Camera:
     from pxr import Usd, UsdGeom
 
+    from depthlight_usd.usd.authoring import lens_units_to_mm
+
     prim = stage.GetPrimAtPath(camera_path)
     if not prim or not prim.IsA(UsdGeom.Camera):
         raise RenderError(f"the shot has no camera at {camera_path}; re-run 'depthlight stage camera'")
@@ -228,8 +233,11 @@ def describe_camera(stage, camera_path: str, resolution) -> Camera:
     attr = prim.GetAttribute("depthlight:plate")
     if attr and attr.Get() is not None:
         plate = attr.Get().resolvedPath or None
+    meters_per_unit = UsdGeom.GetStageMetersPerUnit(stage)
+    aperture_mm = (lens_units_to_mm(h_ap, meters_per_unit), lens_units_to_mm(v_ap, meters_per_unit))
     return Camera(camera_path, to_world, float(np.degrees(2 * np.arctan(h_ap / (2 * focal)))), float(near), float(far),
-                  (float(h_ap), float(v_ap)), float(focal), plate, world_to_camera, world_to_camera @ projection)
+                  aperture_mm, lens_units_to_mm(focal, meters_per_unit), plate, world_to_camera,
+                  world_to_camera @ projection)
 
 
 def _space_of(attr) -> str:
@@ -496,6 +504,9 @@ def describe_emitter(stage, notes: list) -> Emitter | None:
         raise RenderError(f"emitter {prim.GetPath()} has no emissiveColor texture; re-run 'depthlight stage emitter'")
     radiance, path = read_texture_rec709(texture, "emitter")
     mesh = mesh_data(UsdGeom.Mesh(prim), _matrix(cache.GetLocalToWorldTransform(prim)))
+    # the emitter is flat: its triangles are its shape, and face_camera turns them (not authored
+    # normals) toward the camera, so shading normals would only disagree with the emitting side
+    mesh.normals = None
     if mesh.uv is None:
         raise RenderError(f"emitter {prim.GetPath()} has no primvars:st; re-run 'depthlight stage emitter'")
     return Emitter(str(prim.GetPath()), mesh, radiance, path)

@@ -1,0 +1,69 @@
+"""Packaging a shot as one ``.usdz`` file (``depthlight package SHOT``).
+
+``UsdUtils.CreateNewUsdzPackage`` copies ``shot.usda`` and everything it
+depends on (sublayers, the crate layers, referenced assets, textures, the
+plate: what ``UsdUtils.ComputeAllDependencies`` finds) into an uncompressed,
+64-byte aligned zip, rewriting the asset paths to point inside it. EXR
+textures stay EXR: the ARKit variant (``CreateNewARKitUsdzPackage``) is
+meant for AR Quick Look, which reads PNG and JPEG only, so it is not used.
+The package is written beside its target under a temporary name and renamed
+into place, so a failure leaves no half-written file and an existing
+package is only replaced whole.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from depthlight_usd.core import layout
+from depthlight_usd.errors import OutputPathError, ShotStateError
+
+
+def shot_usda(shot) -> Path:
+    """``shot.usda`` of a shot folder (or the file itself when given)."""
+    path = Path(shot).expanduser()
+    path = path / layout.SHOT if path.is_dir() else path
+    if path.suffix != ".usda" or not path.is_file():
+        raise ShotStateError(f"no shot at {shot}: give a shot folder made by 'depthlight run' (or its shot.usda)")
+    return path
+
+
+def package_shot(shot, out=None, *, force: bool = False) -> Path:
+    """Write the shot as one ``.usdz`` (default ``SHOT/shot.usdz``); returns its path.
+
+    Parameters
+    ----------
+    shot : path
+        The shot folder or its ``shot.usda``.
+    out : path, optional
+        Where to write the package; must end in ``.usdz``, in a folder that exists.
+    force : bool
+        Replace an existing package (otherwise refused).
+    """
+    from pxr import Sdf, UsdUtils
+
+    root = shot_usda(shot)
+    target = Path(out).expanduser() if out is not None else root.parent / layout.USDZ
+    if target.suffix.lower() != ".usdz":
+        raise OutputPathError(f"package path {target} must end in .usdz")
+    if not target.parent.is_dir():
+        raise OutputPathError(f"folder {target.parent} does not exist; create it or give another --out")
+    if target.is_dir():
+        raise OutputPathError(f"{target} is a folder; give a file name ending in .usdz")
+    if target.exists() and not force:
+        raise OutputPathError(f"{target} exists; add --force to replace it")
+    if not os.access(target.parent, os.W_OK):
+        raise OutputPathError(f"folder {target.parent} is not writable; give another --out")
+    _layers, _assets, unresolved = UsdUtils.ComputeAllDependencies(str(root))
+    if unresolved:
+        missing = ", ".join(sorted(str(p) for p in unresolved)[:3])
+        raise ShotStateError(f"{root} names files that do not exist ({missing}); re-run the stages that write them")
+    temporary = target.with_name(f".{target.stem}.{os.getpid()}.partial.usdz")
+    try:
+        if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root)), str(temporary)):
+            raise OutputPathError(f"{target} could not be written (USD refused to package {root})")
+        os.replace(temporary, target)
+    finally:
+        temporary.unlink(missing_ok=True)
+    return target
