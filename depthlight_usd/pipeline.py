@@ -1,26 +1,43 @@
 """Running stages: the whole shot (:func:`run_shot`) or one stage
-(:func:`run_stage`), always into a temporary folder that is moved into place,
-so a failure never leaves a half-written shot and never touches an input."""
+(:func:`run_stage`), always into a work folder that is committed into place
+under the shot's lock (:mod:`depthlight_usd.core.commit`,
+:mod:`depthlight_usd.core.lock`), so a failure or an interrupt never leaves
+a half-written shot, never touches an input, and never loses a file a user
+put in the shot meanwhile; :func:`shot_status` reports stale, hand-edited
+and missing files (docs/failures.md)."""
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import shutil
-import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from depthlight_usd.comp import stage as comp_stage
-from depthlight_usd.core import layout, logs
-from depthlight_usd.core.image_io import HDR_EXTENSIONS, image_size
+from depthlight_usd.core import interrupts, layout, logs
+from depthlight_usd.core.commit import WorkFolder, detach, recover
+from depthlight_usd.core.conventions import camera_position_m
+from depthlight_usd.core.image_io import HDR_EXTENSIONS, image_orientation, image_size
 from depthlight_usd.core.layout import ALL_STAGES, ORDER, RENDER_ORDER
+from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.core.params import ObjectSpec, ShotParams
 from depthlight_usd.core.presets import DEFAULT_QUALITY, get_preset
-from depthlight_usd.core.records import file_digest, make_record
+from depthlight_usd.core.records import (
+    edited_files,
+    file_digest,
+    make_record,
+    read_manifest,
+    write_manifest,
+)
 from depthlight_usd.errors import (
+    DepthLightError,
     InputFileError,
     InvalidParameterError,
     OutputPathError,
@@ -35,6 +52,16 @@ STAGES = {**SPECS, "render": render_stage.SPEC, "comp": comp_stage.SPEC}
 INPUT_KINDS = ("auto", "photo", "pano-ldr", "pano-hdr")
 OBJECT_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz", ".ply", ".obj")
 SHOT_LAYER = layout.SHOT
+#: the smallest side of an input image, pixels: below it there is no room to see (a 1x1 "photo")
+MIN_IMAGE_SIDE_PX = 16
+#: the most elongated photo accepted (long side over short side): beyond it the render is a sliver (480x3)
+MAX_PHOTO_ASPECT = 8.0
+#: objects larger than this (metres, largest extent) are a unit mistake, not a prop in a room
+MAX_OBJECT_SIZE_M = 1000.0
+#: objects smaller than this (metres) are a unit mistake too: a tenth of a millimetre covers no pixel
+MIN_OBJECT_SIZE_M = 1e-4
+#: how far below the floor (metres) an object may reach before a warning: rounding of an asset's base
+FLOOR_SLACK_M = 0.01
 
 
 def resolve_input_kind(path: Path, kind: str) -> str:
@@ -65,6 +92,7 @@ def validate(params: ShotParams) -> ShotParams:
         raise InputFileError(
             f"input cannot be read as an image: {path} (give a JPEG, PNG, TIFF, EXR or HDR file)"
         ) from None
+    _check_image_size(path, kind)
     if not (isinstance(params.fov_deg, (int, float)) and math.isfinite(params.fov_deg) and 0.0 < params.fov_deg < 180.0):
         raise InvalidParameterError(f"--fov must be between 0 and 180 degrees (exclusive), got {params.fov_deg}")
     if not (math.isfinite(params.tilt_deg) and -90.0 < params.tilt_deg < 90.0):
@@ -83,6 +111,11 @@ def validate(params: ShotParams) -> ShotParams:
             raise InputFileError(f"object file not found: {opath} (check the --object path)")
         if opath.suffix.lower() not in OBJECT_EXTENSIONS:
             raise InputFileError(f"object {opath} is not USD, PLY or OBJ (use one of {', '.join(OBJECT_EXTENSIONS)})")
+        if opath.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz"):
+            problem = composition_problem(opath.resolve())
+            if problem:
+                raise InputFileError(f"object {opath} does not compose in USD: {problem} (fix the asset in your DCC "
+                                     f"and export it again)")
         at = tuple(float(x) for x in obj.at_m)
         if len(at) != 3 or not all(math.isfinite(x) for x in at):
             raise InvalidParameterError(f"--at must be three finite numbers x,y,z in metres, got {obj.at_m}")
@@ -103,6 +136,61 @@ def validate(params: ShotParams) -> ShotParams:
     resolved = replace(params, input_path=str(path), input_kind=kind, objects=objects, depth_file=depth_file)
     check_stage_options(resolved)
     return resolved
+
+
+def _check_image_size(path: Path, kind: str) -> None:
+    """Degenerate inputs: a side under :data:`MIN_IMAGE_SIDE_PX`, or a photo
+    more elongated than :data:`MAX_PHOTO_ASPECT` (sizes as displayed, after
+    the EXIF orientation)."""
+    width, height = image_size(path)
+    if min(width, height) < MIN_IMAGE_SIDE_PX:
+        raise InputFileError(f"input {path} is {width}x{height} pixels; give an image at least "
+                             f"{MIN_IMAGE_SIDE_PX} pixels on each side")
+    aspect = max(width, height) / min(width, height)
+    if kind == "photo" and aspect > MAX_PHOTO_ASPECT:
+        raise InputFileError(f"photo {path} is {width}x{height} pixels, {aspect:.1f}:1; crop it to at most "
+                             f"{MAX_PHOTO_ASPECT:g}:1 (a 360 panorama is 2:1: --input-kind pano-ldr)")
+
+
+@contextmanager
+def _usd_diagnostics_silenced():
+    """USD prints its composition warnings on the process's stderr; while we
+    collect them to report in one line, they go to /dev/null."""
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        if stream is not None:
+            stream.flush()
+    saved = os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
+def composition_problem(usd_path: Path) -> str | None:
+    """USD's first composition error of the stage at ``usd_path`` (a syntax
+    error, a missing sublayer, reference or payload, a cycle) as one line,
+    or None when it composes cleanly."""
+    from pxr import Tf, Usd
+
+    with _usd_diagnostics_silenced():
+        try:
+            stage = Usd.Stage.Open(str(usd_path))
+        except Tf.ErrorException as exc:
+            lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+            said = next((line.split(" : ", 1)[-1] for line in lines if " : " in line), lines[0] if lines else "")
+            return said.strip("'").strip() or "it cannot be parsed"
+        errors = stage.GetCompositionErrors() if stage is not None else []
+    if stage is None:
+        return "it cannot be opened"
+    if errors:
+        return " ".join(str(errors[0]).split())
+    return None
 
 
 def check_stage_options(params: ShotParams) -> None:
@@ -129,14 +217,86 @@ def _prim_name(text: str) -> str:
     return cleaned if not cleaned[0].isdigit() else f"_{cleaned}"
 
 
+def _resolve_out(out) -> tuple[Path, str | None]:
+    """The shot folder as an absolute path; a symlink is followed (the shot
+    is written at its target, the link stays) and the note says so."""
+    out = Path(out).expanduser().absolute()
+    if out.is_symlink():
+        target = Path(os.path.realpath(out))
+        return target, f"note: {out} is a symlink: the shot is written at its target {target} (the link stays)"
+    return out, None
+
+
 def _check_output(out: Path, force: bool) -> None:
     if out.exists() and not out.is_dir():
         raise OutputPathError(f"--out {out} is a file; give a folder path for the shot")
-    if out.exists() and any(out.iterdir()) and not force:
-        raise OutputPathError(f"shot folder {out} already exists; pass --force to update it (unchanged stages are skipped)")
+    if out.exists() and any(out.iterdir()):
+        if not force:
+            raise OutputPathError(f"shot folder {out} already exists; pass --force to update it (unchanged stages "
+                                  f"are skipped)")
+        if not (out / SHOT_LAYER).is_file():
+            raise OutputPathError(f"{out} is a folder of other files, not a shot (no {SHOT_LAYER}); --force only "
+                                  f"updates a shot: choose another --out or empty that folder")
     parent = out.parent
     if parent.exists() and not parent.is_dir():
         raise OutputPathError(f"cannot create {out}: {parent} is a file")
+
+
+#: what to do about an OSError, by errno
+_OS_HINTS = {
+    errno.ENOSPC: "the disk is full: free some space or choose another --out",
+    errno.EDQUOT: "the disk quota is used up: free some space or choose another --out",
+    errno.EROFS: "the file system is read-only: choose another --out",
+    errno.EACCES: "permission denied: choose a folder you may write or fix its permissions",
+    errno.EPERM: "operation not permitted: choose a folder you may write or fix its permissions",
+}
+
+
+@contextmanager
+def _user_errors(out: Path, input_path: str | None = None):
+    """Errors name the user's paths: a work folder ``.OUT.tmp-*`` becomes
+    ``OUT``, its copy of the input the input itself; an OSError (a full
+    disk, a read-only file system, a permission) becomes one
+    :class:`OutputPathError` line."""
+    import re
+
+    work = re.compile(rf"{re.escape(str(out.parent))}/\.{re.escape(out.name)}\.tmp-[^/\s'\"]+")
+    source = None
+    if input_path:
+        source = str(out / layout.source_relpath(input_path))
+
+    def user_paths(text: str) -> str:
+        text = work.sub(lambda _: str(out), text)
+        return text.replace(source, input_path) if source else text
+
+    try:
+        yield
+    except DepthLightError as exc:
+        exc.args = (user_paths(str(exc)),)
+        raise
+    except shutil.Error as exc:
+        problems = exc.args[0] if exc.args and isinstance(exc.args[0], list) else [(out, out, str(exc))]
+        src, _dst, why = problems[0]
+        raise OutputPathError(f"cannot copy {user_paths(str(src))}: {user_paths(str(why))}; nothing was written, "
+                              f"{out} is as it was") from None
+    except OSError as exc:
+        where = user_paths(str(exc.filename)) if exc.filename else str(out)
+        hint = _OS_HINTS.get(exc.errno, "check that path")
+        raise OutputPathError(f"cannot write or read {where}: {exc.strerror or exc}; {hint}; nothing was written, "
+                              f"{out} is as it was") from None
+
+
+@contextmanager
+def _shot_lock(out: Path, log: Callable, wait: bool):
+    """Hold ``out``'s lock (waiting or not) with an interrupted commit of a
+    dead run finished or rolled back and its work folders removed."""
+    parent = out.parent
+    if parent.exists() and not parent.is_dir():
+        raise OutputPathError(f"cannot create {out}: {parent} is a file")
+    parent.mkdir(parents=True, exist_ok=True)
+    with ShotLock(out, wait=wait, log=log):
+        recover(out, log)
+        yield
 
 
 def _input_digests(paths, shot_dir: Path) -> dict:
@@ -166,66 +326,181 @@ def _log_summary(summary: dict, log: Callable) -> None:
         log(f"            note: {note}")
 
 
-def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable = logs.info, force: bool = False) -> dict:
+def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable = logs.info, force: bool = False,
+            force_overwrite: bool = False) -> dict:
     """Run one stage in ``shot_dir`` (already a working copy). Returns a
-    summary ``{stage, skipped, seconds, outputs, notes}``."""
+    summary ``{stage, skipped, seconds, outputs, notes}``.
+
+    An output edited since its stage wrote it (its SHA-256 differs from the
+    manifest's, :data:`~depthlight_usd.core.records.MANIFEST`) is kept: the
+    stage is skipped with a note when nothing changed, and refused with
+    :class:`ShotStateError` when it would be recomputed, unless
+    ``force_overwrite``."""
     spec = STAGES[stage_name]
     preset = get_preset(params.quality)
     record = _record_for(spec, params, shot_dir)
     previous = stored_record(shot_dir, spec)
     outputs_exist = all((shot_dir / rel).exists() for rel in spec.outputs)
+    edited = edited_files(shot_dir, spec.outputs)
     if not force and previous is not None and previous.get("hash") == record["hash"] and outputs_exist:
-        return {"stage": stage_name, "skipped": True, "seconds": 0.0, "outputs": list(spec.outputs), "notes": []}
+        _note_outputs(shot_dir, spec, stage_name, only_missing=True)
+        notes = [f"{rel} was edited since the {stage_name} stage wrote it: kept" for rel in edited]
+        return {"stage": stage_name, "skipped": True, "seconds": 0.0, "outputs": list(spec.outputs), "notes": notes}
+    if edited and not force_overwrite:
+        raise ShotStateError(f"{shot_dir / edited[0]} was edited since the {stage_name} stage wrote it, and this run "
+                             f"would replace it; nothing was written: keep the edit (leave the {stage_name} stage's "
+                             f"parameters as they were) or pass --force-overwrite to replace it")
+    for rel in spec.outputs:
+        detach(shot_dir / rel)  # a hard link shared with the committed shot gets its own file first
     ctx = StageContext(shot_dir=shot_dir, params=params, preset=preset, spec=spec, record=record, log=log)
     start = time.perf_counter()
     notes = spec.compute(ctx) or []
     seconds = time.perf_counter() - start
+    _note_outputs(shot_dir, spec, stage_name, only_missing=False)
     return {"stage": stage_name, "skipped": False, "seconds": seconds, "outputs": list(spec.outputs), "notes": list(notes)}
 
 
-class _Transaction:
-    """Work in a temporary sibling folder of ``out``; commit moves it into place."""
+def _note_outputs(shot_dir: Path, spec, stage_name: str, only_missing: bool) -> None:
+    """Put the SHA-256 of ``spec``'s outputs in the manifest (``only_missing``:
+    only those it lacks, for a skipped stage of a shot made before manifests)."""
+    files = read_manifest(shot_dir)
+    before = dict(files)
+    for rel in spec.outputs:
+        full = shot_dir / rel
+        if full.is_file() and not (only_missing and rel in files):
+            files[rel] = {"sha256": file_digest(full), "stage": stage_name}
+        elif not full.exists():
+            files.pop(rel, None)
+    if files != before:
+        write_manifest(shot_dir, files)
 
-    def __init__(self, out: Path):
+
+class _Transaction:
+    """A work folder for ``out`` (:class:`~depthlight_usd.core.commit.WorkFolder`):
+    ``copy`` for the estimation stages, ``link`` for render and comp (hard
+    links: only what they add takes space); an interrupt removes it."""
+
+    def __init__(self, out: Path, mode: str):
         self.out = out
-        out.parent.mkdir(parents=True, exist_ok=True)
-        self.work = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-        if out.is_dir():
-            shutil.rmtree(self.work)
-            shutil.copytree(out, self.work, symlinks=True)
+        self.folder = WorkFolder(out, mode)
+        self.work = self.folder.path
+        interrupts.set_work(self.work, out)
 
     def commit(self) -> None:
-        backup = None
-        if self.out.exists():
-            backup = self.out.with_name(f".{self.out.name}.old-{os.getpid()}")
-            os.rename(self.out, backup)
-        os.rename(self.work, self.out)
-        if backup is not None:
-            shutil.rmtree(backup, ignore_errors=True)
+        with interrupts.critical():
+            self.folder.commit()
+            interrupts.set_work(None, self.out)
 
     def abort(self) -> None:
-        shutil.rmtree(self.work, ignore_errors=True)
+        self.folder.abort()
+        interrupts.set_work(None, self.out)
 
 
-def _pipeline(order, params: ShotParams, out: Path, log: Callable, force_stages: bool) -> list:
-    txn = _Transaction(out)
+def _pipeline(order, params: ShotParams, out: Path, log: Callable, *, force_stages: bool, mode: str = "copy",
+              force_overwrite: bool = False) -> list:
+    """Run ``order`` in a work folder of ``out`` and commit it; a run that
+    changed nothing (every stage skipped, the manifest as it was) leaves
+    ``out`` untouched."""
+    txn = _Transaction(out, mode)
     try:
+        manifest_before = read_manifest(txn.work)
         summaries = []
         for name in order:
-            summary = execute(name, txn.work, params, log=log, force=force_stages)
+            if name in RENDER_ORDER:
+                _check_composes(txn.work)
+            summary = execute(name, txn.work, params, log=log, force=force_stages, force_overwrite=force_overwrite)
             summaries.append(summary)
             _log_summary(summary, log)
-        txn.commit()
+            if name == "objects" and not summary["skipped"]:
+                _check_objects(txn.work, params, log)
+        changed = (not txn.folder.existed or any(not s["skipped"] for s in summaries)
+                   or read_manifest(txn.work) != manifest_before)
+        if changed:
+            txn.commit()
+        else:
+            txn.abort()
         return summaries
     except BaseException:
         txn.abort()
         raise
 
 
+def _check_composes(shot_dir: Path) -> None:
+    """The render and the composite read the composed shot: a layer that
+    fails (truncated, a missing file, a cycle) stops them in one line."""
+    problem = composition_problem(shot_dir / SHOT_LAYER)
+    if problem:
+        raise ShotStateError(f"{shot_dir / SHOT_LAYER} does not compose: {problem} (fix that file, or re-create it "
+                             f"with 'depthlight run ... --force --force-overwrite')")
+
+
+def _check_objects(shot_dir: Path, params: ShotParams, log: Callable) -> None:
+    """Each object's world bounds (the composed objects layer): a size beyond
+    :data:`MIN_OBJECT_SIZE_M` .. :data:`MAX_OBJECT_SIZE_M` is an error; an
+    object under the floor or covering no pixel of the photo a warning."""
+    from pxr import Usd, UsdGeom
+
+    with _usd_diagnostics_silenced():
+        stage = Usd.Stage.Open(str(shot_dir / layout.OBJECTS_LAYER))
+    cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+    root = stage.GetPrimAtPath(layout.OBJECTS_PATH)
+    specs = {o.name: o for o in params.objects}
+    width_px, height_px = image_size(shot_dir / params.plate_relpath)
+    for prim in (root.GetChildren() if root else []):
+        box = cache.ComputeWorldBound(prim).ComputeAlignedRange()
+        spec = specs.get(prim.GetName())
+        said = f"object {prim.GetName()}" + (f" ({Path(spec.path).name}, --scale {spec.scale:g})" if spec else "")
+        if box.IsEmpty():
+            raise InputFileError(f"{said} has no geometry with bounds; export it with its meshes")
+        lo, hi = np.array(box.GetMin(), float), np.array(box.GetMax(), float)
+        size_m = float((hi - lo).max())
+        if not (MIN_OBJECT_SIZE_M <= size_m <= MAX_OBJECT_SIZE_M):
+            at_one = f"; it is {size_m / spec.scale:.3g} m at --scale 1" if spec else ""
+            raise InvalidParameterError(f"{said} is {size_m:.3g} m across, outside {MIN_OBJECT_SIZE_M:g} .. "
+                                        f"{MAX_OBJECT_SIZE_M:g} m{at_one}: give the --scale that makes it its real "
+                                        f"size in metres")
+        if lo[1] < -FLOOR_SLACK_M:
+            logs.LOGGER.warning(f"warning: {said} reaches {-lo[1]:.3g} m under the floor (lowest point y = "
+                                f"{lo[1]:.3g} m); --at's y is where its base rests")
+        pixels = _covered_pixels(lo, hi, camera_position_m(params.camera_height_m), params.fov_deg,
+                                 params.tilt_deg, width_px, height_px)
+        if pixels < 1.0:
+            logs.LOGGER.warning(f"warning: {said} covers {pixels:.2g} pixels of the {width_px}x{height_px} photo "
+                                f"(bounds {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()} m): it is out of "
+                                f"view or too small to see; check --at and --scale")
+
+
+def _covered_pixels(lo, hi, camera_m, fov_deg: float, tilt_deg: float, width_px: int, height_px: int) -> float:
+    """Pixels of the photo the box ``lo .. hi`` (world, metres) covers, from
+    its corners' projection clipped to the frame (an upper bound of the
+    object's coverage; a box the camera is inside, or partly behind the
+    camera, counts as the whole frame)."""
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    tilt = math.radians(tilt_deg)
+    forward = np.array([0.0, math.sin(tilt), math.cos(tilt)])
+    up = np.array([0.0, math.cos(tilt), -math.sin(tilt)])
+    right = np.array([-1.0, 0.0, 0.0])  # +X is the camera's left
+    rel = corners - np.asarray(camera_m, float)
+    depth = rel @ forward
+    if (depth <= 0).all():
+        return 0.0
+    if (depth <= 0).any():
+        return float(width_px * height_px)
+    half_w = math.tan(math.radians(fov_deg) / 2.0)
+    half_h = half_w * height_px / width_px
+    x_ndc = (rel @ right) / depth / half_w
+    y_ndc = (rel @ up) / depth / half_h
+    x0, x1 = max(x_ndc.min(), -1.0), min(x_ndc.max(), 1.0)
+    y0, y1 = max(y_ndc.min(), -1.0), min(y_ndc.max(), 1.0)
+    if x1 <= x0 or y1 <= y0:
+        return 0.0
+    return float((x1 - x0) / 2.0 * width_px * (y1 - y0) / 2.0 * height_px)
+
+
 def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: float | None = None,
              tilt_deg: float | None = None, input_kind: str | None = None, quality: str | None = None, objects=(),
              methods=None, options=None, depth_file=None, config=None, force: bool = False, render: bool = False,
-             comp: bool = False, log: Callable = logs.info) -> dict:
+             comp: bool = False, log: Callable = logs.info, wait: bool = True, force_overwrite: bool = False) -> dict:
     """Run every stage from one photo or panorama to ``out/shot.usda``, then
     (``render`` / ``comp``) the Mitsuba render and the composite.
 
@@ -234,7 +509,9 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
     ``options={"depth": {"model": "da2.onnx"}}``; render and comp options in
     ``options["render"]`` / ``options["comp"]``. ``config``: a TOML file of
     defaults (:mod:`depthlight_usd.core.config`); explicit arguments win.
-    ``objects`` is a sequence of :class:`ObjectSpec`. Returns
+    ``objects`` is a sequence of :class:`ObjectSpec`. ``wait``: wait for
+    another writer of ``out`` (False: fail at once, ``--no-wait``);
+    ``force_overwrite``: replace outputs edited by hand. Returns
     ``{"shot": path, "stages": [summaries]}``.
     """
     from depthlight_usd.core.config import Config, load_config, merge_options
@@ -254,10 +531,11 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
     methods = {**cfg.methods, **(methods or {})}
     options = merge_options({k: v for k, v in cfg.options.items() if k not in switched}, options)
     depth_file = depth_file or cfg.depth_file
-    if comp and not render and not (Path(out).expanduser() / "render" / "aovs.exr").is_file():
+    out, note = _resolve_out(out)
+    if comp and not render and not (out / layout.AOVS).is_file():
         raise InvalidParameterError("--comp needs the render passes: add --render")
-
-    out = Path(out).expanduser().absolute()
+    if note:
+        log(note)
     _check_output(out, force)
     params = validate(
         ShotParams(
@@ -268,20 +546,56 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
             depth_file=str(depth_file) if depth_file else None,
         )
     )
+    _note_orientation(params, log)
     order = ORDER + (("render",) if render else ()) + (("comp",) if comp else ())
-    summaries = _pipeline(order, params, out, log, force_stages=False)
+    with _user_errors(out, params.input_path), _shot_lock(out, log, wait):
+        _check_output(out, force)  # again, under the lock: another run may have made it meanwhile
+        params = _keep_recorded_options(params, out, render=render, comp=comp)
+        summaries = _pipeline(order, params, out, log, force_stages=False, force_overwrite=force_overwrite)
     return {"shot": out / SHOT_LAYER, "stages": summaries}
+
+
+def _note_orientation(params: ShotParams, log: Callable) -> None:
+    """Say when a photo's EXIF orientation turns it (a portrait phone photo
+    is stored sideways): it is used as viewers show it, and ``--fov`` is
+    the field of view across its width as shown."""
+    if params.input_kind != "photo":
+        return
+    orientation = image_orientation(params.input_path)
+    if orientation != 1:
+        width, height = image_size(params.input_path)
+        log(f"note: {params.input_path} has EXIF orientation {orientation}: used as viewers show it, "
+            f"{width}x{height}; --fov {params.fov_deg:g} is its field of view across those {width} pixels")
+
+
+def _keep_recorded_options(params: ShotParams, out: Path, *, render: bool, comp: bool) -> ShotParams:
+    """A re-run that does not render (or composite) keeps the shot's recorded
+    render (comp) options, so its records, and the next ``depthlight
+    render``'s skipping, stay as they were."""
+    if not (out / SHOT_LAYER).is_file():
+        return params
+    recorded = load_params(out, required=False)
+    if recorded is None:
+        return params
+    options = {k: dict(v) for k, v in params.options.items()}
+    for stage, asked in (("render", render), ("comp", comp)):
+        if not asked and stage not in options and stage in recorded.options:
+            options[stage] = dict(recorded.options[stage])
+    return replace(params, options=options)
 
 
 def load_params(shot_dir: Path, required: bool = True) -> ShotParams | None:
     """The parameters recorded in ``shot_dir/shot.usda``; None when it has
     none and ``required`` is false (a shot another tool wrote)."""
-    from pxr import Sdf
+    from pxr import Sdf, Tf
 
     shot = Path(shot_dir) / SHOT_LAYER
     if not shot.is_file():
         raise ShotStateError(f"{shot_dir} is not a DepthLight shot (no {SHOT_LAYER}); create it with 'depthlight run'")
-    layer = Sdf.Layer.OpenAsAnonymous(str(shot))
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(shot))
+    except Tf.ErrorException:
+        layer = None
     if layer is None:
         raise ShotStateError(f"{shot} cannot be read as a USD layer; fix it or re-create the shot with 'depthlight run'")
     data = layer.customLayerData.get("depthlight", {})
@@ -293,7 +607,8 @@ def load_params(shot_dir: Path, required: bool = True) -> ShotParams | None:
 
 
 def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: dict | None = None,
-              log: Callable = logs.info, force: bool = True, **param_overrides) -> dict:
+              log: Callable = logs.info, force: bool = True, wait: bool = True, force_overwrite: bool = False,
+              **param_overrides) -> dict:
     """Re-run one stage of an existing shot (always recomputed), e.g. from a
     pipeline hook: ``run_stage("depth", "shots/x", method="room-prior")``.
 
@@ -302,17 +617,28 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     ``force=False`` skips the stage when its record shows nothing changed
     (``depthlight render`` / ``comp`` do that: renders are expensive). Stages
     downstream are not re-run: the summary lists those now out of date.
+    ``wait`` and ``force_overwrite`` as for :func:`run_shot`.
 
     ``render`` and ``comp`` also run on a shot that another tool wrote (its
     ``shot.usda`` following docs/usd.md, with no DepthLight parameters):
     everything then comes from the composed stage, and ``shot.usda`` is left
-    as it is.
+    as it is. They work on hard links to the shot's files (only what they
+    write takes disk space).
     """
     if stage_name not in STAGES:
         raise InvalidParameterError(f"unknown stage {stage_name!r}; stages: {', '.join(ORDER + RENDER_ORDER)}")
-    shot_dir = Path(shot_dir).expanduser().absolute()
+    shot_dir, note = _resolve_out(shot_dir)
+    if note:
+        log(note)
+    load_params(shot_dir, required=False)  # a shot at all (else one line) before taking its lock
+    with _user_errors(shot_dir), _shot_lock(shot_dir, log, wait):
+        return _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_overwrite,
+                                 param_overrides)
+
+
+def _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_overwrite, param_overrides) -> dict:
     if stage_name in RENDER_ORDER and load_params(shot_dir, required=False) is None:
-        return _run_foreign(stage_name, shot_dir, options or {}, log, force)
+        return _run_foreign(stage_name, shot_dir, options or {}, log, force, force_overwrite)
     params = load_params(shot_dir)
     methods = dict(params.methods)
     if method is not None:
@@ -331,7 +657,8 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     else:
         params = validate(params)
     order = [stage_name] if stage_name == "shot" else [stage_name, "shot"]
-    txn_summaries = _pipeline_stage(order, params, shot_dir, log, force)
+    txn_summaries = _pipeline(order, params, shot_dir, log, force_stages=force, force_overwrite=force_overwrite,
+                              mode="link" if stage_name in RENDER_ORDER else "copy")
     stale = []
     with_shot = {s["stage"] for s in txn_summaries}
     full = ORDER + RENDER_ORDER
@@ -352,7 +679,8 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     return {"shot": shot_dir / SHOT_LAYER, "stages": txn_summaries, "stale": stale}
 
 
-def _run_foreign(stage_name: str, shot_dir: Path, options: dict, log: Callable, force: bool) -> dict:
+def _run_foreign(stage_name: str, shot_dir: Path, options: dict, log: Callable, force: bool,
+                 force_overwrite: bool) -> dict:
     """Render or composite a shot written by another tool: no recorded
     parameters, so the quality is the shot's ``/Render/Settings``
     ``depthlight:quality`` (else the default preset)."""
@@ -365,21 +693,48 @@ def _run_foreign(stage_name: str, shot_dir: Path, options: dict, log: Callable, 
         quality = str(settings.attributes["depthlight:quality"].default or DEFAULT_QUALITY)
     params = ShotParams(input_path="", camera_height_m=1.0, quality=quality, options={stage_name: dict(options)})
     check_stage_options(params)
-    return {"shot": shot_dir / SHOT_LAYER, "stages": _pipeline_stage([stage_name], params, shot_dir, log, force),
-            "stale": []}
+    summaries = _pipeline([stage_name], params, shot_dir, log, force_stages=force, mode="link",
+                          force_overwrite=force_overwrite)
+    return {"shot": shot_dir / SHOT_LAYER, "stages": summaries, "stale": []}
 
 
-def _pipeline_stage(order, params, shot_dir, log, force=True):
-    """Re-run ``order[0]`` and refresh shot.usda's parameters."""
-    txn = _Transaction(shot_dir)
-    try:
-        summaries = [execute(order[0], txn.work, params, log=log, force=force)]
-        if len(order) > 1:
-            summaries.append(execute("shot", txn.work, params, log=log))
-        txn.commit()
-    except BaseException:
-        txn.abort()
-        raise
-    for summary in summaries:
-        _log_summary(summary, log)
-    return summaries
+def shot_status(shot_dir) -> dict:
+    """What is out of date, edited or missing in a shot, by stage:
+    ``{"shot": path, "stages": [{"stage", "state", "files"}]}`` with
+    ``state`` one of ``ok``, ``stale`` (its inputs or parameters changed
+    since it ran: ``files`` the inputs that changed), ``edited`` (``files``
+    changed since the stage wrote them), ``missing`` (outputs gone),
+    ``not run`` (render / comp never ran). Reads only; takes no lock."""
+    shot_dir, _note = _resolve_out(shot_dir)
+    params = load_params(shot_dir, required=False)
+    rows = []
+    for name in ORDER + RENDER_ORDER:
+        spec = STAGES[name]
+        if params is None and name not in RENDER_ORDER:
+            continue
+        missing = [rel for rel in spec.outputs if not (shot_dir / rel).exists()]
+        previous = stored_record(shot_dir, spec)
+        if name in RENDER_ORDER and previous is None and len(missing) == len(spec.outputs):
+            rows.append({"stage": name, "state": "not run", "files": []})
+            continue
+        edited = edited_files(shot_dir, spec.outputs)
+        if missing:
+            rows.append({"stage": name, "state": "missing", "files": missing})
+            continue
+        if edited:
+            rows.append({"stage": name, "state": "edited", "files": edited})
+            continue
+        run_params = params or ShotParams(input_path="", camera_height_m=1.0,
+                                          options={name: dict((previous or {}).get("params", {}).get("options", {}))})
+        try:
+            record = _record_for(spec, run_params, shot_dir)
+        except DepthLightError as exc:
+            rows.append({"stage": name, "state": "stale", "files": [str(exc)]})
+            continue
+        if previous is None or previous.get("hash") != record["hash"]:
+            was = (previous or {}).get("inputs", {})
+            changed = sorted(rel for rel, digest in record["inputs"].items() if was.get(rel) != digest)
+            rows.append({"stage": name, "state": "stale", "files": changed or ["parameters"]})
+            continue
+        rows.append({"stage": name, "state": "ok", "files": []})
+    return {"shot": shot_dir / SHOT_LAYER, "stages": rows}

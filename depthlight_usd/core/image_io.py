@@ -29,15 +29,19 @@ def _oiio():
 
 
 def read_image(path, *, what: str = "image") -> np.ndarray:
-    """Read an image as float32 ``(H, W, C)``.
+    """Read an image as float32 ``(H, W, C)``, upright.
 
     8/16-bit files come back in [0, 1] as stored (sRGB-encoded for photos);
-    HDR files come back linear, as stored.
+    HDR files come back linear, as stored. An EXIF ``Orientation`` other
+    than 1 is applied as image viewers do (a portrait phone photo stored
+    sideways comes back portrait).
 
     Raises
     ------
     InputFileError
-        When the file is missing, is a folder, or is not an image.
+        When the file is missing, is a folder, is not an image, or its
+        decoder reports a problem (a truncated JPEG, PNG or EXR): a warning
+        of the decoder is an error here, since the pixels it leaves are made up.
     """
     path = Path(path)
     if not path.exists():
@@ -55,15 +59,32 @@ def read_image(path, *, what: str = "image") -> np.ndarray:
         spec = inp.spec()
         if spec.width < 1 or spec.height < 1:
             raise InputFileError(f"{what} has no pixels: {path}")
+        orientation = spec.get_int_attribute("Orientation", 1)
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        problem = inp.geterror()
     finally:
         inp.close()
-    if pixels is None:
-        raise InputFileError(f"{what} is damaged or truncated: {path} (re-export the file)")
+    oiio.geterror()  # the global error of a failed read, already reported through the input
+    if pixels is None or problem:
+        said = " ".join(problem.split()) if problem else "no pixels could be decoded"
+        raise InputFileError(f"{what} {path} is damaged or truncated: {said} (re-export the file)")
     pixels = np.asarray(pixels, dtype=np.float32)
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
+    if orientation != 1:
+        pixels = _reoriented(pixels, orientation)
     return pixels
+
+
+def _reoriented(pixels: np.ndarray, orientation: int) -> np.ndarray:
+    """``pixels`` stored with EXIF ``orientation`` (1-8), turned upright by
+    OpenImageIO's ``reorient`` (what viewers show)."""
+    oiio = _oiio()
+    buf = oiio.ImageBuf(np.ascontiguousarray(pixels))
+    buf.specmod().attribute("Orientation", int(orientation))
+    upright = oiio.ImageBufAlgo.reorient(buf)
+    out = np.asarray(upright.get_pixels(oiio.FLOAT), dtype=np.float32)
+    return out.reshape(upright.spec().height, upright.spec().width, -1)
 
 
 def require_finite(pixels: np.ndarray, path, *, what: str = "image") -> np.ndarray:
@@ -84,8 +105,7 @@ def to_rgb(pixels: np.ndarray) -> np.ndarray:
     return np.repeat(pixels[:, :, :1], 3, axis=2)
 
 
-def image_size(path) -> tuple[int, int]:
-    """``(width_px, height_px)`` of an image without reading its pixels."""
+def _header(path):
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
@@ -93,6 +113,21 @@ def image_size(path) -> tuple[int, int]:
         raise InputFileError(f"cannot read image header: {path}")
     spec = inp.spec()
     inp.close()
+    return spec
+
+
+def image_orientation(path) -> int:
+    """The EXIF ``Orientation`` of an image (1: stored upright; 5-8: stored
+    on its side, i.e. width and height swap when shown)."""
+    return _header(path).get_int_attribute("Orientation", 1)
+
+
+def image_size(path) -> tuple[int, int]:
+    """``(width_px, height_px)`` of an image as shown (after its EXIF
+    orientation, as :func:`read_image` returns it), without reading its pixels."""
+    spec = _header(path)
+    if spec.get_int_attribute("Orientation", 1) in (5, 6, 7, 8):
+        return spec.height, spec.width
     return spec.width, spec.height
 
 
@@ -194,7 +229,10 @@ def read_record(path) -> dict | None:
         return None
     text = inp.spec().get_string_attribute(RECORD_ATTRIBUTE)
     inp.close()
-    return json.loads(text) if text else None
+    try:
+        return json.loads(text) if text else None
+    except ValueError:
+        return None  # a damaged record: the stage runs again
 
 
 def resize_area(pixels: np.ndarray, width_px: int, height_px: int) -> np.ndarray:

@@ -47,17 +47,23 @@ def read_layer_record(path) -> dict | None:
     """The record in a USD layer's ``customLayerData``, or None."""
     if not Path(path).exists():
         return None
-    from pxr import Sdf
+    from pxr import Sdf, Tf
 
     # OpenAsAnonymous reads the file afresh (FindOrOpen could return a cached,
     # stale copy of a layer rewritten since).
-    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    except Tf.ErrorException:
+        return None  # a damaged (e.g. truncated) layer holds no record: its stage runs again
     if layer is None:
         return None
     data = layer.customLayerData.get("depthlight")
     if not data:
         return None
-    return json.loads(data["record"]) if "record" in data else None
+    try:
+        return json.loads(data["record"]) if "record" in data else None
+    except (ValueError, TypeError):
+        return None
 
 
 def layer_record_data(record: dict) -> dict:
@@ -69,3 +75,39 @@ def layer_record_data(record: dict) -> dict:
         "hash": record["hash"],
         "record": json.dumps(record, sort_keys=True),
     }
+
+
+#: the shot's manifest: the SHA-256 of every stage output as the stage wrote it (hand edits show as a mismatch)
+MANIFEST = ".depthlight/outputs.json"
+
+
+def read_manifest(shot_dir) -> dict:
+    """``relative path -> {"sha256", "stage"}`` of the outputs the stages
+    wrote ({} for a shot without a manifest, e.g. another tool's)."""
+    path = Path(shot_dir) / MANIFEST
+    try:
+        return dict(json.loads(path.read_text()).get("files", {}))
+    except (OSError, ValueError, AttributeError):
+        return {}
+
+
+def write_manifest(shot_dir, files: dict) -> None:
+    """Replace the manifest (written beside, then renamed: never half written)."""
+    path = Path(shot_dir) / MANIFEST
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.part")
+    tmp.write_text(json.dumps({"version": 1, "files": files}, indent=1, sort_keys=True))
+    tmp.replace(path)
+
+
+def edited_files(shot_dir, rels) -> list:
+    """Those of ``rels`` that exist and differ from what their stage wrote
+    (per the manifest): edited by hand or by another tool."""
+    manifest = read_manifest(shot_dir)
+    edited = []
+    for rel in rels:
+        full = Path(shot_dir) / rel
+        entry = manifest.get(rel)
+        if entry and full.is_file() and file_digest(full) != entry.get("sha256"):
+            edited.append(rel)
+    return edited

@@ -13,7 +13,13 @@ placeholders replaced in every argument:
 ``{width}``, ``{height}`` the panorama size in pixels.
 
 It runs in a fresh temporary folder (its working directory) with a
-``timeout_s`` limit (default 600 s). A missing program, a non-zero exit
+``timeout_s`` limit (default 600 s), in a session (and process group) of its
+own: on a timeout, and when depthlight is interrupted, the whole group is
+killed, so a wrapper script's children or a ``sh -c`` pipeline do not stay
+behind; so are any processes of the group still running after the command
+exits. It starts with no signal blocked (the ``depthlight`` command blocks
+its interrupt signals, :mod:`depthlight_usd.core.interrupts`, and a child
+would inherit that). A missing program, a non-zero exit
 status, a timeout, or an output that is missing, of another size, not
 finite or outside [0, 1] (1 % slack) stops the stage with one line saying
 which. Seen pixels stay the photo exactly.
@@ -21,16 +27,24 @@ which. Seen pixels stay the photo exactly.
 
 from __future__ import annotations
 
+import os
 import shlex
+import shutil
+import signal
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from depthlight_usd.core import interrupts
 from depthlight_usd.errors import InputFileError, ModelError
 
 PLACEHOLDERS = ("input", "mask", "output", "fov", "width", "height")
+#: run before the command when this thread blocks signals: unblock them, restore the default SIGPIPE, exec
+_UNBLOCK_AND_EXEC = ("import os, signal, sys; signal.pthread_sigmask(signal.SIG_SETMASK, []); "
+                     "signal.signal(signal.SIGPIPE, signal.SIG_DFL); os.execvp(sys.argv[1], sys.argv[1:])")
 
 
 def _fail(problem, fix):
@@ -58,6 +72,44 @@ def _substitute(args, values):
     return out
 
 
+def _check_program(program: str) -> None:
+    """A missing or non-executable program, said before it is started."""
+    found = shutil.which(program) if os.sep not in program else (program if os.path.exists(program) else None)
+    if found is None:
+        raise _fail(f"program not found: {program}", "give the full path of the outpainter")
+    if os.path.isdir(found) or not os.access(found, os.X_OK):
+        raise _fail(f"program is not executable: {program}", "chmod +x it or give its interpreter first")
+
+
+def run_in_group(argv: list, cwd: Path, timeout_s: float) -> subprocess.CompletedProcess:
+    """Run ``argv`` (no shell) in a new session with its output captured;
+    its whole process group is killed on a timeout (then
+    ``subprocess.TimeoutExpired``), on an interrupt of depthlight, and after
+    it exits (what it left running)."""
+    _check_program(argv[0])
+    command = [sys.executable, "-c", _UNBLOCK_AND_EXEC, *argv] if interrupts.blocked() else argv
+    proc = subprocess.Popen(command, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    interrupts.register_group(proc.pid)
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        _kill_group(proc.pid)
+        proc.communicate()
+        raise
+    finally:
+        _kill_group(proc.pid)
+        interrupts.unregister_group(proc.pid)
+    return subprocess.CompletedProcess(argv, proc.returncode, stdout, stderr)
+
+
+def _kill_group(pgid: int) -> None:
+    try:
+        os.killpg(pgid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass  # the group is gone
+
+
 def run_outpainter(seen_pano_acescg: np.ndarray, mask_seen: np.ndarray, fov_deg: float, command, *,
                    timeout_s: float = 600.0) -> np.ndarray:
     """The panorama (ACEScg) filled by the command (module docstring)."""
@@ -77,8 +129,7 @@ def run_outpainter(seen_pano_acescg: np.ndarray, mask_seen: np.ndarray, fov_deg:
         values = {"input": inp, "mask": mask, "output": out, "fov": f"{fov_deg:g}", "width": width, "height": height}
         argv = _substitute(args, values)
         try:
-            done = subprocess.run(argv, cwd=folder, capture_output=True, text=True, timeout=float(timeout_s),
-                                  shell=False)
+            done = run_in_group(argv, folder, float(timeout_s))
         except FileNotFoundError:
             raise _fail(f"program not found: {argv[0]}", "give the full path of the outpainter") from None
         except PermissionError:
