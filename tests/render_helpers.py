@@ -21,7 +21,10 @@ def make_shot(folder: Path, *, radiance_acescg, depth_m=3.0, camera_height_m=1.2
 
     radiance_acescg : (H, W, 3) lat-long emitter texture (ACEScg)
     depth_m : float or (H, W) depth panorama (metres)
-    spheres : dicts ``centre``, ``radius``, optional ``colour`` (ACEScg), ``roughness``, ``metallic``
+    spheres : dicts ``centre``, ``radius``, optional ``colour`` (ACEScg), ``roughness``, ``metallic``,
+        ``diffuse`` (default True: specular workflow with black specular), ``mesh`` (a tessellated
+        ``UsdGeom.Mesh`` with vertex normals instead of a ``UsdGeom.Sphere``: what DCC importers bind
+        materials to)
     catchers : dicts ``y``, ``centre_xz``, ``half_size``, ``albedo`` (ACEScg)
     """
     from pxr import Gf, Usd, UsdGeom
@@ -50,8 +53,11 @@ def make_shot(folder: Path, *, radiance_acescg, depth_m=3.0, camera_height_m=1.2
     emitter_stage.author_emitter(stage, mesh, "./pano_hdr.exr")
     UsdGeom.Scope.Define(stage, "/World/Objects")
     for i, s in enumerate(spheres):
-        sphere = UsdGeom.Sphere.Define(stage, f"/World/Objects/Sphere{i}")
-        sphere.CreateRadiusAttr(float(s["radius"]))
+        if s.get("mesh"):
+            sphere = _sphere_mesh(stage, f"/World/Objects/Sphere{i}", float(s["radius"]))
+        else:
+            sphere = UsdGeom.Sphere.Define(stage, f"/World/Objects/Sphere{i}")
+            sphere.CreateRadiusAttr(float(s["radius"]))
         UsdGeom.Xformable(sphere).AddTranslateOp().Set(Gf.Vec3d(*map(float, s["centre"])))
         _bind(stage, sphere.GetPrim(), f"/World/Objects/Looks/M{i}", s.get("colour", (1.0, 1.0, 1.0)),
               s.get("roughness", 1.0), s.get("metallic", 0.0), diffuse_only=s.get("diffuse", True))
@@ -75,9 +81,44 @@ def make_shot(folder: Path, *, radiance_acescg, depth_m=3.0, camera_height_m=1.2
     return folder / "shot.usda"
 
 
-def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only):
-    from pxr import Gf, Sdf, UsdShade
+def _sphere_mesh(stage, path: str, radius: float, rings: int = 48):
+    """A UV sphere ``UsdGeom.Mesh`` of ``radius`` at the origin: ``rings`` latitude bands,
+    ``2 rings`` longitude segments, quads (triangles at the poles), outward vertex normals."""
+    from pxr import UsdGeom
 
+    theta = np.linspace(0.0, np.pi, rings + 1)
+    phi = np.linspace(0.0, 2 * np.pi, 2 * rings, endpoint=False)
+    t, p = np.meshgrid(theta[1:-1], phi, indexing="ij")
+    normals = np.concatenate([[[0.0, 1.0, 0.0]], np.stack([np.sin(t) * np.cos(p), np.cos(t), -np.sin(t) * np.sin(p)],
+                                                          axis=-1).reshape(-1, 3), [[0.0, -1.0, 0.0]]])
+    seg = 2 * rings
+    ring = lambda k, j: 1 + k * seg + j % seg  # noqa: E731  (vertex of latitude ring k, segment j)
+    counts, indices = [], []
+    for j in range(seg):
+        counts.append(3)
+        indices += [0, ring(0, j), ring(0, j + 1)]
+    for k in range(rings - 2):
+        for j in range(seg):
+            counts.append(4)
+            indices += [ring(k, j), ring(k + 1, j), ring(k + 1, j + 1), ring(k, j + 1)]
+    south = len(normals) - 1
+    for j in range(seg):
+        counts.append(3)
+        indices += [ring(rings - 2, j), south, ring(rings - 2, j + 1)]
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.CreatePointsAttr((normals * radius).astype(np.float32))
+    mesh.CreateFaceVertexCountsAttr(counts)
+    mesh.CreateFaceVertexIndicesAttr(indices)
+    mesh.CreateNormalsAttr(normals.astype(np.float32))
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    return mesh
+
+
+def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only):
+    from pxr import Gf, Sdf, UsdGeom, UsdShade
+
+    UsdGeom.Scope.Define(stage, path.rsplit("/", 1)[0])  # Looks is a Scope: importers skip untyped parents
     material = UsdShade.Material.Define(stage, path)
     shader = UsdShade.Shader.Define(stage, f"{path}/Surface")
     shader.CreateIdAttr("UsdPreviewSurface")

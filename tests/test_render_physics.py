@@ -389,3 +389,126 @@ def test_envmap_is_the_emissive_mesh_at_infinity(tmp_path):
     lit = render(furnace, spp=128, representation="envmap")
     # a white Lambertian sphere under uniform radiance L reflects L; 2 % as in the mesh furnace test
     assert np.allclose(lit.aovs["objects"][..., :3][sphere_pixels(lit)].mean(axis=0), L_GREY, rtol=0.02)
+
+
+def _sphere_normals_y(camera, inside, centre, radius, res, sub=3):
+    """Mean over each covered pixel's sub-pixel rays of the y of the sphere normal they hit, ``(N,)``."""
+    ys, xs = np.nonzero(inside)
+    inv = np.linalg.inv(camera.world_to_ndc)
+    origin = camera.to_world_usd[3, :3]
+    total = np.zeros(len(xs))
+    for ox in (np.arange(sub) + 0.5) / sub:
+        for oy in (np.arange(sub) + 0.5) / sub:
+            ndc = np.stack([(xs + ox) / res * 2 - 1, 1 - (ys + oy) / res * 2, np.ones(len(xs)), np.ones(len(xs))], 1)
+            far = ndc @ inv
+            ray = far[:, :3] / far[:, 3:] - origin
+            ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+            oc = origin - centre
+            b = ray @ oc
+            t = -b - np.sqrt(np.maximum(b * b - oc @ oc + radius * radius, 0.0))
+            total += ((origin + ray * t[:, None] - centre) / radius)[:, 1]
+    return total / sub**2
+
+
+def test_catcher_blocks_the_light_below_it_and_is_held_out(tmp_path):
+    """A black catcher spanning the room (radius 20 m) 0.1 m under a white
+    Lambertian sphere in a uniform room of radiance L: a sphere point of normal n sees the room above
+    the plane and the black catcher below it, so it reads ``L (1 + n_y) / 2``
+    (the cosine-weighted share of its hemisphere above the horizon); the camera
+    never sees the catcher: outside the sphere ``objects`` is exactly 0."""
+    from depthlight_usd.usd.scene import describe_shot, open_shot
+
+    res, centre, radius = 32, np.array([0.0, 1.1, 1.4]), 0.1
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), depth_m=20.0, resolution=(res, res), fov_deg=20.0,
+                     max_depth=3, spheres=[{"centre": tuple(centre), "radius": radius}],
+                     catchers=[{"y": 0.9, "centre_xz": (0.0, 0.0), "half_size": 20.0, "albedo": (0.0, 0.0, 0.0)}])
+    result = render(shot, spp=128)
+    inside = sphere_pixels(result)
+    assert inside.sum() > 100
+    truth = L_GREY * (1 + _sphere_normals_y(describe_shot(open_shot(shot)).camera, inside, centre, radius, res)) / 2
+    got = result.aovs["objects"][..., 0][inside]
+    rows = np.nonzero(inside)[0]
+    upper, lower = rows < np.median(rows), rows > np.median(rows)
+    # 3 %: 128 spp noise over ~100 pixels per half, and rays grazing the plane that reach the room
+    # wall above it (directions within 0.6 degrees of the horizon) where the truth assumes the plane
+    assert got[upper].mean() == pytest.approx(truth[upper].mean(), rel=0.03)
+    assert got[lower].mean() == pytest.approx(truth[lower].mean(), rel=0.03)
+    assert got[lower].mean() < 0.75 * got[upper].mean()
+    assert np.array_equal(result.aovs["objects"][result.aovs["mask"][..., 0] == 0], np.zeros((np.sum(
+        result.aovs["mask"][..., 0] == 0), 4)))
+
+
+def test_white_catcher_in_a_furnace_reflects_what_it_blocks(tmp_path):
+    """Everything white in a closed room of radiance L: the catcher gives back
+    the light it hides, so the sphere on it reads L again (light bounces
+    between sphere and catcher; path depth 8 leaves < 1 % in longer paths)."""
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), resolution=(32, 32), fov_deg=40.0, max_depth=8,
+                     spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.3}],
+                     catchers=[{"y": 0.9, "centre_xz": (0.0, 2.0), "half_size": 1.0, "albedo": (1.0, 1.0, 1.0)}])
+    result = render(shot, spp=128)
+    rgb = result.aovs["objects"][..., :3][sphere_pixels(result)]
+    # 2 % as in the furnace test without a catcher (128 spp over > 100 pixels)
+    assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02)
+
+
+def test_object_under_a_catcher_is_hidden_by_it(tmp_path):
+    """The catcher is real geometry: a sphere under the table, seen through the
+    table top from above, has no coverage and no radiance; the depth is the table's."""
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(1.0), resolution=(32, 32), fov_deg=30.0, tilt_deg=-20.0,
+                     spheres=[{"centre": (0.0, 0.5, 2.0), "radius": 0.15}],
+                     catchers=[{"y": 0.9, "centre_xz": (0.0, 2.0), "half_size": 1.5, "albedo": (0.5, 0.5, 0.5)}])
+    result = render(shot, spp=16)
+    assert result.aovs["mask"].max() == 0.0 and result.aovs["objects"].max() == 0.0
+    from depthlight_usd.render.passes import project_points
+    from depthlight_usd.usd.scene import describe_shot, open_shot
+
+    camera = describe_shot(open_shot(shot)).camera
+    (px,), _ = project_points(camera, np.array([[0.0, 0.5, 2.0]]), (32, 32))
+    x, y = int(px[0]), int(px[1])
+    # the ray through that pixel's centre meets the table top (y = 0.9) first: its distance there
+    far = np.array([(x + 0.5) / 16 - 1, 1 - (y + 0.5) / 16, 1.0, 1.0]) @ np.linalg.inv(camera.world_to_ndc)
+    origin = camera.to_world_usd[3, :3]
+    ray = far[:3] / far[3] - origin
+    ray /= np.linalg.norm(ray)
+    # 2 %: 4 depth spp spread over the pixel's footprint on the plane
+    assert result.aovs["depth"][y, x, 0] == pytest.approx((0.9 - origin[1]) / ray[1], rel=0.02)
+
+
+def test_glossy_specular_albedo_matches_mitsuba_sampling():
+    """The coat albedo the layered BSDF takes out of its base (numpy quadrature)
+    is the one Mitsuba's own importance sampling of the same GGX lobe gives."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from depthlight_usd.render.mitsuba_scene import dielectric_specular_albedo
+
+    choose_variant(log=lambda *_: None)
+    rng = np.random.default_rng(0)
+    nodes, weights = np.polynomial.legendre.leggauss(16)
+    for alpha, ior in [(0.04, 1.5), (0.36, 1.5), (1.0, 1.33)]:
+        lobe = mi.load_dict({"type": "roughconductor", "distribution": "ggx", "alpha": alpha, "eta": ior, "k": 0.0})
+        mean = 0.0
+        for x, w in zip(nodes, weights):
+            mu, n = 0.5 * (x + 1.0), 1 << 16
+            si = dr.zeros(mi.SurfaceInteraction3f, n)
+            si.wi = mi.Vector3f(float(np.sqrt(1 - mu * mu)), 0.0, float(mu))
+            si.sh_frame = mi.Frame3f(mi.Normal3f(0, 0, 1))
+            _, value = lobe.sample(mi.BSDFContext(), si, mi.Float(rng.random(n)),
+                                   mi.Point2f(rng.random(n), rng.random(n)))
+            mean += 0.5 * w * float(np.mean(np.array(value)[0])) * 2 * mu
+        # 2 %: 2^16 samples per direction (std of the mean ~0.5 %) and 16 quadrature nodes
+        assert dielectric_specular_albedo(alpha, ior) == pytest.approx(mean, rel=0.02), (alpha, ior)
+
+
+def test_white_glossy_sphere_conserves_energy_in_a_furnace(tmp_path):
+    """A white base under a GGX dielectric coat (UsdPreviewSurface roughness 0.6,
+    ior 1.5) reflects all the light it gets: the base takes what the coat does
+    not reflect, so over the sphere's disc (cosine-weighted view angles, whose
+    mean coat albedo is the one taken out) it reads L like a white Lambertian."""
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), resolution=(32, 32), fov_deg=40.0, max_depth=4,
+                     spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6, "roughness": 0.6, "diffuse": False}])
+    result = render(shot, spp=128)
+    rgb = result.aovs["objects"][..., :3][sphere_pixels(result)]
+    # 2 %: noise as in the Lambertian furnace test, and the perspective view's slight departure from
+    # cosine-weighted view angles (fov 40)
+    assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02)

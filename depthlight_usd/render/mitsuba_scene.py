@@ -16,13 +16,20 @@ Emitter
     radiance is the bitmap texture (linear Rec.709, ``raw``, bilinear,
     clamped), sampled as :mod:`~depthlight_usd.render.lights` says. Area
     lights emit on the front side: the emitter's faces point at the camera.
-Objects / catchers
-    ``diffuse``, ``roughplastic`` or ``roughconductor`` (``alpha =
-    roughness^2``, floored at 1e-3) wrapped in ``twosided`` (assets often have
+Objects
+    The ``UsdPreviewSurface`` as a Principled-style layered BSDF (what
+    Blender's importer makes of it, and the reading of the UsdPreviewSurface
+    specification: specular F0 from ``ior`` on the metallic workflow), see
+    :func:`bsdf_dict`, wrapped in ``twosided`` (assets often have
     inconsistent winding), ``mask`` for opacity < 1.
+Catchers
+    Lambertian ``diffuse`` of ``depthlight:albedo``, ``twosided`` (a real
+    table reflects on both faces).
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 
@@ -67,15 +74,123 @@ def _texture(value):
     return {"type": "rgb", "value": [float(x) for x in np.asarray(value, dtype=float).reshape(3)]}
 
 
+def _factor_texture(value):
+    """A texture of any non-negative RGB values: ``rgb`` textures in a reflectance slot refuse
+    values above 1, so constants become a raw 1x1 bitmap; arrays go through :func:`_texture`."""
+    import mitsuba as mi
+
+    array = np.asarray(value, dtype=np.float32)
+    if array.ndim == 3:
+        return _texture(array)
+    return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(array.reshape(1, 1, 3))), "raw": True,
+            "filter_type": "nearest"}
+
+
+#: conductor F0 kept below 1 so that its Fresnel index stays finite (eta = 1999)
+MAX_CONDUCTOR_F0 = 0.998
+#: share of a layered BSDF's samples never below this for either component
+MIN_COMPONENT_SHARE = 0.02
+
+
+#: Gauss-Legendre nodes over cos(theta_o) and midpoint cells per axis of the half-vector grid of
+#: :func:`dielectric_specular_albedo`: 0.1 % agreement with Mitsuba's own sampling of the lobe (a test)
+ALBEDO_MU_NODES = 32
+ALBEDO_GRID = 96
+
+
+@lru_cache(maxsize=256)
+def dielectric_specular_albedo(alpha: float, ior: float) -> float:
+    r"""Hemispherical albedo of a GGX dielectric reflection lobe, cosine-weighted over view directions.
+
+    .. math::
+
+        E(\mu_o) = \int_{H^2} \frac{F(\omega_o \cdot h)\, D(h)\, G_1(\omega_i) G_1(\omega_o)}{4 \mu_o}
+                   \, d\omega_i, \qquad \bar E = 2 \int_0^1 E(\mu)\, \mu\, d\mu
+
+    with Trowbridge-Reitz (GGX) ``D`` of ``alpha``, the separable Smith
+    ``G1(w) = 2 / (1 + sqrt(1 + alpha^2 tan^2 theta))`` and the unpolarised
+    Fresnel reflectance ``F`` of a dielectric of relative index ``ior``: the
+    lobe Mitsuba's ``roughconductor`` with ``eta = ior, k = 0`` evaluates
+    (Walter et al. 2007, "Microfacet models for refraction through rough
+    surfaces", EGSR, doi:10.2312/EGWR/EGSR07/195-206). ``E(mu_o)`` is
+    integrated over half vectors drawn from ``D(h) cos(theta_h)`` on a
+    midpoint grid (estimator ``F G |w_o.h| / (mu_o mu_h)``), the mean over
+    ``mu`` by Gauss-Legendre quadrature.
+    """
+    mu_nodes, mu_weights = np.polynomial.legendre.leggauss(ALBEDO_MU_NODES)
+    mu_o = 0.5 * (mu_nodes + 1.0)                                  # (M,) in (0, 1)
+    cells = (np.arange(ALBEDO_GRID) + 0.5) / ALBEDO_GRID
+    u1, u2 = np.meshgrid(cells, cells, indexing="ij")
+    tan2_h = alpha * alpha * u1 / (1.0 - u1)                       # D(h) cos(theta_h) sampling
+    cos_h = 1.0 / np.sqrt(1.0 + tan2_h)
+    sin_h = np.sqrt(1.0 - cos_h ** 2)
+    phi = 2.0 * np.pi * u2
+    h = np.stack([sin_h * np.cos(phi), sin_h * np.sin(phi), cos_h], axis=-1).reshape(-1, 3)
+    w_o = np.stack([np.sqrt(1.0 - mu_o ** 2), np.zeros_like(mu_o), mu_o], axis=-1)   # (M, 3)
+    o_dot_h = w_o @ h.T                                            # (M, N)
+    w_i_z = 2.0 * o_dot_h * h[:, 2][None, :] - mu_o[:, None]       # reflect w_o about h
+
+    def smith_g1(cos_theta):
+        cos2 = np.clip(cos_theta, 1e-12, 1.0) ** 2
+        return 2.0 / (1.0 + np.sqrt(1.0 + alpha * alpha * (1.0 - cos2) / cos2))
+
+    c = np.abs(o_dot_h)                                            # Fresnel of a dielectric, eta = ior
+    g = np.sqrt(np.maximum(ior * ior - 1.0 + c * c, 0.0))
+    fresnel = 0.5 * ((g - c) / (g + c)) ** 2 * (1.0 + ((c * (g + c) - 1.0) / (c * (g - c) + 1.0)) ** 2)
+    valid = (o_dot_h > 0) & (w_i_z > 0)
+    value = np.where(valid, fresnel * smith_g1(w_i_z) * smith_g1(mu_o[:, None]) * c
+                     / (mu_o[:, None] * h[:, 2][None, :]), 0.0)
+    albedo = value.mean(axis=1)                                    # E(mu_o)
+    return float(np.sum(0.5 * mu_weights * albedo * 2.0 * mu_o))
+
+
+def _f0_to_eta(f0):
+    """Relative index of a dielectric whose normal-incidence Fresnel reflectance is ``f0``:
+    ``eta = (1 + sqrt(F0)) / (1 - sqrt(F0))`` (inverse of ``F0 = ((eta - 1) / (eta + 1))^2``)."""
+    root = np.sqrt(np.clip(np.asarray(f0, dtype=np.float64), 0.0, MAX_CONDUCTOR_F0))
+    return (1.0 + root) / (1.0 - root)
+
+
 def bsdf_dict(material) -> dict:
-    """The Mitsuba BSDF of a :class:`~depthlight_usd.render.scene.Material`."""
+    """The Mitsuba BSDF of a :class:`~depthlight_usd.usd.scene.Material`.
+
+    The mapping is that of a Principled BSDF (Blender's import of a
+    UsdPreviewSurface; B. Burley, "Physically based shading at Disney", 2012,
+    and the energy-conserving layering of Blender 4's Principled BSDF), with
+    ``alpha = roughness^2`` (floored at 1e-3):
+
+    ``diffuse``
+        Lambertian ``base``.
+    ``plastic`` (metallic workflow, metallic < 0.5)
+        A GGX dielectric reflection of index ``ior`` (``roughconductor``,
+        ``eta = ior, k = 0``: F0 = 0.04 at 1.5) over a Lambertian base that
+        gets the light the coat does not reflect,
+        ``f = f_spec + base (1 - E_spec) / pi`` with ``E_spec`` the coat's
+        cosine-weighted albedo (:func:`dielectric_specular_albedo`), so a white
+        base conserves energy. Mitsuba has no sum of BSDFs: ``blendbsdf``
+        mixes ``(1 - w) f_0 + w f_1``, so the components carry ``1 / (1 - w)``
+        and ``1 / w``; ``w`` is the coat's share of the albedo (the share of
+        samples it gets).
+    ``conductor`` (metallic >= 0.5)
+        GGX reflection whose Fresnel curve has F0 = base per channel: a
+        dielectric Fresnel of ``eta = (1 + sqrt F0) / (1 - sqrt F0)``, rising
+        to 1 at grazing like Principled's metallic Schlick curve.
+    """
     alpha = max(material.roughness ** 2, MIN_ALPHA)
+    base = material.base if isinstance(material.base, np.ndarray) else np.asarray(material.base, dtype=np.float64)
     if material.kind == "conductor":
-        inner = {"type": "roughconductor", "material": "none", "alpha": alpha,
-                 "specular_reflectance": _texture(material.base)}
+        inner = {"type": "roughconductor", "distribution": "ggx", "alpha": alpha, "eta": _factor_texture(_f0_to_eta(base)),
+                 "k": 0.0}
     elif material.kind == "plastic":
-        inner = {"type": "roughplastic", "alpha": alpha, "int_ior": float(material.ior), "nonlinear": False,
-                 "diffuse_reflectance": _texture(material.base)}
+        spec_albedo = dielectric_specular_albedo(round(alpha, 4), round(float(material.ior), 4))
+        base_mean = float(np.mean(base))
+        diffuse_albedo = base_mean * (1.0 - spec_albedo)
+        w = float(np.clip(spec_albedo / max(spec_albedo + diffuse_albedo, 1e-12), MIN_COMPONENT_SHARE,
+                          1.0 - MIN_COMPONENT_SHARE))
+        inner = {"type": "blendbsdf", "weight": w,
+                 "bsdf_0": {"type": "diffuse", "reflectance": _factor_texture(base * ((1.0 - spec_albedo) / (1.0 - w)))},
+                 "bsdf_1": {"type": "roughconductor", "distribution": "ggx", "alpha": alpha, "eta": float(material.ior), "k": 0.0,
+                            "specular_reflectance": _factor_texture(np.full(3, 1.0 / w))}}
     else:
         inner = {"type": "diffuse", "reflectance": _texture(material.base)}
     bsdf = {"type": "twosided", "bsdf": inner}
@@ -136,7 +251,8 @@ def object_shapes(shot: ShotScene, *, coverage: bool = False) -> dict:
 
 def catcher_shapes(shot: ShotScene) -> dict:
     return {f"catcher_{i}": make_mesh(f"catcher_{i}", c.points, c.faces, None, None,
-                                      bsdf={"type": "diffuse", "reflectance": _texture(c.material.base)})
+                                      bsdf={"type": "twosided", "bsdf": {"type": "diffuse",
+                                                                         "reflectance": _texture(c.material.base)}})
             for i, c in enumerate(shot.catchers)}
 
 

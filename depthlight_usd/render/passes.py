@@ -4,15 +4,21 @@ Passes (Mitsuba ``path`` integrator, box filter, the same seeds where two
 passes are compared, so their noise is correlated):
 
 ``lighting``
-    Objects lit by the emitter; the emitter is hidden from camera
-    rays (``hide_emitters``) but still occludes, so real geometry in front
-    of an object hides it. Gives ``objects.rgb`` (premultiplied: a pixel
-    half covered by an object holds half its radiance).
+    Objects lit by the real scene: the emitter (the room, its light) and the
+    catchers (the real surfaces the objects rest on: a table blocks the
+    light from below it and reflects, Lambertian with its
+    ``depthlight:albedo``, the light it receives, objects' shadows
+    included). Both are real geometry, so both are held out from camera
+    rays (:class:`ObjectsOnlyIntegrator`: a camera sample whose first hit
+    is not an object is 0) and hide objects behind them. Gives
+    ``objects.rgb`` (premultiplied: a pixel half covered by an object holds
+    half its radiance).
 ``coverage``
     The same camera samples (same seeds: the same sub-pixel positions) with
-    the objects emitting exactly 1 and everything else black, path depth 1:
-    the pixel value is the fraction of the pixel's samples whose first hit
-    is an object, i.e. ``objects.A = mask.A``, coverage after occlusion.
+    the objects emitting exactly 1 and the room and catchers black, path
+    depth 1: the pixel value is the fraction of the pixel's samples whose
+    first hit is an object, i.e. ``objects.A = mask.A``, coverage after
+    occlusion by real geometry.
 ``without`` / ``with``
     Catchers and emitter, without and with the objects. In ``with`` camera
     rays start just in front of the first surface of the *without* scene
@@ -55,6 +61,9 @@ CROP_PAD_PX = 8
 SHADOW_FLOOR_REL = 1e-3
 #: ray origin of the ``with`` pass moved to this fraction of the first hit distance (just in front)
 HOLDOUT_BACKOFF = 1e-4
+#: a camera ray's object hit counts as first when nearer than the real geometry's by this fraction
+#: (the same surface found in two scenes' BVHs agrees to float rounding, ~1e-7 relative)
+OBJECT_FIRST_REL = 1e-5
 
 _registered = {}
 
@@ -93,7 +102,35 @@ def register_holdout():
         def to_string(self):
             return "DepthLightHoldout[]"
 
+    class ObjectsOnlyIntegrator(mi.SamplingIntegrator):
+        """Wraps a ``path`` integrator: a camera ray whose first hit in the
+        scene is nearer than its first hit in ``self.room`` (the scene's real
+        geometry alone: emitter mesh and catchers) is an object's and is
+        traced; any other gives 0. The real geometry stays in the scene, so
+        it still lights, shadows and reflects into the objects."""
+
+        def __init__(self, props):
+            super().__init__(props)
+            self.inner = props["inner"]
+            self.room = None
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            import drjit as dr
+
+            first = scene.ray_intersect(mi.Ray3f(ray), active)
+            room = self.room.ray_intersect(mi.Ray3f(ray), active)
+            on_object = first.is_valid() & (~room.is_valid() | (first.t < room.t * (1.0 - OBJECT_FIRST_REL)))
+            spec, valid, aovs = self.inner.sample(scene, sampler, ray, medium, active & on_object)
+            return dr.select(on_object, spec, 0.0), valid, aovs
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "DepthLightObjectsOnly[]"
+
     mi.register_integrator("depthlight_holdout", lambda props: HoldoutIntegrator(props))
+    mi.register_integrator("depthlight_objects_only", lambda props: ObjectsOnlyIntegrator(props))
     _registered[mi.variant()] = True
 
 
@@ -196,14 +233,19 @@ def _check_choices(shot: ShotScene, sampling, sampler, representation, result: R
 
 
 def _object_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, aovs: dict, window, result) -> None:
-    """Lighting (objects lit by the room) and coverage (first hits on the
-    objects, radiance 1) into ``aovs`` inside ``window``."""
+    """Lighting (objects lit by the room and the catchers) and coverage
+    (first hits on the objects, radiance 1) into ``aovs`` inside ``window``."""
     import mitsuba as mi
 
     x0, y0, x1, y1 = window
-    lit = mitsuba_scene.build_scene(sensor, {**shapes["emitters"], **shapes["objects"]})
-    rgb, result.seconds["lighting"] = _render_chunks(lit, path, spp, seed, "lighting", log)
-    cover_scene = mitsuba_scene.build_scene(sensor, {**shapes["occluders"], **shapes["coverage"]})
+    lit = mitsuba_scene.build_scene(sensor, {**shapes["emitters"], **shapes["catchers"], **shapes["objects"]})
+    integrator = path
+    if shapes["catchers"]:  # camera rays that meet a catcher first must give 0, not the catcher
+        integrator = mi.load_dict({"type": "depthlight_objects_only", "inner": path})
+        integrator.room = mitsuba_scene.build_scene(sensor, {**shapes["occluders"], **shapes["catchers"]})
+    rgb, result.seconds["lighting"] = _render_chunks(lit, integrator, spp, seed, "lighting", log)
+    cover_scene = mitsuba_scene.build_scene(sensor, {**shapes["occluders"], **shapes["catchers"],
+                                                     **shapes["coverage"]})
     first_hit = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
     cover, result.seconds["coverage"] = _render_chunks(cover_scene, first_hit, spp, seed, "coverage", log)
     alpha = np.clip(cover[..., 0], 0.0, 1.0)
