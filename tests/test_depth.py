@@ -48,6 +48,28 @@ def test_floor_boundary_is_found_from_the_photo():
     assert np.median(rel) < 0.05
 
 
+
+def test_a_window_reaching_below_the_horizon_is_no_floor_line():
+    # the wall 3 m away carries a clipped window from 5 deg below to 25 deg above the horizon; its lower rim
+    # is the strongest edge of its columns, 5 deg down (a floor point 13.7 m away if taken for the floor line)
+    width, height, h, r = 256, 128, 1.2, 3.0
+    dirs = conventions.panorama_directions(width, height)
+    true = depth.layout_depth(np.full(width, r), height, h, 2.7, 100.0)
+    pts = conventions.camera_position_m(h) + dirs * true[..., None]
+    ldr = np.where((pts[..., 1] < 1e-3)[..., None], 0.05, 0.15).astype(np.float32) * np.ones(3, np.float32)
+    lat = np.degrees(np.arcsin(dirs[..., 1]))
+    lon = np.degrees(np.arctan2(dirs[..., 0], dirs[..., 2]))
+    window = (lat > -5) & (lat < 25) & (np.abs(lon) < 12)
+    ldr[window] = 1.0  # clipped
+    mask = np.zeros((height, width), np.float32)
+    mask[:, 96:160] = 1
+    est = depth.room_prior(ldr, mask, h)
+    # the window's texels keep the wall's distance within 10 % (the boundary rows are quantised to 1.4 deg;
+    # before the fix they were 4.5x too far)
+    rel = np.abs(est[window] - true[window]) / true[window]
+    assert np.median(rel) < 0.1, np.median(rel)
+
+
 def test_file_method_reads_resizes_and_refuses_bad_values(tmp_path):
     mask = np.zeros((32, 64), np.float32)
     good = tmp_path / "d.exr"
