@@ -5,8 +5,12 @@ VENV   ?= .venv
 PYTHON ?= python3
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.depthlight-installed
+# NVIDIA's USD validator, in its own venv (its usd-core must not meet ours): tests/test_validator.py
+NVVAL       ?= .venv-nvval
+NVVAL_STAMP  = $(NVVAL)/.installed
+NVVAL_PIN    = usd-validation-nvidia[usd,numpy]==1.23.0
 
-.PHONY: demo test bench llvm clean
+.PHONY: demo test bench llvm nvval clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,15 +28,23 @@ llvm:
 		  && echo "installed libllvm19" || echo "libllvm19 not installed: Mitsuba will use scalar_rgb"; \
 	else echo "no LLVM >= 17 and not root: Mitsuba will use scalar_rgb"; fi
 
+# never fatal: without the validator tests/test_validator.py skips and says why
+nvval: $(NVVAL_STAMP)
+$(NVVAL_STAMP):
+	@($(PYTHON) -m venv $(NVVAL) && $(NVVAL)/bin/python -m pip install -q --upgrade pip \
+	  && $(NVVAL)/bin/python -m pip install -q '$(NVVAL_PIN)' && touch $(NVVAL_STAMP) \
+	  && echo "installed $(NVVAL_PIN) into $(NVVAL)") \
+	  || echo "$(NVVAL_PIN) not installed: tests/test_validator.py will skip"
+
 demo: $(STAMP) llvm
 	$(VENV)/bin/depthlight run samples/classroom.jpg --fov 90 --camera-height 1.2 \
 	    --object samples/bunny.ply --at 0.4,0.76,2.2 --scale 1.5 --out shots/classroom --force --render --comp
 
-test: $(STAMP) llvm
+test: $(STAMP) llvm nvval
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(VENV)/bin/depthlight bench --stages
 
 clean:
-	rm -rf shots $(VENV)
+	rm -rf shots $(VENV) $(NVVAL)
