@@ -200,3 +200,22 @@ def test_out_of_range_options_are_one_clear_error(option, value):
     ldr = np.full(depth.shape + (3,), 0.3, np.float32)
     with pytest.raises(InvalidParameterError, match=f"light.{option} must be"):
         light.fit_lights(ldr, ldr, np.ones(depth.shape), depth, h, **{"work_width_px": 64, option: value})
+
+
+def test_the_unseen_room_takes_each_surface_class_albedo_from_its_seen_regions():
+    from depthlight_usd.stages import light
+
+    names = ["ceiling", "floor/0", "floor/1", "wall-front"]
+    albedo = np.array([[0.8] * 3, [0.2] * 3, [0.3] * 3, [0.5] * 3])
+    region = np.array([0] * 10 + [1] * 30 + [2] * 10 + [3] * 50)
+    by_class = light._albedo_by_class(albedo, region, names)
+    floor, wall, ceiling = (light.SURFACE_CLASSES.index(c) for c in ("floor", "wall", "ceiling"))
+    np.testing.assert_allclose(by_class[floor], 0.225)           # (30 x 0.2 + 10 x 0.3) / 40
+    np.testing.assert_allclose(by_class[wall], 0.5)
+    np.testing.assert_allclose(by_class[ceiling], light.UNSEEN_ALBEDO[1])   # 0.8, kept under the cap
+    # a class the photo never saw takes the mean of all regions
+    unseen_ceiling = light._albedo_by_class(albedo[1:], region[10:] - 1, names[1:])
+    np.testing.assert_allclose(unseen_ceiling[ceiling], (30 * 0.2 + 10 * 0.3 + 50 * 0.5) / 90)
+    points = np.array([[0, 0.0, 1], [0, 2.5, 1], [1, 1.0, 1], [0, 0.75, 1]])
+    normals = np.array([[0, 1.0, 0], [0, -1.0, 0], [-1, 0.0, 0], [0, 1.0, 0]])   # the last: a table top
+    assert list(light.surface_class(points, normals)) == [floor, ceiling, wall, wall]

@@ -65,6 +65,8 @@ MAX_IMPLIED_ALBEDO = 1.0
 #: missing light is let in when the seen lights alone leave the seen surfaces this much too dark (median)
 MISSING_TRIGGER = 0.1
 MAX_BOUNCE_RATIO = 0.6
+#: the unseen room's surfaces, each with the albedo the seen surfaces of its kind were fitted
+SURFACE_CLASSES = ("floor", "wall", "ceiling")
 #: prior of each basis kind: (mean, sigma) of its scale. Seen lights: today's
 #: estimate, loosely; copies a copying fill made: none, tightly (a hypothesis the
 #: data must show: at sigma 0.5 the fit moved a window's light behind the camera,
@@ -140,9 +142,11 @@ class _UnseenRoom:
         block_index[np.flatnonzero(has)] = np.arange(has.sum())
         self.member_to_rep = block_index[(member_rows // 2) * (width // 2) + member_cols // 2]
         self.transport = None
+        pts = geometry.points_m.reshape(-1, 3)[self.representative]
+        nrm = geometry.normals.reshape(-1, 3)[self.representative]
+        #: each representative's surface class (index into SURFACE_CLASSES): its albedo is its class's
+        self.surface_class = surface_class(pts, nrm)
         if len(self.representative):
-            pts = geometry.points_m.reshape(-1, 3)[self.representative]
-            nrm = geometry.normals.reshape(-1, 3)[self.representative]
             self.transport = geometry.transport(pts, nrm)
 
     def scatter(self, values_rep):
@@ -150,15 +154,46 @@ class _UnseenRoom:
         out[self.block_members] = values_rep[self.member_to_rep]
         return out
 
-    def response(self, source, albedo):
+    def response(self, source, albedo_by_class):
         """Radiance ``(T, 3)`` the unseen surfaces send back when ``source``
-        (``(T, 3)`` radiance at the fit grid) lights them."""
+        (``(T, 3)`` radiance at the fit grid) lights them; ``albedo_by_class``
+        ``(len(SURFACE_CLASSES), 3)``."""
         if self.transport is None:
             return np.zeros_like(source)
+        albedo = np.asarray(albedo_by_class)[self.surface_class]
         first = self.scatter(albedo / np.pi * (self.transport @ source.astype(np.float32)))
         second = self.scatter(albedo / np.pi * (self.transport @ first.astype(np.float32)))
         ratio = np.clip(second.sum() / max(first.sum(), 1e-30), 0.0, MAX_BOUNCE_RATIO)
         return first + second / (1.0 - ratio)
+
+
+def surface_class(points_m, normals):
+    """Index into ``SURFACE_CLASSES`` of each point: floor (facing up, within
+    0.15 m of the floor), ceiling (facing down), wall (the rest, raised tops too)."""
+    ny = np.asarray(normals)[:, 1]
+    cls = np.full(len(ny), SURFACE_CLASSES.index("wall"))
+    cls[(ny > 0.8) & (np.asarray(points_m)[:, 1] < 0.15)] = SURFACE_CLASSES.index("floor")
+    cls[ny < -0.8] = SURFACE_CLASSES.index("ceiling")
+    return cls
+
+
+def _albedo_by_class(albedo, region, region_names):
+    """``(len(SURFACE_CLASSES), 3)``: each class's receiver-weighted mean of
+    the fitted albedos of the seen regions of that class (``floor*``,
+    ``ceiling*``, ``wall-*``), the mean of all where the photo saw none of it,
+    kept in ``UNSEEN_ALBEDO``. A ceiling (0.6-0.8) and a floor (0.15-0.35)
+    differ by 2-4x: one albedo for the whole unseen room made the ceiling
+    behind the camera half as bright as it is (eval room 7, true panorama)."""
+    counts = np.bincount(region, minlength=len(region_names)).astype(np.float64)
+    weighted = albedo * counts[:, None]
+    overall = weighted.sum(axis=0) / max(counts.sum(), 1.0)
+    prefix = {"floor": ("floor",), "ceiling": ("ceiling",), "wall": ("wall-",)}
+    out = np.empty((len(SURFACE_CLASSES), 3))
+    for i, name in enumerate(SURFACE_CLASSES):
+        members = [j for j, n in enumerate(region_names) if n.startswith(prefix[name])]
+        total = counts[members].sum()
+        out[i] = weighted[members].sum(axis=0) / total if total > 0 else overall
+    return np.clip(out, *UNSEEN_ALBEDO)
 
 
 def _fit_with_missing_last(observed, region, n_regions, e0, bases):
@@ -259,7 +294,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     sources = [(name, kind, small(np.where(mask[..., None], boost if kind == "seen" else pano_hdr_acescg,
                                            0.0)).reshape(-1, 3), mask, None)
                for name, kind, mask in found]
-    albedo_unseen = np.full(3, solve.RHO_PRIOR)
+    albedo_unseen = np.full((len(SURFACE_CLASSES), 3), solve.RHO_PRIOR)
     # a missing light's unit: a flat radiance over its region carrying the power of the whole estimate,
     # so its prior says "up to about half the room's light again" whatever its region's size
     power_today = sphere_mean_radiance(hdr_fit)
@@ -275,8 +310,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
                  for (n, k, src, _m, _l), resp in zip(sources, responses)]
         e0 = (transport @ bg_full.astype(np.float32)).astype(np.float64)
         result, missing_used = _fit_with_missing_last(observed, region, len(region_names), e0, bases)
-        counts = np.bincount(region, minlength=len(region_names)).astype(np.float64)
-        albedo_unseen = np.clip((result.albedo * counts[:, None]).sum(axis=0) / counts.sum(), *UNSEEN_ALBEDO)
+        albedo_unseen = _albedo_by_class(result.albedo, region, region_names)
     unseen_small = bg_full - seen_bg + sum(s * r for s, r in zip(result.scales, responses))
     refined = recorded.copy()
     for scale, (_n, kind, _src, mask, level) in zip(result.scales, sources):
@@ -293,7 +327,8 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
                 "set_by": by, "prior": [b.prior_mean, b.prior_sigma]}
                for b, s, e, by in zip(bases, result.scales, result.stderr, result.set_by)],
         albedo={name: [round(float(x), 3) for x in result.albedo[i]] for i, name in enumerate(region_names)},
-        albedo_unseen=[round(float(x), 3) for x in albedo_unseen], missing_light_let_in=missing_used,
+        albedo_unseen={name: [round(float(x), 3) for x in albedo_unseen[i]] for i, name in enumerate(SURFACE_CLASSES)},
+        missing_light_let_in=missing_used,
         residual_rel_median=round(result.residual_rel, 4), residual_rel_median_before=round(result.residual_rel_before, 4),
         energy_ratio=round(energy_after / max(energy_before, 1e-30), 4), iterations=result.iterations,
         status=result.status, seconds=round(time.perf_counter() - start, 3))
