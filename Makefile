@@ -9,8 +9,13 @@ STAMP   = $(VENV)/.depthlight-installed
 NVVAL       ?= .venv-nvval
 NVVAL_STAMP  = $(NVVAL)/.installed
 NVVAL_PIN    = usd-validation-nvidia[usd,numpy]==1.23.0
+# Blender as a Python module, in its own venv (bpy pins its Python: 3.11): tests/test_interop_blender.py
+BPY_VENV   ?= .venv-bpy
+BPY_PYTHON ?= python3.11
+BPY_STAMP   = $(BPY_VENV)/.installed
+BPY_PIN     = bpy==5.0.1
 
-.PHONY: demo test bench llvm nvval clean
+.PHONY: demo test bench llvm nvval bpy-venv clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,15 +41,25 @@ $(NVVAL_STAMP):
 	  && echo "installed $(NVVAL_PIN) into $(NVVAL)") \
 	  || echo "$(NVVAL_PIN) not installed: tests/test_validator.py will skip"
 
+# never fatal: without python3.11 or the wheel tests/test_interop_blender.py skips and says why
+# (.ci/run sets DEPTHLIGHT_REQUIRE_BPY=1: there it fails instead)
+bpy-venv: $(BPY_STAMP)
+$(BPY_STAMP):
+	@(command -v $(BPY_PYTHON) >/dev/null && $(BPY_PYTHON) -m venv $(BPY_VENV) \
+	  && $(BPY_VENV)/bin/python -m pip install -q --upgrade pip \
+	  && $(BPY_VENV)/bin/python -m pip install -q '$(BPY_PIN)' && touch $(BPY_STAMP) \
+	  && echo "installed $(BPY_PIN) into $(BPY_VENV)") \
+	  || echo "$(BPY_PIN) not installed (needs $(BPY_PYTHON)): tests/test_interop_blender.py will skip"
+
 demo: $(STAMP) llvm
 	$(VENV)/bin/depthlight run samples/classroom.jpg --fov 90 --camera-height 1.2 \
 	    --object samples/bunny.ply --at 0.4,0.76,2.2 --scale 1.5 --out shots/classroom --force --render --comp
 
-test: $(STAMP) llvm nvval
+test: $(STAMP) llvm nvval bpy-venv
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(VENV)/bin/depthlight bench --stages
 
 clean:
-	rm -rf shots $(VENV) $(NVVAL)
+	rm -rf shots $(VENV) $(NVVAL) $(BPY_VENV)

@@ -145,3 +145,22 @@ def render(shot_usda: Path, variant=None, **kwargs):
 def sphere_pixels(result, shrink=1.0):
     """Pixels fully covered by an object (coverage 1): interior of silhouettes."""
     return result.aovs["mask"][..., 0] >= shrink - 1e-6
+
+
+def sphere_asset(path: Path, *, radius_m: float, colour=(0.5, 0.5, 0.5), roughness: float = 1.0,
+                 diffuse: bool = True) -> Path:
+    """A USD object file holding one ``Ball`` (defaultPrim): a tessellated
+    sphere mesh of ``radius_m`` resting on its origin, bound to a
+    UsdPreviewSurface of ``colour`` (``diffuse``: specular workflow with black
+    specular, a pure Lambertian) under a ``Looks`` Scope; for ``--object``."""
+    from pxr import Gf, Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/Ball").GetPrim())
+    mesh = _sphere_mesh(stage, "/Ball/Geom", radius_m)
+    UsdGeom.Xformable(mesh).AddTranslateOp().Set(Gf.Vec3d(0.0, radius_m, 0.0))
+    _bind(stage, mesh.GetPrim(), "/Ball/Looks/Surface", colour, roughness, 0.0, diffuse)
+    stage.GetRootLayer().Save()
+    return path

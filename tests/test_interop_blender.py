@@ -1,0 +1,170 @@
+"""The shot in a real DCC: Blender (bpy 5.0.1) imports a DepthLight shot and
+Cycles renders its objects pass, against the Mitsuba delegate.
+
+The shot is built here: the bundled classroom photo at draft quality with
+the bunny (UsdPreviewSurface grey 0.8, roughness 0.6: a glossy dielectric)
+and a diffuse sphere (Lambertian grey 0.5) on the table, on a placed
+catcher. Blender's own Python runs ``tests/bpy_interop_script.py`` in a
+subprocess (``.venv-bpy``, made by ``make bpy-venv``, or the interpreter
+``DEPTHLIGHT_BPY_PYTHON`` names); without one the tests skip, unless
+``DEPTHLIGHT_REQUIRE_BPY=1`` (CI) makes that a failure.
+
+What is checked reads the *meaning* of what was authored, as Blender
+reports it: the camera's horizontal angle, focal length and film width in
+millimetres, position and forward direction; the emitter's texture feeding
+Emission Color through the ``st`` UV map, in the colour space its pixels are
+in; and the objects pass, per object and ACEScg channel, and the ratio of
+the brightness of each object's left and right halves (where the light
+comes from).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import ROOT, SAMPLES
+from render_helpers import sphere_asset
+
+import depthlight_usd
+from depthlight_usd.core import colour, image_io
+
+SCRIPT = Path(__file__).with_name("bpy_interop_script.py")
+FOV_DEG = 90.0
+CAMERA_HEIGHT_M = 1.2
+BALL_RADIUS_M = 0.07
+#: render size and samples of both renderers: 480 x 320 (draft width), 64 spp over >= 150 fully covered
+#: pixels per object puts the noise of each mean well under 1 % (measured)
+RESOLUTION = (480, 320)
+SPP = 64
+#: the issue's bound for a real renderer against ours, per object and channel
+AGREEMENT_REL = 0.10
+#: Blender colour spaces by the primaries of the pixels they mean (EXR ``chromaticities``, red x first)
+BLENDER_SPACE_PRIMARIES = {"ACEScg": (0.713, 0.293), "Linear Rec.709": (0.64, 0.33)}
+
+
+def _bpy_python() -> str:
+    """The Python that has ``bpy``, or skip (fail when DEPTHLIGHT_REQUIRE_BPY=1)."""
+    python = os.environ.get("DEPTHLIGHT_BPY_PYTHON") or str(ROOT / ".venv-bpy" / "bin" / "python")
+    reason = None
+    if not Path(python).exists():
+        reason = f"no Blender Python at {python}: run 'make bpy-venv' (python3.11 and pip install bpy==5.0.1)"
+    else:
+        probe = subprocess.run([python, "-c", "import bpy"], capture_output=True, text=True, timeout=120)
+        if probe.returncode != 0:
+            reason = f"{python} cannot import bpy: {probe.stderr.strip().splitlines()[-1:]}"
+    if reason:
+        if os.environ.get("DEPTHLIGHT_REQUIRE_BPY") == "1":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    return python
+
+
+@pytest.fixture(scope="module")
+def interop(tmp_path_factory):
+    """The shot, the Mitsuba render and what Blender made of it."""
+    from depthlight_usd.render.passes import render_passes
+    from depthlight_usd.render.variant import choose_variant
+    from depthlight_usd.usd.scene import describe_shot, open_shot
+
+    python = _bpy_python()
+    folder = tmp_path_factory.mktemp("interop")
+    ball = sphere_asset(folder / "ball.usda", radius_m=BALL_RADIUS_M, colour=(0.5, 0.5, 0.5))
+    out = folder / "shot"
+    depthlight_usd.run_shot(SAMPLES / "classroom.jpg", out=out, camera_height_m=CAMERA_HEIGHT_M, fov_deg=FOV_DEG,
+                            quality="draft", log=lambda *_: None,
+                            objects=[depthlight_usd.ObjectSpec(str(SAMPLES / "bunny.ply"), (0.4, 0.76, 2.2), 1.5),
+                                     depthlight_usd.ObjectSpec(str(ball), (0.02, 0.76, 2.1), 1.0)])
+    choose_variant(log=lambda *_: None)
+    shot = describe_shot(open_shot(out), resolution=RESOLUTION)
+    mitsuba = render_passes(shot, spp=SPP, seed=0, log=lambda *_: None)
+    args = {"usd": str(out / "shot.usda"), "out_exr": str(folder / "cycles.exr"), "out_json": str(folder / "bl.json"),
+            "resolution": list(RESOLUTION), "window": list(mitsuba.crop), "spp": SPP,
+            "bounces": max(shot.max_depth - 2, 0), "threads": 2}
+    run = subprocess.run([python, str(SCRIPT), "--", json.dumps(args)], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    cycles = image_io.read_image(folder / "cycles.exr")
+    facts = json.loads((folder / "bl.json").read_text())
+    return {"shot": shot, "dir": out, "mitsuba": mitsuba, "cycles": cycles, "facts": facts}
+
+
+def test_camera_comes_through(interop):
+    facts = interop["facts"]
+    assert facts["cameras"] == 1
+    cam = facts["camera"]
+    # float32 attributes: 1e-4 relative
+    assert np.degrees(cam["angle_x_rad"]) == pytest.approx(FOV_DEG, rel=1e-4)
+    assert cam["sensor_fit"] in ("AUTO", "HORIZONTAL")
+    assert cam["sensor_width_mm"] == pytest.approx(36.0, rel=1e-4)   # full-frame film back
+    assert cam["lens_mm"] == pytest.approx(18.0, rel=1e-4)           # 90 degrees over 36 mm
+    assert cam["position_m"] == pytest.approx([0.0, CAMERA_HEIGHT_M, 0.0], abs=1e-6)
+    assert cam["forward"] == pytest.approx([0.0, 0.0, 1.0], abs=1e-6)  # world +Z (docs/conventions.md)
+    assert cam["up"] == pytest.approx([0.0, 1.0, 0.0], abs=1e-6)
+
+
+def test_emitter_texture_feeds_emission_through_st(interop):
+    wiring = interop["facts"]["emitter"]
+    assert wiring["emission_from"] == "TEX_IMAGE"
+    assert wiring["uv_from"] == "UVMAP" and wiring["uv_map"] == "st" and "st" in wiring["mesh_uv_layers"]
+    assert os.path.samefile(wiring["image"], interop["shot"].emitter.texture_path)
+
+
+def test_emitter_texture_colour_space_is_its_pixels(interop):
+    """Blender reads the texture in the colour space its pixels are in (the EXR's own primaries)."""
+    wiring = interop["facts"]["emitter"]
+    oiio = image_io._oiio()
+    chromaticities = oiio.ImageInput.open(wiring["image"]).spec().getattribute("chromaticities")
+    assert chromaticities is not None, "the emission texture has no chromaticities"
+    assert wiring["colorspace"] in BLENDER_SPACE_PRIMARIES, (
+        f"Blender reads the emission texture as {wiring['colorspace']!r}, not as colour")
+    # chromaticities are stored as float32: 1e-3
+    assert tuple(chromaticities[:2]) == pytest.approx(BLENDER_SPACE_PRIMARIES[wiring["colorspace"]], abs=1e-3)
+
+
+def _object_pixels(interop) -> dict:
+    """Fully covered pixels (Mitsuba's ``mask.A`` = 1) of each object, by the bounding box of its projection."""
+    from depthlight_usd.render.passes import project_points
+
+    shot, mask = interop["shot"], interop["mitsuba"].aovs["mask"][..., 0]
+    out = {}
+    for obj in shot.objects:
+        px, _ = project_points(shot.camera, obj.points, shot.resolution)
+        (x0, y0), (x1, y1) = np.floor(px.min(axis=0)).astype(int), np.ceil(px.max(axis=0)).astype(int)
+        box = np.zeros_like(mask, dtype=bool)
+        box[max(y0, 0):y1 + 1, max(x0, 0):x1 + 1] = True
+        out["ball" if "/ball/" in obj.path.lower() else "bunny"] = box & (mask >= 1.0 - 1e-6)
+    return out
+
+
+def test_objects_pass_agrees_with_cycles(interop):
+    """Mean radiance per object and ACEScg channel, and the left/right ratio of
+    each object's brightness, within 10 % of Cycles."""
+    mitsuba_acescg = interop["mitsuba"].aovs["objects"][..., :3]
+    space = interop["facts"]["working_space"]
+    assert space == "Linear Rec.709", f"Blender's working space is {space}; convert it here first"
+    cycles_acescg = colour.rec709_to_acescg(interop["cycles"][..., :3])
+    pixels = _object_pixels(interop)
+    report = {}
+    for name, inside in pixels.items():
+        assert inside.sum() >= 150, (name, int(inside.sum()))
+        ours, theirs = mitsuba_acescg[inside].mean(axis=0), cycles_acescg[inside].mean(axis=0)
+        cols = np.nonzero(inside)[1]
+        left = inside & (np.arange(inside.shape[1])[None, :] < np.median(cols))
+        right = inside & ~left
+        lum_ours, lum_theirs = colour.luminance_acescg(mitsuba_acescg), colour.luminance_acescg(cycles_acescg)
+        ratio_ours = lum_ours[left].mean() / lum_ours[right].mean()
+        ratio_theirs = lum_theirs[left].mean() / lum_theirs[right].mean()
+        report[name] = {"cycles_over_mitsuba": (theirs / ours).round(3).tolist(),
+                        "left_right": [round(float(ratio_ours), 3), round(float(ratio_theirs), 3)]}
+    print("Cycles vs Mitsuba objects pass:", report)
+    for name, r in report.items():
+        assert np.allclose(r["cycles_over_mitsuba"], 1.0, atol=AGREEMENT_REL), (name, r)
+        assert r["left_right"][1] / r["left_right"][0] == pytest.approx(1.0, abs=AGREEMENT_REL), (name, r)
+    # the silhouettes agree: Cycles' alpha over the fully covered pixels is 1 (0.02 for edge-adjacent noise)
+    alpha = interop["cycles"][..., 3]
+    for name, inside in pixels.items():
+        assert alpha[inside].mean() == pytest.approx(1.0, abs=0.02), name
