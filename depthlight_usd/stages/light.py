@@ -19,7 +19,8 @@ Methods (``--light-method``):
     :mod:`depthlight_usd.lightfit.transport` and the bases of
     :mod:`depthlight_usd.lightfit.clusters`, solve
     :mod:`depthlight_usd.lightfit.solve` on up to ``max_receivers`` seen,
-    unclipped receivers; then every texel of the full-resolution estimate
+    unclipped receivers (from a finer grid where the photo covers fewer than
+    ``MIN_SEEN_TEXELS`` texels of the fit's: a narrow lens); then every texel of the full-resolution estimate
     gets its basis' scale (the seen unclipped background keeps scale 1: it
     is observed) and the missing-light regions their fitted radiance.
     Plates that cannot constrain anything (all clipped, all black, fewer
@@ -65,6 +66,8 @@ MAX_IMPLIED_ALBEDO = 1.0
 #: missing light is let in when the seen lights alone leave the seen surfaces this much too dark (median)
 MISSING_TRIGGER = 0.1
 MAX_BOUNCE_RATIO = 0.6
+#: receivers come from a grid on which the photo covers at least this many texels (see _receiver_factor)
+MIN_SEEN_TEXELS = 400
 #: the unseen room's surfaces, each with the albedo the seen surfaces of its kind were fitted
 SURFACE_CLASSES = ("floor", "wall", "ceiling")
 #: prior of each basis kind: (mean, sigma) of its scale. Seen lights: today's
@@ -110,6 +113,20 @@ def _receivers(geometry, ldr_fit, seen_fit, light_fit_mask, max_receivers):
     if len(index) > max_receivers:
         index = index[np.linspace(0, len(index) - 1, max_receivers).round().astype(int)]
     return index
+
+
+def _receiver_factor(seen, factor):
+    """The block size of the grid the receivers come from: the fit's
+    (``factor``), or finer until the photo covers ``MIN_SEEN_TEXELS`` of it
+    (a 20-degree lens covers 36 texels of the 128 x 64 fit grid: 4
+    receivers were left, and the fit skipped the Cornell box)."""
+    height, width = seen.shape
+    f = factor
+    while f > 1 and (latlong_block_mean(seen.astype(np.float64), f) > 0.99).sum() < MIN_SEEN_TEXELS:
+        f -= 1
+        while f > 1 and (width % f or height % f):
+            f -= 1
+    return f
 
 
 def _upsample(small_map, small_weight, width, height):
@@ -250,19 +267,26 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         return latlong_block_mean(np.asarray(a, np.float64), factor)
 
     geometry = RoomGeometry(small(depth_m), camera_height_m)
-    ldr_fit, seen_fit = small(pano_ldr_acescg), small(seen) > 0.99
-    light_fit = small(light_any) > 0
-    receivers = _receivers(geometry, ldr_fit, seen_fit, light_fit, max_receivers)
+    receiver_factor = _receiver_factor(seen, factor)
+
+    def fine(a):
+        return latlong_block_mean(np.asarray(a, np.float64), receiver_factor)
+
+    grid = geometry if receiver_factor == factor else RoomGeometry(fine(depth_m), camera_height_m)
+    ldr_fit, seen_fit = fine(pano_ldr_acescg), fine(seen) > 0.99
+    light_fit = fine(light_any) > 0
+    receivers = _receivers(grid, ldr_fit, seen_fit, light_fit, max_receivers)
     notes = []
-    record = {"method": "fit", "work_px": list(geometry.shape[::-1]), "receivers": int(len(receivers))}
+    record = {"method": "fit", "work_px": list(geometry.shape[::-1]), "receiver_px": list(grid.shape[::-1]),
+              "receivers": int(len(receivers))}
     min_receivers = max(16, int(MIN_RECEIVERS_AT_128 * (geometry.shape[1] / 128) ** 2))
     if len(receivers) < min_receivers:
         notes.append(f"light fit skipped: only {len(receivers)} usable receivers (all clipped, black or unseen); "
                      "the HDR estimate is kept")
         record.update(skipped=True, seconds=round(time.perf_counter() - start, 3))
         return LightFit(np.asarray(pano_hdr_acescg, np.float32), record, notes)
-    transport = geometry.transport(geometry.points_m.reshape(-1, 3)[receivers],
-                                   geometry.normals.reshape(-1, 3)[receivers])       # (R, H*W)
+    transport = geometry.transport(grid.points_m.reshape(-1, 3)[receivers],
+                                   grid.normals.reshape(-1, 3)[receivers])           # (R, H*W)
     # a receiver brighter than any diffuse surface could be under the estimate's whole light (albedo > 1:
     # a sky, a lamp shade, a screen) emits rather than reflects: it is no evidence of the light
     hdr_fit = small(pano_hdr_acescg)
@@ -277,8 +301,8 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
                      "the estimate's light could make any surface: sky or lamps); the HDR estimate is kept")
         record.update(skipped=True, seconds=round(time.perf_counter() - start, 3))
         return LightFit(np.asarray(pano_hdr_acescg, np.float32), record, notes)
-    points = geometry.points_m.reshape(-1, 3)[receivers]
-    normals = geometry.normals.reshape(-1, 3)[receivers]
+    points = grid.points_m.reshape(-1, 3)[receivers]
+    normals = grid.normals.reshape(-1, 3)[receivers]
     observed = ldr_fit.reshape(-1, 3)[receivers]
     unseen_fit = (small(unseen_room) > 0.5) & ~(small(seen_light) > 0)
     room = _UnseenRoom(geometry, unseen_fit)
@@ -342,7 +366,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     notes.append(f"light fit: {len(receivers)} receivers, residual {100 * result.residual_rel_before:.0f} % -> "
                  f"{100 * result.residual_rel:.0f} %, energy x{record['energy_ratio']:.2f}; set by the data: "
                  f"{', '.join(data_set) or 'none'}")
-    panel = _panel_arrays(geometry, region, result, e0, bases, receivers, ldr_fit, seen_fit)
+    panel = _panel_arrays(grid, region, result, e0, bases, receivers, ldr_fit, seen_fit)
     return LightFit(refined, record, notes, panel)
 
 
