@@ -12,6 +12,7 @@ from depthlight_usd.core import conventions, image_io
 from depthlight_usd.stages import camera as camera_stage
 from depthlight_usd.stages import emitter as emitter_stage
 from depthlight_usd.stages.shot import author_render_settings
+from depthlight_usd.usd.authoring import lens_units_from_mm
 
 
 def make_shot(folder: Path, *, radiance_acescg, depth_m=3.0, camera_height_m=1.2, fov_deg=90.0, tilt_deg=0.0,
@@ -45,9 +46,10 @@ def make_shot(folder: Path, *, radiance_acescg, depth_m=3.0, camera_height_m=1.2
     xf.AddTranslateOp().Set(Gf.Vec3d(*conventions.camera_position_m(camera_height_m)))
     xf.AddRotateYOp().Set(180.0)
     xf.AddRotateXOp().Set(float(tilt_deg))
-    cam.CreateHorizontalApertureAttr(camera_stage.HORIZONTAL_APERTURE_MM)
-    cam.CreateVerticalApertureAttr(camera_stage.HORIZONTAL_APERTURE_MM * resolution[1] / resolution[0])
-    cam.CreateFocalLengthAttr(float(camera_stage.focal_length_mm(fov_deg)))
+    aperture_mm = camera_stage.HORIZONTAL_APERTURE_MM  # USD lens lengths: tenths of a scene unit
+    cam.CreateHorizontalApertureAttr(lens_units_from_mm(aperture_mm))
+    cam.CreateVerticalApertureAttr(lens_units_from_mm(aperture_mm * resolution[1] / resolution[0]))
+    cam.CreateFocalLengthAttr(lens_units_from_mm(camera_stage.focal_length_mm(fov_deg)))
     cam.CreateClippingRangeAttr(Gf.Vec2f(*camera_stage.CLIPPING_RANGE_M))
     mesh = emitter_stage.build_mesh(depth_m, camera_height_m, face_budget)
     emitter_stage.author_emitter(stage, mesh, "./pano_hdr.exr")

@@ -512,3 +512,20 @@ def test_white_glossy_sphere_conserves_energy_in_a_furnace(tmp_path):
     # 2 %: noise as in the Lambertian furnace test, and the perspective view's slight departure from
     # cosine-weighted view angles (fov 40)
     assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02)
+
+
+def test_held_out_catcher_in_scalar_agrees_with_llvm(tmp_path):
+    """The objects-only integrator (Python, per sample) runs in scalar_rgb too and
+    gives the llvm variant's picture of a sphere on a catcher."""
+    if not llvm_available():
+        pytest.skip("no LLVM >= 17 here: llvm_ad_rgb unavailable")
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY, 16, 32), resolution=(10, 10), fov_deg=40.0,
+                     max_depth=3, spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.4}],
+                     catchers=[{"y": 0.8, "centre_xz": (0.0, 2.0), "half_size": 1.0, "albedo": (0.5, 0.5, 0.5)}])
+    scalar, llvm = render(shot, variant="scalar_rgb", spp=16), render(shot, variant="llvm_ad_rgb", spp=16)
+    inside = sphere_pixels(llvm)
+    assert np.array_equal(sphere_pixels(scalar), inside) and inside.sum() >= 12
+    # 5 %: two independent 16 spp estimates over >= 12 pixels (std of each mean ~1.5 %)
+    assert scalar.aovs["objects"][..., :3][inside].mean() == pytest.approx(
+        llvm.aovs["objects"][..., :3][inside].mean(), rel=0.05)
+    assert (scalar.aovs["objects"][~inside & (scalar.aovs["mask"][..., 0] == 0)] == 0).all()

@@ -119,7 +119,8 @@ def register_holdout():
 
             first = scene.ray_intersect(mi.Ray3f(ray), active)
             room = self.room.ray_intersect(mi.Ray3f(ray), active)
-            on_object = first.is_valid() & (~room.is_valid() | (first.t < room.t * (1.0 - OBJECT_FIRST_REL)))
+            # dr.select, not ~: in scalar variants the masks are Python bools
+            on_object = first.is_valid() & dr.select(room.is_valid(), first.t < room.t * (1.0 - OBJECT_FIRST_REL), True)
             spec, valid, aovs = self.inner.sample(scene, sampler, ray, medium, active & on_object)
             return dr.select(on_object, spec, 0.0), valid, aovs
 
