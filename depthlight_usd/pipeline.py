@@ -11,7 +11,6 @@ from __future__ import annotations
 import errno
 import math
 import os
-import shutil
 import time
 from contextlib import contextmanager
 from dataclasses import replace
@@ -22,7 +21,7 @@ import numpy as np
 
 from depthlight_usd.comp import stage as comp_stage
 from depthlight_usd.core import interrupts, layout, logs
-from depthlight_usd.core.commit import WorkFolder, detach, recover
+from depthlight_usd.core.commit import WorkFolder, detach, needs_recovery, recover
 from depthlight_usd.core.conventions import camera_position_m
 from depthlight_usd.core.image_io import HDR_EXTENSIONS, image_orientation, image_size
 from depthlight_usd.core.layout import ALL_STAGES, ORDER, RENDER_ORDER
@@ -274,11 +273,6 @@ def _user_errors(out: Path, input_path: str | None = None):
     except DepthLightError as exc:
         exc.args = (user_paths(str(exc)),)
         raise
-    except shutil.Error as exc:
-        problems = exc.args[0] if exc.args and isinstance(exc.args[0], list) else [(out, out, str(exc))]
-        src, _dst, why = problems[0]
-        raise OutputPathError(f"cannot copy {user_paths(str(src))}: {user_paths(str(why))}; nothing was written, "
-                              f"{out} is as it was") from None
     except OSError as exc:
         where = user_paths(str(exc.filename)) if exc.filename else str(out)
         hint = _OS_HINTS.get(exc.errno, "check that path")
@@ -338,14 +332,17 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
     ``force_overwrite``."""
     spec = STAGES[stage_name]
     preset = get_preset(params.quality)
-    record = _record_for(spec, params, shot_dir)
+    with _usd_diagnostics_silenced():  # the render's inputs come from USD's dependency walk, which warns on stderr
+        record = _record_for(spec, params, shot_dir)
     previous = stored_record(shot_dir, spec)
     outputs_exist = all((shot_dir / rel).exists() for rel in spec.outputs)
     edited = edited_files(shot_dir, spec.outputs)
     if not force and previous is not None and previous.get("hash") == record["hash"] and outputs_exist:
         _note_outputs(shot_dir, spec, stage_name, only_missing=True)
-        notes = [f"{rel} was edited since the {stage_name} stage wrote it: kept" for rel in edited]
-        return {"stage": stage_name, "skipped": True, "seconds": 0.0, "outputs": list(spec.outputs), "notes": notes}
+        for rel in edited:
+            logs.LOGGER.warning(f"warning: {rel} was edited since the {stage_name} stage wrote it: kept (see "
+                                f"'depthlight status')")
+        return {"stage": stage_name, "skipped": True, "seconds": 0.0, "outputs": list(spec.outputs), "notes": []}
     if edited and not force_overwrite:
         raise ShotStateError(f"{shot_dir / edited[0]} was edited since the {stage_name} stage wrote it, and this run "
                              f"would replace it; nothing was written: keep the edit (leave the {stage_name} stage's "
@@ -428,10 +425,17 @@ def _pipeline(order, params: ShotParams, out: Path, log: Callable, *, force_stag
 def _check_composes(shot_dir: Path) -> None:
     """The render and the composite read the composed shot: a layer that
     fails (truncated, a missing file, a cycle) stops them in one line."""
+    from pxr import UsdUtils
+
     problem = composition_problem(shot_dir / SHOT_LAYER)
     if problem:
         raise ShotStateError(f"{shot_dir / SHOT_LAYER} does not compose: {problem} (fix that file, or re-create it "
                              f"with 'depthlight run ... --force --force-overwrite')")
+    with _usd_diagnostics_silenced():
+        _layers, _assets, unresolved = UsdUtils.ComputeAllDependencies(str(shot_dir / SHOT_LAYER))
+    if unresolved:
+        raise ShotStateError(f"{unresolved[0]} is missing, and {shot_dir / SHOT_LAYER} needs it (restore it, or "
+                             f"re-create it with 'depthlight run ... --force')")
 
 
 def _check_objects(shot_dir: Path, params: ShotParams, log: Callable) -> None:
@@ -630,6 +634,9 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     shot_dir, note = _resolve_out(shot_dir)
     if note:
         log(note)
+    if needs_recovery(shot_dir):
+        with _user_errors(shot_dir), _shot_lock(shot_dir, log, wait):
+            pass  # an interrupted commit left the shot in the journal's hands: finish it first
     load_params(shot_dir, required=False)  # a shot at all (else one line) before taking its lock
     with _user_errors(shot_dir), _shot_lock(shot_dir, log, wait):
         return _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_overwrite,

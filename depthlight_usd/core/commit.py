@@ -123,6 +123,16 @@ def journal_path(out: Path) -> Path:
     return out.with_name(f".{out.name}.commit")
 
 
+def needs_recovery(out: Path) -> bool:
+    """Whether :func:`recover` has a commit to finish or a parked shot to
+    restore for ``out`` (so a command on a shot that seems gone runs it first)."""
+    if journal_path(out).exists():
+        return True
+    if out.exists() or not out.parent.is_dir():
+        return False
+    return any((m := _LEGACY_NAME.match(p.name)) and m["name"] == out.name and m["pid"] for p in out.parent.iterdir())
+
+
 def recover(out: Path, log) -> None:
     """Under the lock, before a run: finish or roll back a commit a dead
     process left (its journal), and remove the work folders of dead
@@ -194,9 +204,10 @@ def tree_bytes(folder: Path) -> int:
     return sum(p.lstat().st_size for p in folder.rglob("*") if p.is_file() and not p.is_symlink())
 
 
-def link_tree(src: Path, dst: Path) -> None:
-    """``dst`` (existing, empty) gets ``src``'s folders, hard links to its
-    files (a copy where the file system refuses links) and its symlinks."""
+def clone_tree(src: Path, dst: Path, *, link: bool) -> None:
+    """``dst`` (existing, empty) gets ``src``'s folders, its symlinks, and its
+    files as hard links (``link``; a copy where the file system refuses
+    links) or copies; the first error (a full disk) stops it."""
     for root, dirs, files in os.walk(src):
         rel = Path(root).relative_to(src)
         for name in dirs:
@@ -211,12 +222,14 @@ def link_tree(src: Path, dst: Path) -> None:
             source, target = Path(root) / name, dst / rel / name
             if source.is_symlink():
                 os.symlink(os.readlink(source), target)
-                continue
-            try:
-                os.link(source, target)
-            except OSError as exc:
-                if exc.errno not in (errno.EPERM, errno.EXDEV, errno.EMLINK, errno.ENOTSUP, errno.EOPNOTSUPP):
-                    raise
+            elif link:
+                try:
+                    os.link(source, target)
+                except OSError as exc:
+                    if exc.errno not in (errno.EPERM, errno.EXDEV, errno.EMLINK, errno.ENOTSUP, errno.EOPNOTSUPP):
+                        raise
+                    shutil.copy2(source, target)
+            else:
                 shutil.copy2(source, target)
 
 
@@ -254,10 +267,7 @@ class WorkFolder:
         try:
             if self.existed:
                 shutil.copystat(out, self.path)
-                if mode == "copy":
-                    shutil.copytree(out, self.path, symlinks=True, dirs_exist_ok=True)
-                else:
-                    link_tree(out, self.path)
+                clone_tree(out, self.path, link=mode == "link")
             else:
                 os.chmod(self.path, 0o777 & ~current_umask())  # mkdtemp makes 0700: a new shot honours the umask
         except BaseException:
@@ -320,7 +330,12 @@ class WorkFolder:
             os.fsync(fh.fileno())
         os.replace(tmp, journal)
         os.rename(self.out, old)
-        os.rename(self.path, self.out)
+        try:
+            os.rename(self.path, self.out)
+        except BaseException:
+            os.rename(old, self.out)  # alive to see it fail: put the old shot back now
+            journal.unlink()
+            raise
         journal.unlink()
         shutil.rmtree(old, ignore_errors=True)
 

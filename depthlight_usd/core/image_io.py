@@ -109,8 +109,9 @@ def _header(path):
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        oiio.geterror()
-        raise InputFileError(f"cannot read image header: {path}")
+        said = " ".join(oiio.geterror().split())
+        raise InputFileError(f"{path} is damaged or truncated, or not an image: {said or 'no header'} (re-export "
+                             f"the file)")
     spec = inp.spec()
     inp.close()
     return spec

@@ -46,6 +46,7 @@ class _State:
         self.groups: set = set()
         self.critical = 0
         self.pending: int | None = None
+        self.stderr_fd = 2  # a copy of the process's stderr, made at install: fd 2 may point elsewhere a moment
 
 
 _STATE = _State()
@@ -68,6 +69,7 @@ def install() -> None:
         if signal.getsignal(signum) != signal.SIG_IGN:  # one ignored from the start (nohup, a script's `cmd &`) stays so
             signal.signal(signum, _noted)
     signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+    _STATE.stderr_fd = os.dup(2)
     _STATE.installed = True
     threading.Thread(target=_watch, args=(read_fd,), name="depthlight-signals", daemon=True).start()
 
@@ -93,7 +95,7 @@ def _write_line(text: str) -> None:
     interrupted thread may hold)."""
     if sys.stdout is not None and sys.stdout.isatty():
         os.write(1, b"\n")  # end a live progress bar's line first
-    os.write(2, f"depthlight: {text}\n".encode(errors="replace"))
+    os.write(_STATE.stderr_fd, f"depthlight: {text}\n".encode(errors="replace"))
 
 
 def _finish(signum: int, written: bool) -> None:

@@ -114,7 +114,12 @@ def run_outpainter(seen_pano_acescg: np.ndarray, mask_seen: np.ndarray, fov_deg:
                    timeout_s: float = 600.0) -> np.ndarray:
     """The panorama (ACEScg) filled by the command (module docstring)."""
     from depthlight_usd.core import image_io
-    from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_decode, srgb_encode
+    from depthlight_usd.core.colour import (
+        acescg_to_rec709,
+        rec709_to_acescg,
+        srgb_decode,
+        srgb_encode,
+    )
 
     args = parse_command(command)
     if not (timeout_s and float(timeout_s) > 0):
