@@ -222,3 +222,21 @@ def test_unreadable_mesh_is_one_line_input_error(tmp_path):
     with pytest.raises(InputFileError, match="cannot be read as a mesh") as info:
         mesh_to_usd(src, tmp_path / "junk.usda", "junk")
     assert "\n" not in str(info.value)
+
+
+def test_converted_mesh_keeps_its_arrays_in_a_crate_sublayer(tmp_path):
+    from pxr import Sdf
+
+    from depthlight_usd.core import layout
+
+    src = tmp_path / "tri.obj"
+    src.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 4 2\nf 2 4 3\n")
+    text, crate = (tmp_path / p.split("/", 1)[1] for p in layout.asset_layers("tetra"))  # assets/<name>/...
+    stage, mesh, points, _faces, normals = _converted(src, text.parent, "tetra")
+    assert crate.is_file() and len(points) == 4 and normals is not None
+    assert list(stage.GetRootLayer().subLayerPaths) == [f"./{crate.name}"]
+    for name in ("points", "faceVertexCounts", "faceVertexIndices", "normals"):
+        stack = mesh.GetPrim().GetAttribute(name).GetPropertyStack()
+        assert [spec.layer.GetFileFormat() for spec in stack] == [Sdf.FileFormat.FindByExtension("usdc")], name
+    # the text layer keeps the prims, the material and the cleaning record, and no array
+    assert "point3f[] points" not in text.read_text() and "dictionary cleaning" in text.read_text()
