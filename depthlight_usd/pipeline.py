@@ -51,8 +51,8 @@ STAGES = {**SPECS, "render": render_stage.SPEC, "comp": comp_stage.SPEC}
 INPUT_KINDS = ("auto", "photo", "pano-ldr", "pano-hdr")
 OBJECT_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz", ".ply", ".obj")
 SHOT_LAYER = layout.SHOT
-#: the smallest side of an input image, pixels: below it there is no room to see (a 1x1 "photo")
-MIN_IMAGE_SIDE_PX = 16
+#: the smallest side of an input image, pixels: below it nothing of a room is seen (a 1x1 "photo"); 8x6 still works
+MIN_IMAGE_SIDE_PX = 4
 #: the most elongated photo accepted (long side over short side): beyond it the render is a sliver (480x3)
 MAX_PHOTO_ASPECT = 8.0
 #: objects larger than this (metres, largest extent) are a unit mistake, not a prop in a room
