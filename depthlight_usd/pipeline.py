@@ -110,6 +110,11 @@ def validate(params: ShotParams) -> ShotParams:
             raise InputFileError(f"object file not found: {opath} (check the --object path)")
         if opath.suffix.lower() not in OBJECT_EXTENSIONS:
             raise InputFileError(f"object {opath} is not USD, PLY or OBJ (use one of {', '.join(OBJECT_EXTENSIONS)})")
+        if opath.suffix.lower() == ".obj":
+            line = _non_finite_obj_vertex(opath)
+            if line:
+                raise InputFileError(f"object {opath} has a vertex with NaN or infinite coordinates at line {line}; "
+                                     f"fix it in your DCC and export it again")
         if opath.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz"):
             problem = composition_problem(opath.resolve())
             if problem:
@@ -135,6 +140,20 @@ def validate(params: ShotParams) -> ShotParams:
     resolved = replace(params, input_path=str(path), input_kind=kind, objects=objects, depth_file=depth_file)
     check_stage_options(resolved)
     return resolved
+
+
+def _non_finite_obj_vertex(path: Path) -> int | None:
+    """The line number of an OBJ file's first ``v`` line with a NaN or
+    infinite coordinate (the mesh reader would drop it and report no faces)."""
+    with open(path, errors="replace") as fh:
+        for number, line in enumerate(fh, start=1):
+            if line.startswith("v "):
+                try:
+                    if not all(math.isfinite(float(x)) for x in line.split()[1:4]):
+                        return number
+                except ValueError:
+                    return None  # not a number at all: the mesh reader says what it cannot read
+    return None
 
 
 def _check_image_size(path: Path, kind: str) -> None:
@@ -375,22 +394,23 @@ def _note_outputs(shot_dir: Path, spec, stage_name: str, only_missing: bool) -> 
 class _Transaction:
     """A work folder for ``out`` (:class:`~depthlight_usd.core.commit.WorkFolder`):
     ``copy`` for the estimation stages, ``link`` for render and comp (hard
-    links: only what they add takes space); an interrupt removes it."""
+    links: only what they add takes space); an interrupt removes it, and one
+    during the swap waits for its end."""
 
     def __init__(self, out: Path, mode: str):
         self.out = out
         self.folder = WorkFolder(out, mode)
         self.work = self.folder.path
-        interrupts.set_work(self.work, out)
 
     def commit(self) -> None:
         with interrupts.critical():
             self.folder.commit()
-            interrupts.set_work(None, self.out)
+            interrupts.set_work(self.folder.old, self.out, committed=True)
+        self.folder.discard_old()
+        interrupts.set_work(None, self.out, committed=True)
 
     def abort(self) -> None:
         self.folder.abort()
-        interrupts.set_work(None, self.out)
 
 
 def _pipeline(order, params: ShotParams, out: Path, log: Callable, *, force_stages: bool, mode: str = "copy",

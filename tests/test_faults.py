@@ -323,7 +323,7 @@ def test_a_signal_while_importing_is_one_line(shot):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=HANG_S)
     assert proc.returncode == 130
-    _one_line(err, "interrupted (SIGINT); nothing was written")
+    _one_line(err, "interrupted (SIGINT); no shot was being written")
 
 
 def test_a_signal_while_waiting_for_the_lock_is_one_line(shot):
@@ -660,6 +660,15 @@ def test_a_missing_texture_names_the_shots_file(shot, capsys):
     _one_line(err, str(shot / layout.PANO_HDR), "is missing")
 
 
+def test_an_obj_with_a_nan_vertex_names_the_line(photo_file, tmp_path, capsys):
+    obj = tmp_path / "broken.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 0 nan 1\nf 1 2 3\n")
+    code, _, err = _run_main(["run", str(photo_file), "--camera-height", "1.5", "--object", str(obj), "--out",
+                              str(tmp_path / "shot")], capsys)
+    assert code == 1
+    _one_line(err, str(obj), "NaN or infinite coordinates at line 3")
+
+
 @pytest.mark.parametrize("size", [(1, 1), (30000, 200)])
 def test_a_degenerate_photo_is_one_line_naming_its_size(tmp_path, capsys, size):
     width, height = size
@@ -714,6 +723,15 @@ def test_force_refuses_a_folder_that_is_not_a_shot(photo_file, tmp_path, capsys)
     assert code == 1
     _one_line(err, "not a shot", "choose another --out")
     assert [p.name for p in folder.iterdir()] == ["IMG_0001.jpg"]
+
+
+def test_render_writes_only_what_it_adds(shot):
+    """render works on hard links: no file of the shot is copied (each keeps its inode) but those it writes."""
+    inodes = {p: p.stat().st_ino for p in shot.rglob("*") if p.is_file()}
+    pipeline.run_stage("render", shot, log=lambda *_: None)
+    changed = {str(p.relative_to(shot)) for p, ino in inodes.items() if p.stat().st_ino != ino}
+    assert changed <= {".depthlight/outputs.json", layout.SHOT, layout.RENDER_LAYER}, changed
+    assert (shot / layout.AOVS).is_file() and _leftovers(shot) == []
 
 
 def test_comp_writes_only_what_it_adds(rendered_shot, tmp_path, capsys):

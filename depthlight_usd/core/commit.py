@@ -16,7 +16,8 @@ only what they add takes space). The commit, under the shot's lock
    (Linux >= 3.15, glibc >= 2.28 or the raw system call), so readers see the
    old shot or the new one and nothing between; checks the old one once
    more (a file created during the swap is swapped back with it);
-3. removes the old shot, now at the work folder's name.
+3. removes the old shot, now at the work folder's name (outside the
+   critical section: cut there, the next run removes it).
 
 Where the exchange is not supported (another OS, a file system without it)
 the fallback is two renames with a journal ``.NAME.commit`` written first:
@@ -38,6 +39,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from depthlight_usd.core import interrupts
 from depthlight_usd.errors import OutputPathError
 
 _RENAME_NOREPLACE, _RENAME_EXCHANGE = 1, 2
@@ -264,6 +266,8 @@ class WorkFolder:
                 raise OutputPathError(f"not enough free space in {out.parent} for the working copy of {out}: "
                                       f"{need / 2**20:.0f} MiB needed, {free / 2**20:.0f} MiB free (free some space)")
         self.path = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-{start}-", dir=out.parent))
+        self.old: Path | None = None
+        interrupts.set_work(self.path, out)  # from here an interrupt removes it
         try:
             if self.existed:
                 shutil.copystat(out, self.path)
@@ -278,9 +282,9 @@ class WorkFolder:
         return _first_difference(self.before, snapshot(self.out))
 
     def commit(self) -> None:
-        """Put the work folder at ``out`` (module docstring); OutputPathError
-        when ``out`` changed meanwhile (the work folder is then left for
-        :meth:`abort`)."""
+        """Put the work folder at ``out`` (module docstring, steps 1 and 2);
+        OutputPathError when ``out`` changed meanwhile (the work folder is
+        then left for :meth:`abort`). :meth:`discard_old` does step 3."""
         out = self.out
         if self.existed != out.is_dir() or (self.existed and self._changed_by_others()):
             what = self._changed_by_others() if out.is_dir() else f"{out} was removed"
@@ -303,7 +307,7 @@ class WorkFolder:
             exchange(self.path, out)  # a file arrived during the swap: the user's version goes back
             raise OutputPathError(f"{out} changed while this run committed ({late}); nothing was replaced and "
                                   f"your files are kept: run again")
-        shutil.rmtree(self.path, ignore_errors=True)
+        self.old = self.path
 
     def _move_new(self) -> None:
         try:
@@ -337,7 +341,13 @@ class WorkFolder:
             journal.unlink()
             raise
         journal.unlink()
-        shutil.rmtree(old, ignore_errors=True)
+        self.old = old
+
+    def discard_old(self) -> None:
+        """Remove the shot the commit replaced (nothing for a new shot)."""
+        if self.old is not None:
+            shutil.rmtree(self.old, ignore_errors=True)
 
     def abort(self) -> None:
         shutil.rmtree(self.path, ignore_errors=True)
+        interrupts.set_work(None, self.out)

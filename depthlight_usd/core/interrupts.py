@@ -43,6 +43,7 @@ class _State:
         self.installed = False
         self.work: Path | None = None
         self.out: Path | None = None
+        self.committed = False
         self.groups: set = set()
         self.critical = 0
         self.pending: int | None = None
@@ -99,22 +100,28 @@ def _write_line(text: str) -> None:
 
 
 def _finish(signum: int, written: bool) -> None:
+    """Kill the command groups, remove the folder registered (the work, or
+    after a commit the shot it replaced), say what state the shot is in,
+    end the process."""
     name = signal.Signals(signum).name
     kill_groups()
-    if written:
+    if _STATE.work is not None:
+        shutil.rmtree(_STATE.work, ignore_errors=True)
+    if written or _STATE.committed:
         _write_line(f"interrupted ({name}) after the commit: {_STATE.out} holds the new, complete shot")
     elif _STATE.work is not None:
-        shutil.rmtree(_STATE.work, ignore_errors=True)
         _write_line(f"interrupted ({name}); nothing was written, {_STATE.out} is as it was")
     else:
-        _write_line(f"interrupted ({name}); nothing was written")
+        _write_line(f"interrupted ({name}); no shot was being written")
     os._exit(128 + signum)
 
 
-def set_work(work: Path | None, out: Path | None = None) -> None:
-    """The work folder an interrupt removes (None: none now) and the shot it is for."""
+def set_work(work: Path | None, out: Path | None = None, committed: bool = False) -> None:
+    """The folder an interrupt removes (the work folder; after a commit the
+    shot it replaced; None: none), the shot it is for, and whether that shot
+    was just committed (what the line says)."""
     with _STATE.lock:
-        _STATE.work, _STATE.out = work, out
+        _STATE.work, _STATE.out, _STATE.committed = work, out, committed
 
 
 @contextmanager
