@@ -35,6 +35,7 @@ from depthlight_usd.core.records import (
     read_manifest,
     write_manifest,
 )
+from depthlight_usd.core.stderr import native_stderr_silenced
 from depthlight_usd.errors import (
     DepthLightError,
     InputFileError,
@@ -170,33 +171,13 @@ def _check_image_size(path: Path, kind: str) -> None:
                              f"{MAX_PHOTO_ASPECT:g}:1 (a 360 panorama is 2:1: --input-kind pano-ldr)")
 
 
-@contextmanager
-def _usd_diagnostics_silenced():
-    """USD prints its composition warnings on the process's stderr; while we
-    collect them to report in one line, they go to /dev/null."""
-    import sys
-
-    for stream in (sys.stdout, sys.stderr):
-        if stream is not None:
-            stream.flush()
-    saved = os.dup(2)
-    null = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(null, 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(null)
-
-
 def composition_problem(usd_path: Path) -> str | None:
     """USD's first composition error of the stage at ``usd_path`` (a syntax
     error, a missing sublayer, reference or payload, a cycle) as one line,
     or None when it composes cleanly."""
     from pxr import Tf, Usd
 
-    with _usd_diagnostics_silenced():
+    with native_stderr_silenced():
         try:
             stage = Usd.Stage.Open(str(usd_path))
         except Tf.ErrorException as exc:
@@ -351,7 +332,7 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
     ``force_overwrite``."""
     spec = STAGES[stage_name]
     preset = get_preset(params.quality)
-    with _usd_diagnostics_silenced():  # the render's inputs come from USD's dependency walk, which warns on stderr
+    with native_stderr_silenced():  # the render's inputs come from USD's dependency walk, which warns on stderr
         record = _record_for(spec, params, shot_dir)
     previous = stored_record(shot_dir, spec)
     outputs_exist = all((shot_dir / rel).exists() for rel in spec.outputs)
@@ -451,7 +432,7 @@ def _check_composes(shot_dir: Path) -> None:
     if problem:
         raise ShotStateError(f"{shot_dir / SHOT_LAYER} does not compose: {problem} (fix that file, or re-create it "
                              f"with 'depthlight run ... --force --force-overwrite')")
-    with _usd_diagnostics_silenced():
+    with native_stderr_silenced():
         _layers, _assets, unresolved = UsdUtils.ComputeAllDependencies(str(shot_dir / SHOT_LAYER))
     if unresolved:
         raise ShotStateError(f"{unresolved[0]} is missing, and {shot_dir / SHOT_LAYER} needs it (restore it, or "
@@ -464,7 +445,7 @@ def _check_objects(shot_dir: Path, params: ShotParams, log: Callable) -> None:
     object under the floor or covering no pixel of the photo a warning."""
     from pxr import Usd, UsdGeom
 
-    with _usd_diagnostics_silenced():
+    with native_stderr_silenced():
         stage = Usd.Stage.Open(str(shot_dir / layout.OBJECTS_LAYER))
     cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
     root = stage.GetPrimAtPath(layout.OBJECTS_PATH)

@@ -370,7 +370,7 @@ def test_a_truncated_jpeg_is_one_line_naming_it(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("suffix", [".png", ".exr"])
-def test_a_truncated_png_or_exr_is_one_line_naming_it(tmp_path, capsys, suffix):
+def test_a_truncated_png_or_exr_is_one_line_naming_it(tmp_path, capfd, suffix):
     full = tmp_path / f"full{suffix}"
     if suffix == ".png":
         write_photo(full, synthetic_photo())
@@ -378,11 +378,11 @@ def test_a_truncated_png_or_exr_is_one_line_naming_it(tmp_path, capsys, suffix):
         image_io.write_exr(full, np.ones((32, 64, 3), np.float32), force_float=True)
     cut = tmp_path / f"cut{suffix}"
     cut.write_bytes(full.read_bytes()[: full.stat().st_size * 2 // 3])
+    # capfd: the file descriptors, where libpng printed "libpng error: ..." of its own before
     code, _, err = _run_main(["run", str(cut), "--camera-height", "1.5", "--quality", "draft", "--out",
-                              str(tmp_path / "shot")], capsys)
+                              str(tmp_path / "shot")], capfd)
     assert code == 1
-    line = err.strip().splitlines()[-1]  # libpng itself prints "libpng error: ..." on stderr first
-    _one_line(line, str(cut), "damaged or truncated")
+    _one_line(err, str(cut), "damaged or truncated")
 
 
 def test_a_truncated_layer_is_refused_by_render_in_one_line(shot, capsys):

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from depthlight_usd.core.colour import ACESCG_INTEROP_ID, AP1_CHROMATICITIES, HALF_MAX
+from depthlight_usd.core.stderr import native_stderr_silenced
 from depthlight_usd.errors import InputFileError, NonFiniteImageError
 
 #: Extensions treated as high dynamic range (linear) on input.
@@ -60,7 +61,8 @@ def read_image(path, *, what: str = "image") -> np.ndarray:
         if spec.width < 1 or spec.height < 1:
             raise InputFileError(f"{what} has no pixels: {path}")
         orientation = spec.get_int_attribute("Orientation", 1)
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        with native_stderr_silenced():  # libpng prints its error there too; it comes back through geterror
+            pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
         problem = inp.geterror()
     finally:
         inp.close()
