@@ -193,6 +193,24 @@ def test_a_file_added_to_the_shot_during_a_run_is_kept(shot, monkeypatch, capsys
     assert _leftovers(shot) == []
 
 
+def test_a_folder_made_at_a_new_shots_path_during_the_run_is_kept(base_shot, tmp_path, monkeypatch, capsys):
+    """Without --force too: what a user puts at OUT while the run works is never replaced."""
+    out = tmp_path / "new"
+    original = pipeline.execute
+
+    def execute(name, *args, **kwargs):
+        if name == "shot":
+            out.mkdir()
+            (out / "notes.txt").write_text("mine")
+        return original(name, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "execute", execute)
+    code, _, err = _run_main(_run_args(base_shot, "--quiet", out=out), capsys)
+    assert code == 1
+    _one_line(err, f"{out} changed while this run worked", "was created")
+    assert [p.name for p in out.iterdir()] == ["notes.txt"] and _leftovers(out) == []
+
+
 def test_two_new_runs_race_one_writes_the_other_is_refused(base_shot, tmp_path):
     out = tmp_path / "new"
     args = _run_args(base_shot, "--quiet", out=out)
