@@ -146,7 +146,8 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
         "run", help="photo or panorama -> USD shot (every stage)",
         description="Build a shot folder from one photo (or a 360 LDR/HDR panorama): camera, panorama, "
                     "HDR, depth, emissive mesh, objects, shadow catchers, preview and shot.usda. "
-                    "Writes into a temporary folder and moves it into place when every stage succeeded.",
+                    "Works in a sibling folder under the shot's lock and swaps it into place in one step when "
+                    "every stage succeeded (docs/failures.md).",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", help="the photo (JPEG/PNG/TIFF) or a 2:1 panorama (.hdr/.exr for HDR)")
     p.add_argument("--out", required=True, help="shot folder to create (refused if it exists, unless --force)")
