@@ -219,3 +219,20 @@ def test_the_unseen_room_takes_each_surface_class_albedo_from_its_seen_regions()
     points = np.array([[0, 0.0, 1], [0, 2.5, 1], [1, 1.0, 1], [0, 0.75, 1]])
     normals = np.array([[0, 1.0, 0], [0, -1.0, 0], [-1, 0.0, 0], [0, 1.0, 0]])   # the last: a table top
     assert list(light.surface_class(points, normals)) == [floor, ceiling, wall, wall]
+
+
+def test_a_narrow_lens_takes_its_receivers_from_a_finer_grid(room_one):
+    """A 25-degree photo covers about 80 texels of the 128 x 64 fit grid:
+    too few receivers there, so they come from the panorama's own 256 x 128
+    grid and the fit runs (it was skipped before)."""
+    from depthlight_usd.core.sampling import sample_panorama_for_camera
+    from depthlight_usd.stages.panorama import fill_classical, project_photo
+
+    r, ldr, _truth, dist = room_one
+    photo = sample_panorama_for_camera(ldr, 25.0, 0.0, 320, 240)
+    seen_pano, mask = project_photo(photo, 25.0, 0.0, 256)
+    filled = fill_classical(photo, seen_pano, mask, 25.0, 0.0, 256)
+    fit = light.fit_lights(filled, inverse_tone_map(filled), mask, dist, r.camera_height_m, fill_copies=True)
+    assert not fit.record["skipped"], fit.notes
+    assert fit.record["work_px"] == [128, 64] and fit.record["receiver_px"] == [256, 128]
+    assert fit.record["receivers"] >= light.MIN_RECEIVERS_AT_128

@@ -19,8 +19,8 @@ Methods (``--light-method``):
     :mod:`depthlight_usd.lightfit.transport` and the bases of
     :mod:`depthlight_usd.lightfit.clusters`, solve
     :mod:`depthlight_usd.lightfit.solve` on up to ``max_receivers`` seen,
-    unclipped receivers (from a finer grid where the photo covers fewer than
-    ``MIN_SEEN_TEXELS`` texels of the fit's: a narrow lens); then every texel of the full-resolution estimate
+    unclipped receivers (from a finer grid where a narrow lens leaves fewer
+    than the minimum on the fit's); then every texel of the full-resolution estimate
     gets its basis' scale (the seen unclipped background keeps scale 1: it
     is observed) and the missing-light regions their fitted radiance.
     Plates that cannot constrain anything (all clipped, all black, fewer
@@ -66,8 +66,6 @@ MAX_IMPLIED_ALBEDO = 1.0
 #: missing light is let in when the seen lights alone leave the seen surfaces this much too dark (median)
 MISSING_TRIGGER = 0.1
 MAX_BOUNCE_RATIO = 0.6
-#: receivers come from a grid on which the photo covers at least this many texels (see _receiver_factor)
-MIN_SEEN_TEXELS = 400
 #: the unseen room's surfaces, each with the albedo the seen surfaces of its kind were fitted
 SURFACE_CLASSES = ("floor", "wall", "ceiling")
 #: prior of each basis kind: (mean, sigma) of its scale. Seen lights: today's
@@ -115,18 +113,9 @@ def _receivers(geometry, ldr_fit, seen_fit, light_fit_mask, max_receivers):
     return index
 
 
-def _receiver_factor(seen, factor):
-    """The block size of the grid the receivers come from: the fit's
-    (``factor``), or finer until the photo covers ``MIN_SEEN_TEXELS`` of it
-    (a 20-degree lens covers 36 texels of the 128 x 64 fit grid: 4
-    receivers were left, and the fit skipped the Cornell box)."""
-    height, width = seen.shape
-    f = factor
-    while f > 1 and (latlong_block_mean(seen.astype(np.float64), f) > 0.99).sum() < MIN_SEEN_TEXELS:
-        f -= 1
-        while f > 1 and (width % f or height % f):
-            f -= 1
-    return f
+def _finer_factors(factor, width, height):
+    """The block sizes below ``factor`` that divide the panorama, largest first."""
+    return [f for f in range(factor - 1, 0, -1) if width % f == 0 and height % f == 0]
 
 
 def _upsample(small_map, small_weight, width, height):
@@ -267,19 +256,21 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         return latlong_block_mean(np.asarray(a, np.float64), factor)
 
     geometry = RoomGeometry(small(depth_m), camera_height_m)
-    receiver_factor = _receiver_factor(seen, factor)
+    min_receivers = max(16, int(MIN_RECEIVERS_AT_128 * (geometry.shape[1] / 128) ** 2))
+    # receivers come from the fit grid, or from a finer one where a narrow lens leaves fewer than the
+    # minimum there (a 20-degree plate covers 36 texels of the 128 x 64 grid: 4 receivers were left)
+    for receiver_factor in [factor] + _finer_factors(factor, width, height):
+        def fine(a, f=receiver_factor):
+            return latlong_block_mean(np.asarray(a, np.float64), f)
 
-    def fine(a):
-        return latlong_block_mean(np.asarray(a, np.float64), receiver_factor)
-
-    grid = geometry if receiver_factor == factor else RoomGeometry(fine(depth_m), camera_height_m)
-    ldr_fit, seen_fit = fine(pano_ldr_acescg), fine(seen) > 0.99
-    light_fit = fine(light_any) > 0
-    receivers = _receivers(grid, ldr_fit, seen_fit, light_fit, max_receivers)
+        grid = geometry if receiver_factor == factor else RoomGeometry(fine(depth_m), camera_height_m)
+        ldr_fit, seen_fit = fine(pano_ldr_acescg), fine(seen) > 0.99
+        receivers = _receivers(grid, ldr_fit, seen_fit, fine(light_any) > 0, max_receivers)
+        if len(receivers) >= min_receivers:
+            break
     notes = []
     record = {"method": "fit", "work_px": list(geometry.shape[::-1]), "receiver_px": list(grid.shape[::-1]),
               "receivers": int(len(receivers))}
-    min_receivers = max(16, int(MIN_RECEIVERS_AT_128 * (geometry.shape[1] / 128) ** 2))
     if len(receivers) < min_receivers:
         notes.append(f"light fit skipped: only {len(receivers)} usable receivers (all clipped, black or unseen); "
                      "the HDR estimate is kept")
