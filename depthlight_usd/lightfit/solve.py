@@ -15,14 +15,20 @@ fill of the unseen background, a hypothesis of missing light), ``s_k >= 0``
 its scale and ``rho_rc`` the albedo of region ``r``, in ``[RHO_MIN, RHO_MAX]``.
 
 Least squares on the relative residual ``(model - B) / (B + floor)``,
-robust (Huber at ``DATA_SIGMA``, by iteratively reweighted least squares,
+robust (Huber at the data's sigma, by iteratively reweighted least squares,
 each round scipy's bounded trust-region solver), with Gaussian priors, kept
 quadratic: ``s_k``
 toward its prior mean (1 for a seen light: today's HDR estimate; lower for
 a copy the fill made, 0 for missing light), ``rho`` toward ``RHO_PRIOR``.
 The data residuals count as ``EFFECTIVE_SAMPLES`` independent samples in
 all (neighbouring pixels share their errors: texture, depth, gloss), so a
-prior is not drowned by the pixel count.
+prior is not drowned by the pixel count. The data's sigma is ``DATA_SIGMA``
+or, where the model explains the plate worse, the residuals' own robust
+scale ``1.4826 median |r|`` (re-estimated each round: Huber 1981, "Robust
+Statistics", section 7.7; statsmodels' RLM does the same): a room whose
+depth is a guessed box re-renders its photo to 25-45 % (the hdr suite's
+real panoramas), and there a 10 % sigma let the data zero the brightest
+lights' boost against a residual gain of a few percent.
 
 Reported per basis: the scale, its standard error (Gauss-Newton covariance
 ``(J^T J)^-1`` at the solution) and whether the data or the prior set it:
@@ -42,6 +48,8 @@ RHO_PRIOR, RHO_SIGMA = 0.4, 0.25
 DATA_SIGMA = 0.1
 #: the receivers count as this many independent samples in all
 EFFECTIVE_SAMPLES = 200
+#: a normal distribution's sigma per median absolute deviation
+MAD_TO_SIGMA = 1.4826
 #: rounds of iteratively reweighted least squares (Huber weights on the data only)
 IRLS_ROUNDS = 4
 #: relative-residual floor: B below this radiance counts as this (dark pixels are noise)
@@ -71,6 +79,7 @@ class FitResult:
     residual_rel_before: float    # the same with every scale at 1 (today's estimate)
     iterations: int
     status: str
+    data_sigma: float = DATA_SIGMA  # the relative sigma the data were weighed with (module docstring)
     notes: list = field(default_factory=list)
 
 
@@ -115,7 +124,8 @@ def fit(observed: np.ndarray, region: np.ndarray, n_regions: int, e0: np.ndarray
     prior_sigma = np.array([b.prior_sigma for b in bases], np.float64)
     n_data = observed.size
     # each data residual weighs as 1/(n_data/EFFECTIVE_SAMPLES) of an independent sample
-    data_weight = np.sqrt(min(1.0, EFFECTIVE_SAMPLES / max(n_data, 1))) / DATA_SIGMA
+    sample_weight = np.sqrt(min(1.0, EFFECTIVE_SAMPLES / max(n_data, 1)))
+    data_sigma = DATA_SIGMA
     inv_obs = 1.0 / (observed + RADIANCE_FLOOR)
 
     def unpack(theta):
@@ -125,7 +135,7 @@ def fit(observed: np.ndarray, region: np.ndarray, n_regions: int, e0: np.ndarray
 
     def residuals(theta):
         scales, rho = unpack(theta)
-        data = (model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs * data_weight * huber
+        data = (model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs * (sample_weight / data_sigma) * huber
         return np.concatenate([data.ravel(), (scales - prior_mean) / prior_sigma,
                                ((rho - RHO_PRIOR) / RHO_SIGMA).ravel()])
 
@@ -133,7 +143,7 @@ def fit(observed: np.ndarray, region: np.ndarray, n_regions: int, e0: np.ndarray
         scales, rho = unpack(theta)
         n_rows = n_data + k + 3 * n_regions
         jac = np.zeros((n_rows, len(theta)))
-        scaled = inv_obs * data_weight * huber                            # (R, 3)
+        scaled = inv_obs * (sample_weight / data_sigma) * huber           # (R, 3)
         for j in range(k):
             jac[:n_data, j] = (rho[region] / np.pi * bases_e[j] * scaled).ravel()
         total = e0 + (np.tensordot(scales, bases_e, axes=(0, 0)) if k else 0.0)
@@ -159,7 +169,9 @@ def fit(observed: np.ndarray, region: np.ndarray, n_regions: int, e0: np.ndarray
                             x_scale="jac")
         nfev += sol.nfev
         scales, rho = unpack(sol.x)
-        raw = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs * data_weight
+        relative = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs
+        data_sigma = max(DATA_SIGMA, MAD_TO_SIGMA * float(np.median(relative)))
+        raw = relative / data_sigma
         # Huber weights: residuals beyond one sigma count linearly (sqrt of the weight on the residual)
         huber = np.sqrt(np.where(raw <= 1.0, 1.0, 1.0 / np.maximum(raw, 1e-12)))
         theta0 = sol.x
@@ -175,4 +187,4 @@ def fit(observed: np.ndarray, region: np.ndarray, n_regions: int, e0: np.ndarray
     after = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs
     return FitResult(scales=scales, stderr=stderr, set_by=set_by, albedo=rho,
                      residual_rel=float(np.median(after)), residual_rel_before=float(np.median(before)),
-                     iterations=int(nfev), status=str(sol.message))
+                     iterations=int(nfev), status=str(sol.message), data_sigma=data_sigma)
