@@ -11,6 +11,12 @@ The objects pass: every mesh not under ``/World/Objects`` (the emitter and
 the catchers: real geometry) is a Cycles *holdout*: it lights, shadows and
 reflects into the objects but gives 0 colour and alpha to camera rays, which
 is what the Mitsuba delegate's ``objects`` AOV means (docs/render.md). The
+catchers are then given what the delegate renders them as where objects are
+lit (docs/render.md, "The catcher is the real surface"): the real surface,
+black, emitting the emitter's texture in the direction the camera sees each
+point (the mesh split into a 16 x 16 grid, each corner's uv the panorama's,
+u unwrapped across the seam); the shot's USD authors them as Lambertian
+cards of their albedo, for the shadow passes. The
 film is transparent (no world: the shot has none), so ``objects`` is
 premultiplied. Cycles' pixel filter is a 1-pixel box like Mitsuba's, with
 no denoising, adaptive sampling, clamping or glossy blur, so both estimate
@@ -25,10 +31,15 @@ the texture's colour space and UV map).
 """
 
 import json
+import math
 import sys
 
 import bpy
+import bmesh  # after bpy: the bpy module provides it  # noqa: I001
 from mathutils import Vector
+
+#: edge cuts of a catcher's faces: a 16 x 16 grid per quad, as the delegate splits them
+CATCHER_CUTS = 15
 
 
 def to_usd(v):
@@ -67,6 +78,47 @@ def emitter_wiring(ob) -> dict:
     return facts
 
 
+def panorama_uv(point_usd, centre_usd):
+    """Blender uv (v up) of the panorama texel seen from ``centre_usd`` towards
+    ``point_usd`` (docs/conventions.md: ``u = (1 - atan2(x, z) / pi) / 2``,
+    ``v = 0.5 - asin(y) / pi`` from the top)."""
+    d = point_usd - centre_usd
+    lon = math.atan2(d.x, d.z)
+    lat = math.asin(max(-1.0, min(1.0, d.y / d.length)))
+    return (0.5 * (1.0 - lon / math.pi)) % 1.0, 0.5 + lat / math.pi
+
+
+def make_catcher_surface(ob, image, centre_usd):
+    """The catcher ``ob`` as the delegate renders it where objects are lit."""
+    bm = bmesh.new()
+    bm.from_mesh(ob.data)
+    bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=CATCHER_CUTS, use_grid_fill=True)
+    layer = bm.loops.layers.uv.new("panorama")
+    for face in bm.faces:
+        uvs = [panorama_uv(Vector(to_usd(ob.matrix_world @ loop.vert.co)), centre_usd) for loop in face.loops]
+        if max(u for u, _ in uvs) - min(u for u, _ in uvs) > 0.5:  # across u = 0/1
+            uvs = [(u + 1.0 if u < 0.5 else u, v) for u, v in uvs]
+        for loop, uv in zip(face.loops, uvs):
+            loop[layer].uv = uv
+    bm.to_mesh(ob.data)
+    bm.free()
+    material = bpy.data.materials.new(f"{ob.name}Surface")
+    tree = material.node_tree
+    tree.nodes.clear()
+    uv_map = tree.nodes.new("ShaderNodeUVMap")
+    uv_map.uv_map = "panorama"
+    texture = tree.nodes.new("ShaderNodeTexImage")
+    texture.image = image
+    texture.extension = "REPEAT"
+    emission = tree.nodes.new("ShaderNodeEmission")
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(uv_map.outputs["UV"], texture.inputs["Vector"])
+    tree.links.new(texture.outputs["Color"], emission.inputs["Color"])
+    tree.links.new(emission.outputs["Emission"], output.inputs["Surface"])
+    ob.data.materials.clear()
+    ob.data.materials.append(material)
+
+
 def main():
     args = json.loads(sys.argv[sys.argv.index("--") + 1])
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -83,6 +135,7 @@ def main():
                            "position_m": to_usd(cam.matrix_world.translation),
                            "forward": to_usd(rotation @ Vector((0.0, 0.0, -1.0))),
                            "up": to_usd(rotation @ Vector((0.0, 1.0, 0.0)))}
+    catchers = []
     for ob in scene.objects:
         if ob.type != "MESH":
             continue
@@ -93,6 +146,12 @@ def main():
             facts["holdouts"].append(ob.name)
             if ob.name == "Emitter":
                 facts["emitter"] = emitter_wiring(ob)
+                emitter = ob
+            else:
+                catchers.append(ob)
+    texture = next(n for n in emitter.material_slots[0].material.node_tree.nodes if n.type == "TEX_IMAGE")
+    for ob in catchers:
+        make_catcher_surface(ob, texture.image, Vector(facts["camera"]["position_m"]))
     render = scene.render
     render.engine = "CYCLES"
     cycles = scene.cycles

@@ -38,7 +38,8 @@ FOV_DEG = 90.0
 CAMERA_HEIGHT_M = 1.2
 BALL_RADIUS_M = 0.07
 #: render size and samples of both renderers: 480 x 320 (draft width), 64 spp over >= 150 fully covered
-#: pixels per object puts the noise of each mean well under 1 % (measured)
+#: pixels per object: Mitsuba's means with two seeds differ by 0.2 % (bunny) and 1 % (sphere), so the
+#: noise is a tenth of the bound below
 RESOLUTION = (480, 320)
 SPP = 64
 #: the issue's bound for a real renderer against ours, per object and channel

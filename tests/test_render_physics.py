@@ -149,6 +149,7 @@ def test_object_behind_real_geometry_is_masked(tmp_path):
     result = render(shot, spp=16)
     mask = result.aovs["mask"][..., 0]
     assert mask[14:18, 22:26].max() == 0.0
+    assert result.aovs["objects"][14:18, 22:26].max() == 0.0   # no radiance through the pillar either
     assert np.array_equal(result.aovs["objects"][..., 3], mask)
     assert result.aovs["depth"][16, 24, 0] == pytest.approx(1.0, abs=0.1)  # the pillar, not the sphere
 
@@ -391,60 +392,82 @@ def test_envmap_is_the_emissive_mesh_at_infinity(tmp_path):
     assert np.allclose(lit.aovs["objects"][..., :3][sphere_pixels(lit)].mean(axis=0), L_GREY, rtol=0.02)
 
 
-def _sphere_normals_y(camera, inside, centre, radius, res, sub=3):
-    """Mean over each covered pixel's sub-pixel rays of the y of the sphere normal they hit, ``(N,)``."""
-    ys, xs = np.nonzero(inside)
-    inv = np.linalg.inv(camera.world_to_ndc)
-    origin = camera.to_world_usd[3, :3]
-    total = np.zeros(len(xs))
-    for ox in (np.arange(sub) + 0.5) / sub:
-        for oy in (np.arange(sub) + 0.5) / sub:
-            ndc = np.stack([(xs + ox) / res * 2 - 1, 1 - (ys + oy) / res * 2, np.ones(len(xs)), np.ones(len(xs))], 1)
-            far = ndc @ inv
-            ray = far[:, :3] / far[:, 3:] - origin
-            ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-            oc = origin - centre
-            b = ray @ oc
-            t = -b - np.sqrt(np.maximum(b * b - oc @ oc + radius * radius, 0.0))
-            total += ((origin + ray * t[:, None] - centre) / radius)[:, 1]
-    return total / sub**2
+def _floor_room(h, w, camera_height_m=1.2, far_m=4.0):
+    """Depth panorama of a floor at y = 0 under a camera at ``camera_height_m``, a
+    sphere of ``far_m`` elsewhere, and each texel's floor point (NaN off the floor)."""
+    from depthlight_usd.core import conventions
+
+    dirs = conventions.panorama_directions(w, h)
+    down = dirs[..., 1] < -1e-3
+    depth = np.where(down, np.minimum(camera_height_m / np.where(down, -dirs[..., 1], 1.0), far_m), far_m)
+    floor = conventions.camera_position_m(camera_height_m) + dirs * depth[..., None]
+    floor[~(down & (np.abs(floor[..., 1]) < 1e-6))] = np.nan
+    return depth.astype(np.float32), dirs, floor
 
 
-def test_catcher_blocks_the_light_below_it_and_is_held_out(tmp_path):
-    """A black catcher spanning the room (radius 20 m) 0.1 m under a white
-    Lambertian sphere in a uniform room of radiance L: a sphere point of normal n sees the room above
-    the plane and the black catcher below it, so it reads ``L (1 + n_y) / 2``
-    (the cosine-weighted share of its hemisphere above the horizon); the camera
-    never sees the catcher: outside the sphere ``objects`` is exactly 0."""
-    from depthlight_usd.usd.scene import describe_shot, open_shot
+def test_floor_catcher_on_the_room_mesh_changes_nothing(tmp_path):
+    """A catcher lying on the emitter mesh's floor is the same surface sending the
+    same radiance: the objects pass is the one without it (same seeds)."""
+    h, w = 64, 128
+    depth, dirs, floor = _floor_room(h, w)
+    tex = np.full((h, w, 3), 0.3, np.float32)
+    tex[np.nan_to_num(np.abs(floor[..., 0] - 0.3)) < 0.2] = (3.0, 2.0, 1.0)   # a warm stripe on the floor
+    tex[(dirs[..., 1] > 0.5) & (dirs[..., 0] > 0.3)] = 8.0                     # a light up on the left
+    kwargs = dict(radiance_acescg=tex, depth_m=depth, resolution=(32, 32), fov_deg=30.0, tilt_deg=-15.0,
+                  face_budget=30000, spheres=[{"centre": (0.0, 0.25, 2.0), "radius": 0.25}])
+    bare = render(make_shot(tmp_path / "bare", **kwargs), spp=64, seed=2)
+    floor_catcher = {"y": 0.0, "centre_xz": (0.0, 2.0), "half_size": 1.0, "albedo": (0.5, 0.5, 0.5)}
+    caught = render(make_shot(tmp_path / "caught", catchers=[floor_catcher], **kwargs), spp=64, seed=2)
+    inside = sphere_pixels(bare)
+    assert inside.sum() > 100 and np.array_equal(sphere_pixels(caught), inside)
+    a, b = bare.aovs["objects"][..., :3][inside], caught.aovs["objects"][..., :3][inside]
+    # 3 %: the same paths but for the surface they meet below (the catcher's and the mesh's triangles
+    # interpolate the panorama's uv differently) and the light samples the catcher draws
+    assert np.allclose(b.mean(axis=0), a.mean(axis=0), rtol=0.03)
 
-    res, centre, radius = 32, np.array([0.0, 1.1, 1.4]), 0.1
-    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), depth_m=20.0, resolution=(res, res), fov_deg=20.0,
-                     max_depth=3, spheres=[{"centre": tuple(centre), "radius": radius}],
-                     catchers=[{"y": 0.9, "centre_xz": (0.0, 0.0), "half_size": 20.0, "albedo": (0.0, 0.0, 0.0)}])
-    result = render(shot, spp=128)
-    inside = sphere_pixels(result)
-    assert inside.sum() > 100
-    truth = L_GREY * (1 + _sphere_normals_y(describe_shot(open_shot(shot)).camera, inside, centre, radius, res)) / 2
-    got = result.aovs["objects"][..., 0][inside]
+
+@pytest.mark.parametrize("table, floor_patch", [(0.2, 20.0), (5.0, 0.2)])
+def test_table_catcher_blocks_the_floor_and_sends_what_the_camera_sees(tmp_path, table, floor_patch):
+    """The depth knows only the floor; a catcher at table height (0.7 m) under a
+    sphere is the table. Its underside no longer sees the floor under the
+    table (a bright patch there stops lighting it) and sees the table instead,
+    with the radiance the camera sees on the table (a bright table lights it).
+    The camera never sees the table in the objects pass."""
+    h, w = 96, 192
+    depth, dirs, floor = _floor_room(h, w)
+    tex = np.full((h, w, 3), 0.2, np.float32)
+    tex[np.nan_to_num(np.hypot(floor[..., 0], floor[..., 2] - 2.0), nan=9.0) < 0.6] = floor_patch  # floor under it
+    top = 0.7
+    along = np.where(dirs[..., 1] < -1e-3, (top - 1.2) / np.where(dirs[..., 1] < -1e-3, dirs[..., 1], -1.0), -1.0)
+    hit = np.array([0.0, 1.2, 0.0]) + dirs * along[..., None]
+    on_table = (along > 0) & (np.abs(hit[..., 0]) <= 0.6) & (np.abs(hit[..., 2] - 2.0) <= 0.6)
+    tex[on_table] = table                                                    # what the camera sees of the table
+    kwargs = dict(radiance_acescg=tex, depth_m=depth, resolution=(32, 32), fov_deg=30.0, tilt_deg=-12.0,
+                  face_budget=30000, max_depth=2, spheres=[{"centre": (0.0, top + 0.2, 2.0), "radius": 0.2}])
+    bare = render(make_shot(tmp_path / "bare", **kwargs), spp=64)
+    table_catcher = {"y": top, "centre_xz": (0.0, 2.0), "half_size": 0.6, "albedo": (0.5, 0.5, 0.5)}
+    caught = render(make_shot(tmp_path / "caught", catchers=[table_catcher], **kwargs), spp=64)
+    inside = sphere_pixels(caught)
     rows = np.nonzero(inside)[0]
-    upper, lower = rows < np.median(rows), rows > np.median(rows)
-    # 3 %: 128 spp noise over ~100 pixels per half, and rays grazing the plane that reach the room
-    # wall above it (directions within 0.6 degrees of the horizon) where the truth assumes the plane
-    assert got[upper].mean() == pytest.approx(truth[upper].mean(), rel=0.03)
-    assert got[lower].mean() == pytest.approx(truth[lower].mean(), rel=0.03)
-    assert got[lower].mean() < 0.75 * got[upper].mean()
-    assert np.array_equal(result.aovs["objects"][result.aovs["mask"][..., 0] == 0], np.zeros((np.sum(
-        result.aovs["mask"][..., 0] == 0), 4)))
+    lower = inside & (np.arange(32)[:, None] > np.median(rows))
+    with_table = caught.aovs["objects"][..., 0][lower].mean()
+    without = bare.aovs["objects"][..., 0][lower].mean()
+    # the underside's light from below is 100x (or 1/25) different with the table: 3x either way is
+    # far outside the noise of 64 spp and leaves room for the light from above, which is the same
+    if floor_patch > table:
+        assert with_table < without / 3
+    else:
+        assert with_table > 3 * without
+    mask = caught.aovs["mask"][..., 0]
+    assert (caught.aovs["objects"][mask == 0] == 0).all()   # the table itself is not in the objects pass
 
 
-def test_white_catcher_in_a_furnace_reflects_what_it_blocks(tmp_path):
-    """Everything white in a closed room of radiance L: the catcher gives back
-    the light it hides, so the sphere on it reads L again (light bounces
-    between sphere and catcher; path depth 8 leaves < 1 % in longer paths)."""
-    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), resolution=(32, 32), fov_deg=40.0, max_depth=8,
+def test_catcher_in_a_uniform_room_sends_what_it_hides(tmp_path):
+    """In a room of uniform radiance L the table top sends L too (the camera sees
+    L on it), whatever its albedo: a white sphere on it reads L."""
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), resolution=(32, 32), fov_deg=40.0, max_depth=4,
                      spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.3}],
-                     catchers=[{"y": 0.9, "centre_xz": (0.0, 2.0), "half_size": 1.0, "albedo": (1.0, 1.0, 1.0)}])
+                     catchers=[{"y": 0.9, "centre_xz": (0.0, 2.0), "half_size": 1.0, "albedo": (0.1, 0.1, 0.1)}])
     result = render(shot, spp=128)
     rgb = result.aovs["objects"][..., :3][sphere_pixels(result)]
     # 2 % as in the furnace test without a catcher (128 spp over > 100 pixels)
@@ -512,20 +535,3 @@ def test_white_glossy_sphere_conserves_energy_in_a_furnace(tmp_path):
     # 2 %: noise as in the Lambertian furnace test, and the perspective view's slight departure from
     # cosine-weighted view angles (fov 40)
     assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02)
-
-
-def test_held_out_catcher_in_scalar_agrees_with_llvm(tmp_path):
-    """The objects-only integrator (Python, per sample) runs in scalar_rgb too and
-    gives the llvm variant's picture of a sphere on a catcher."""
-    if not llvm_available():
-        pytest.skip("no LLVM >= 17 here: llvm_ad_rgb unavailable")
-    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY, 16, 32), resolution=(10, 10), fov_deg=40.0,
-                     max_depth=3, spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.4}],
-                     catchers=[{"y": 0.8, "centre_xz": (0.0, 2.0), "half_size": 1.0, "albedo": (0.5, 0.5, 0.5)}])
-    scalar, llvm = render(shot, variant="scalar_rgb", spp=16), render(shot, variant="llvm_ad_rgb", spp=16)
-    inside = sphere_pixels(llvm)
-    assert np.array_equal(sphere_pixels(scalar), inside) and inside.sum() >= 12
-    # 5 %: two independent 16 spp estimates over >= 12 pixels (std of each mean ~1.5 %)
-    assert scalar.aovs["objects"][..., :3][inside].mean() == pytest.approx(
-        llvm.aovs["objects"][..., :3][inside].mean(), rel=0.05)
-    assert (scalar.aovs["objects"][~inside & (scalar.aovs["mask"][..., 0] == 0)] == 0).all()

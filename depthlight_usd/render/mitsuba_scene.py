@@ -23,8 +23,10 @@ Objects
     :func:`bsdf_dict`, wrapped in ``twosided`` (assets often have
     inconsistent winding), ``mask`` for opacity < 1.
 Catchers
-    Lambertian ``diffuse`` of ``depthlight:albedo``, ``twosided`` (a real
-    table reflects on both faces).
+    In the shadow passes: Lambertian receivers of ``depthlight:albedo``
+    (:func:`catcher_shapes`). Where objects are lit: the real surface itself,
+    black and emitting what the camera sees on it
+    (:func:`catcher_surface_shapes`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from depthlight_usd.core import conventions
 from depthlight_usd.render import lights
 from depthlight_usd.usd.scene import MeshData, ShotScene, SphereData
 
@@ -250,10 +253,71 @@ def object_shapes(shot: ShotScene, *, coverage: bool = False) -> dict:
 
 
 def catcher_shapes(shot: ShotScene) -> dict:
+    """The catchers as Lambertian receivers of their albedo (the shadow passes)."""
     return {f"catcher_{i}": make_mesh(f"catcher_{i}", c.points, c.faces, None, None,
-                                      bsdf={"type": "twosided", "bsdf": {"type": "diffuse",
-                                                                         "reflectance": _texture(c.material.base)}})
+                                      bsdf={"type": "diffuse", "reflectance": _texture(c.material.base)})
             for i, c in enumerate(shot.catchers)}
+
+
+#: each catcher triangle is split into this many rows of sub-triangles (n^2 each) for its emission: the
+#: panorama's uv is interpolated linearly inside a sub-triangle, the projection from the camera is not
+CATCHER_SUBDIVISIONS = 16
+#: share of light samples each catcher surface gets (the room's mesh has 1); a surface under an object
+#: fills much of its lower hemisphere, where BSDF samples find it too
+CATCHER_SAMPLING_WEIGHT = 0.25
+
+
+def subdivide_triangles(tri_points: np.ndarray, n: int) -> np.ndarray:
+    """``(T, 3, 3)`` triangles split into ``(T n^2, 3, 3)`` (barycentric grid of ``n`` rows), same winding."""
+    a, b, c = (tri_points[:, k, None, None, :] for k in range(3))      # (T, 1, 1, 3)
+    corners = []
+    for i in range(n):
+        for j in range(n - i):
+            corners.append(((i, j), (i + 1, j), (i, j + 1)))          # upright
+            if j < n - i - 1:
+                corners.append(((i + 1, j), (i + 1, j + 1), (i, j + 1)))  # inverted
+    ij = np.array(corners, dtype=np.float64) / n                     # (n^2, 3, 2): weights of b and c
+    return (a + ij[None, ..., 0:1] * (b - a) + ij[None, ..., 1:2] * (c - a)).reshape(-1, 3, 3)
+
+
+def catcher_surface_shapes(shot: ShotScene, representation: str = "mesh") -> dict:
+    """The catchers as the real surfaces they stand for, where objects are lit.
+
+    A catcher is the table top or floor under the objects. It **blocks** the
+    light from below it (the emitter mesh, built from one viewpoint, may
+    hold the floor where the camera saw the table) and sends the objects the
+    light the real surface does: its outgoing radiance is what the camera
+    sees on it, the emission panorama in the direction of each of its
+    points from the panorama's centre (the camera), so the photo's where it
+    is seen (a Lambertian surface sends the same radiance every way). So it
+    is built like the emitter: a black surface (what it reflects is in its
+    radiance already) with an ``area`` emitter of the panorama's texture,
+    its triangles split (:data:`CATCHER_SUBDIVISIONS`) and given the
+    panorama's uv of their corners (u unwrapped across the seam), turned to
+    face the camera, sampled by area. Where a catcher lies on the emitter
+    mesh (the floor) it sends what the mesh there does. None for ``envmap``
+    (no room geometry) or without an emitter."""
+    import mitsuba as mi
+
+    if shot.emitter is None or representation == "envmap" or not shot.catchers:
+        return {}
+    centre_m = shot.camera.to_world_usd[3, :3]
+    bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "repeat"})
+    area_sampled = lights.radiance_texture(bitmap, shot, None, "uniform")
+    shapes = {}
+    for i, catcher in enumerate(shot.catchers):
+        tri = subdivide_triangles(catcher.points[catcher.faces], CATCHER_SUBDIVISIONS)
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        away = (normal * (centre_m - tri.mean(axis=1))).sum(axis=1) < 0
+        tri[away] = tri[away][:, [0, 2, 1]]
+        u, v = conventions.direction_to_uv(tri - centre_m)
+        u = np.where(u.max(axis=1, keepdims=True) - u > 0.5, u + 1.0, u)  # a triangle across u = 0/1
+        points = tri.reshape(-1, 3)
+        faces = np.arange(len(points)).reshape(-1, 3)
+        emitter = mi.load_dict({"type": "area", "radiance": area_sampled, "sampling_weight": CATCHER_SAMPLING_WEIGHT})
+        shapes[f"surface_{i}"] = make_mesh(f"surface_{i}", points, faces, np.stack([u, v], axis=-1).reshape(-1, 2),
+                                           emitter=emitter)
+    return shapes
 
 
 #: how the room's light is represented: ``mesh`` (DepthLight: the emissive mesh at its depth, and the same

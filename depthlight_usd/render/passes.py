@@ -5,14 +5,13 @@ passes are compared, so their noise is correlated):
 
 ``lighting``
     Objects lit by the real scene: the emitter (the room, its light) and the
-    catchers (the real surfaces the objects rest on: a table blocks the
-    light from below it and reflects, Lambertian with its
-    ``depthlight:albedo``, the light it receives, objects' shadows
-    included). Both are real geometry, so both are held out from camera
-    rays (:class:`ObjectsOnlyIntegrator`: a camera sample whose first hit
-    is not an object is 0) and hide objects behind them. Gives
-    ``objects.rgb`` (premultiplied: a pixel half covered by an object holds
-    half its radiance).
+    catchers as the real surfaces the objects rest on
+    (:func:`~depthlight_usd.render.mitsuba_scene.catcher_surface_shapes`: a
+    table blocks the light from below it and sends the objects the radiance
+    the camera sees on it). Both are black emitters, held out from camera
+    rays (:class:`ObjectsOnlyIntegrator`: a camera sample whose first hit is
+    not an object is 0), so real geometry in front of an object hides it. Gives ``objects.rgb`` (premultiplied: a pixel half
+    covered by an object holds half its radiance).
 ``coverage``
     The same camera samples (same seeds: the same sub-pixel positions) with
     the objects emitting exactly 1 and the room and catchers black, path
@@ -62,7 +61,7 @@ SHADOW_FLOOR_REL = 1e-3
 #: ray origin of the ``with`` pass moved to this fraction of the first hit distance (just in front)
 HOLDOUT_BACKOFF = 1e-4
 #: a camera ray's object hit counts as first when nearer than the real geometry's by this fraction
-#: (the same surface found in two scenes' BVHs agrees to float rounding, ~1e-7 relative)
+#: (the same triangles in two scenes' BVHs give the same distance to float rounding, ~1e-7 relative)
 OBJECT_FIRST_REL = 1e-5
 
 _registered = {}
@@ -104,10 +103,12 @@ def register_holdout():
 
     class ObjectsOnlyIntegrator(mi.SamplingIntegrator):
         """Wraps a ``path`` integrator: a camera ray whose first hit in the
-        scene is nearer than its first hit in ``self.room`` (the scene's real
-        geometry alone: emitter mesh and catchers) is an object's and is
-        traced; any other gives 0. The real geometry stays in the scene, so
-        it still lights, shadows and reflects into the objects."""
+        scene is nearer than its first hit in ``self.room`` (the real
+        geometry alone: the emitter mesh and the catchers' surfaces) is an
+        object's and is traced; any other gives 0. Mitsuba's ``hide_emitters``
+        alone lets camera rays pass *through* the emitters they hide (objects
+        behind real geometry would show); the real geometry stays in the
+        scene, so it still lights, shadows and reflects into the objects."""
 
         def __init__(self, props):
             super().__init__(props)
@@ -234,16 +235,17 @@ def _check_choices(shot: ShotScene, sampling, sampler, representation, result: R
 
 
 def _object_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, aovs: dict, window, result) -> None:
-    """Lighting (objects lit by the room and the catchers) and coverage
+    """Lighting (objects lit by the room and the catchers' surfaces) and coverage
     (first hits on the objects, radiance 1) into ``aovs`` inside ``window``."""
     import mitsuba as mi
 
     x0, y0, x1, y1 = window
-    lit = mitsuba_scene.build_scene(sensor, {**shapes["emitters"], **shapes["catchers"], **shapes["objects"]})
+    lit = mitsuba_scene.build_scene(sensor, {**shapes["emitters"], **shapes["surfaces"], **shapes["objects"]})
     integrator = path
-    if shapes["catchers"]:  # camera rays that meet a catcher first must give 0, not the catcher
+    real = {**shapes["occluders"], **shapes["surfaces"]}
+    if real:  # camera samples that meet the room or a catcher first are 0 (and hide what is behind)
         integrator = mi.load_dict({"type": "depthlight_objects_only", "inner": path})
-        integrator.room = mitsuba_scene.build_scene(sensor, {**shapes["occluders"], **shapes["catchers"]})
+        integrator.room = mitsuba_scene.build_scene(sensor, real)
     rgb, result.seconds["lighting"] = _render_chunks(lit, integrator, spp, seed, "lighting", log)
     cover_scene = mitsuba_scene.build_scene(sensor, {**shapes["occluders"], **shapes["catchers"],
                                                      **shapes["coverage"]})
@@ -305,7 +307,8 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
     result.crop = window
     occluders = mitsuba_scene.occluder_shapes(shot, representation)  # the room's mesh, built once
     shapes = {"objects": mitsuba_scene.object_shapes(shot), "coverage": mitsuba_scene.object_shapes(shot, coverage=True),
-              "catchers": mitsuba_scene.catcher_shapes(shot), "occluders": occluders,
+              "catchers": mitsuba_scene.catcher_shapes(shot), "surfaces": mitsuba_scene.catcher_surface_shapes(shot, representation),
+              "occluders": occluders,
               "emitters": mitsuba_scene.emitter_shapes(shot, occluders, sampling, representation=representation)}
     result.seconds["scene"] = time.perf_counter() - t0
     aovs = {
