@@ -116,7 +116,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="render",
-    version=1,
+    version=2,
     outputs=(layout.AOVS, layout.OBJECTS_PREVIEW, layout.SHADOW_PREVIEW),
     inputs=_inputs,
     parameters=_parameters,
