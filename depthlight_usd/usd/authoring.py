@@ -8,10 +8,11 @@ from pathlib import Path
 from depthlight_usd.core.conventions import METERS_PER_UNIT
 
 
-def new_stage(path: Path):
-    """Create (overwriting) a layer at ``path`` with upAxis Y, metres and
-    ``defaultPrim = World``; the /World Xform is defined."""
-    from pxr import Sdf, Usd, UsdGeom
+def _cleared_path(path) -> Path:
+    """``path`` made ready for a new layer: its folder exists, no file is
+    there, and a layer USD still holds open under that name is emptied (else
+    ``CreateNew`` would hand back its old content)."""
+    from pxr import Sdf
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -20,6 +21,15 @@ def new_stage(path: Path):
         existing.Clear()
     if path.exists():
         path.unlink()
+    return path
+
+
+def new_stage(path: Path):
+    """Create (overwriting) a layer at ``path`` with upAxis Y, metres and
+    ``defaultPrim = World``; the /World Xform is defined."""
+    from pxr import Usd, UsdGeom
+
+    path = _cleared_path(path)
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, METERS_PER_UNIT)
@@ -38,13 +48,7 @@ def add_crate_sublayer(stage, crate_path: Path):
     composed stage is the same. Save it with ``layer.Save()``."""
     from pxr import Sdf
 
-    crate_path = Path(crate_path)
-    crate_path.parent.mkdir(parents=True, exist_ok=True)
-    existing = Sdf.Layer.Find(str(crate_path))
-    if existing is not None:
-        existing.Clear()
-    if crate_path.exists():
-        crate_path.unlink()
+    crate_path = _cleared_path(crate_path)
     layer = Sdf.Layer.CreateNew(str(crate_path))
     root = stage.GetRootLayer()
     root.subLayerPaths.append(relative_asset(crate_path, Path(root.realPath)))
