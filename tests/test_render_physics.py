@@ -462,6 +462,19 @@ def test_table_catcher_blocks_the_floor_and_sends_what_the_camera_sees(tmp_path,
     assert (caught.aovs["objects"][mask == 0] == 0).all()   # the table itself is not in the objects pass
 
 
+def test_catcher_parts_hidden_from_the_camera_are_found():
+    """What the camera does not see of a catcher (behind a panel of the room's
+    mesh) has no panorama radiance of its own: those points are the hidden ones."""
+    from depthlight_usd.render import mitsuba_scene
+
+    choose_variant(log=lambda *_: None)
+    panel = mitsuba_scene.make_mesh("panel", np.array([[-0.5, -0.5, 1.0], [0.5, -0.5, 1.0], [0.5, 0.5, 1.0],
+                                                       [-0.5, 0.5, 1.0]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    targets = np.array([[0.0, 0.0, 2.0], [0.2, -0.1, 3.0], [3.0, 0.0, 2.0], [0.0, 0.0, 0.5], [0.1, 0.1, 1.0]])
+    # behind the panel: hidden; beside it, in front of it and on it (the ray stops just short): seen
+    assert mitsuba_scene.seen_from(np.zeros(3), targets, panel).tolist() == [False, False, True, True, True]
+
+
 def test_catcher_in_a_uniform_room_sends_what_it_hides(tmp_path):
     """In a room of uniform radiance L the table top sends L too (the camera sees
     L on it), whatever its albedo: a white sphere on it reads L."""

@@ -280,6 +280,24 @@ def subdivide_triangles(tri_points: np.ndarray, n: int) -> np.ndarray:
     return (a + ij[None, ..., 0:1] * (b - a) + ij[None, ..., 1:2] * (c - a)).reshape(-1, 3, 3)
 
 
+def seen_from(point_m: np.ndarray, targets_m: np.ndarray, occluder) -> np.ndarray:
+    """Whether each of ``targets_m`` ``(N, 3)`` is seen from ``point_m`` past the mesh ``occluder``
+    (a shadow ray stopping just short of its target, as :func:`~depthlight_usd.render.lights.emitter_visibility`)."""
+    import mitsuba as mi
+
+    scene = mi.load_dict({"type": "scene", "room": occluder})
+    offset = targets_m - point_m
+    dist = np.linalg.norm(offset, axis=1)
+    dirs = offset / np.maximum(dist, 1e-12)[:, None]
+    maxt = np.maximum(dist * (1 - 1e-3) - 1e-4, 0.0)
+    if mi.variant().startswith("scalar"):  # one ray at a time
+        return np.array([not scene.ray_test(mi.Ray3f(mi.Point3f(*point_m), mi.Vector3f(*d), float(t)))
+                         for d, t in zip(dirs, maxt)], dtype=bool)
+    ray = mi.Ray3f(mi.Point3f(*[np.full(len(dirs), c) for c in point_m]), mi.Vector3f(dirs[:, 0], dirs[:, 1], dirs[:, 2]))
+    ray.maxt = mi.Float(maxt)
+    return ~np.array(scene.ray_test(ray), dtype=bool)
+
+
 def catcher_surface_shapes(shot: ShotScene, representation: str = "mesh") -> dict:
     """The catchers as the real surfaces they stand for, where objects are lit.
 
@@ -295,18 +313,26 @@ def catcher_surface_shapes(shot: ShotScene, representation: str = "mesh") -> dic
     its triangles split (:data:`CATCHER_SUBDIVISIONS`) and given the
     panorama's uv of their corners (u unwrapped across the seam), turned to
     face the camera, sampled by area. Where a catcher lies on the emitter
-    mesh (the floor) it sends what the mesh there does. None for ``envmap``
-    (no room geometry) or without an emitter."""
+    mesh (the floor) it sends what the mesh there does. Its parts the camera
+    does not see past the room's mesh (the floor under a real table) are
+    left out: the panorama there shows the occluder, and the room's mesh
+    holds what is known there. None for ``envmap`` (no room geometry) or without an emitter."""
     import mitsuba as mi
 
     if shot.emitter is None or representation == "envmap" or not shot.catchers:
         return {}
     centre_m = shot.camera.to_world_usd[3, :3]
+    # its own copy of the room's mesh: a mesh that was in a scene since freed breaks Mitsuba's
+    # eval_parameterization of it (the light sampling's), so the shared occluder is not used here
+    room = make_mesh("catcher_visibility", shot.emitter.mesh.points, shot.emitter.mesh.faces)
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "repeat"})
     area_sampled = lights.radiance_texture(bitmap, shot, None, "uniform")
     shapes = {}
     for i, catcher in enumerate(shot.catchers):
         tri = subdivide_triangles(catcher.points[catcher.faces], CATCHER_SUBDIVISIONS)
+        tri = tri[seen_from(centre_m, tri.mean(axis=1), room)]
+        if len(tri) == 0:
+            continue
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         away = (normal * (centre_m - tri.mean(axis=1))).sum(axis=1) < 0
         tri[away] = tri[away][:, [0, 2, 1]]
