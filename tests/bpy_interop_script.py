@@ -15,8 +15,10 @@ catchers are then given what the delegate renders them as where objects are
 lit (docs/render.md, "The catcher is the real surface"): the real surface,
 black, emitting the emitter's texture in the direction the camera sees each
 point (the mesh split into a 16 x 16 grid, each corner's uv the panorama's,
-u unwrapped across the seam); the shot's USD authors them as Lambertian
-cards of their albedo, for the shadow passes. The
+u unwrapped across the seam; the delegate also leaves out parts the camera
+does not see past the room's mesh, which the sample's table top does not
+have); the shot's USD authors them as Lambertian cards of their albedo, for
+the shadow passes. The
 film is transparent (no world: the shot has none), so ``objects`` is
 premultiplied. Cycles' pixel filter is a 1-pixel box like Mitsuba's, with
 no denoising, adaptive sampling, clamping or glossy blur, so both estimate
