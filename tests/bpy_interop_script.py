@@ -37,7 +37,6 @@ import math
 import sys
 
 import bpy
-import bmesh  # after bpy: the bpy module provides it  # noqa: I001
 from mathutils import Vector
 
 #: edge cuts of a catcher's faces: a 16 x 16 grid per quad, as the delegate splits them
@@ -92,6 +91,8 @@ def panorama_uv(point_usd, centre_usd):
 
 def make_catcher_surface(ob, image, centre_usd):
     """The catcher ``ob`` as the delegate renders it where objects are lit."""
+    import bmesh  # only once bpy is imported: the bpy module provides it
+
     bm = bmesh.new()
     bm.from_mesh(ob.data)
     bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=CATCHER_CUTS, use_grid_fill=True)

@@ -94,7 +94,10 @@ def _sphere_mesh(stage, path: str, radius: float, rings: int = 48):
     normals = np.concatenate([[[0.0, 1.0, 0.0]], np.stack([np.sin(t) * np.cos(p), np.cos(t), -np.sin(t) * np.sin(p)],
                                                           axis=-1).reshape(-1, 3), [[0.0, -1.0, 0.0]]])
     seg = 2 * rings
-    ring = lambda k, j: 1 + k * seg + j % seg  # noqa: E731  (vertex of latitude ring k, segment j)
+
+    def ring(k, j):  # vertex of latitude ring k, segment j
+        return 1 + k * seg + j % seg
+
     counts, indices = [], []
     for j in range(seg):
         counts.append(3)

@@ -55,7 +55,7 @@ def _bpy_python() -> str:
     if not Path(python).exists():
         reason = f"no Blender Python at {python}: run 'make bpy-venv' (python3.11 and pip install bpy==5.0.1)"
     else:
-        probe = subprocess.run([python, "-c", "import bpy"], capture_output=True, text=True, timeout=120)
+        probe = subprocess.run([python, "-c", "import bpy"], capture_output=True, text=True, timeout=120, check=False)
         if probe.returncode != 0:
             reason = f"{python} cannot import bpy: {probe.stderr.strip().splitlines()[-1:]}"
     if reason:
@@ -86,7 +86,8 @@ def interop(tmp_path_factory):
     args = {"usd": str(out / "shot.usda"), "out_exr": str(folder / "cycles.exr"), "out_json": str(folder / "bl.json"),
             "resolution": list(RESOLUTION), "window": list(mitsuba.crop), "spp": SPP,
             "bounces": max(shot.max_depth - 2, 0), "threads": 2}
-    run = subprocess.run([python, str(SCRIPT), "--", json.dumps(args)], capture_output=True, text=True, timeout=900)
+    run = subprocess.run([python, str(SCRIPT), "--", json.dumps(args)], capture_output=True, text=True, timeout=900,
+                         check=False)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     cycles = image_io.read_image(folder / "cycles.exr")
     facts = json.loads((folder / "bl.json").read_text())

@@ -413,8 +413,8 @@ def test_floor_catcher_on_the_room_mesh_changes_nothing(tmp_path):
     tex = np.full((h, w, 3), 0.3, np.float32)
     tex[np.nan_to_num(np.abs(floor[..., 0] - 0.3)) < 0.2] = (3.0, 2.0, 1.0)   # a warm stripe on the floor
     tex[(dirs[..., 1] > 0.5) & (dirs[..., 0] > 0.3)] = 8.0                     # a light up on the left
-    kwargs = dict(radiance_acescg=tex, depth_m=depth, resolution=(32, 32), fov_deg=30.0, tilt_deg=-15.0,
-                  face_budget=30000, spheres=[{"centre": (0.0, 0.25, 2.0), "radius": 0.25}])
+    kwargs = {"radiance_acescg": tex, "depth_m": depth, "resolution": (32, 32), "fov_deg": 30.0, "tilt_deg": -15.0,
+              "face_budget": 30000, "spheres": [{"centre": (0.0, 0.25, 2.0), "radius": 0.25}]}
     bare = render(make_shot(tmp_path / "bare", **kwargs), spp=64, seed=2)
     floor_catcher = {"y": 0.0, "centre_xz": (0.0, 2.0), "half_size": 1.0, "albedo": (0.5, 0.5, 0.5)}
     caught = render(make_shot(tmp_path / "caught", catchers=[floor_catcher], **kwargs), spp=64, seed=2)
@@ -442,8 +442,8 @@ def test_table_catcher_blocks_the_floor_and_sends_what_the_camera_sees(tmp_path,
     hit = np.array([0.0, 1.2, 0.0]) + dirs * along[..., None]
     on_table = (along > 0) & (np.abs(hit[..., 0]) <= 0.6) & (np.abs(hit[..., 2] - 2.0) <= 0.6)
     tex[on_table] = table                                                    # what the camera sees of the table
-    kwargs = dict(radiance_acescg=tex, depth_m=depth, resolution=(32, 32), fov_deg=30.0, tilt_deg=-12.0,
-                  face_budget=30000, max_depth=2, spheres=[{"centre": (0.0, top + 0.2, 2.0), "radius": 0.2}])
+    kwargs = {"radiance_acescg": tex, "depth_m": depth, "resolution": (32, 32), "fov_deg": 30.0, "tilt_deg": -12.0,
+              "face_budget": 30000, "max_depth": 2, "spheres": [{"centre": (0.0, top + 0.2, 2.0), "radius": 0.2}]}
     bare = render(make_shot(tmp_path / "bare", **kwargs), spp=64)
     table_catcher = {"y": top, "centre_xz": (0.0, 2.0), "half_size": 0.6, "albedo": (0.5, 0.5, 0.5)}
     caught = render(make_shot(tmp_path / "caught", catchers=[table_catcher], **kwargs), spp=64)
