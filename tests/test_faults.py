@@ -115,10 +115,19 @@ def _command(*args) -> list:
     return [sys.executable, str(ROOT / "depthlight_command.py"), *map(str, args)]
 
 
+def _default_signals() -> None:
+    """In the child, before it runs: SIGINT, SIGTERM and SIGHUP at their
+    defaults, as under a terminal, even when the test run itself was started
+    with them ignored (``nohup``, ``cmd &`` in a script: a child inherits an
+    ignored signal, and depthlight rightly keeps it ignored)."""
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_DFL)
+
+
 def _popen(*args) -> subprocess.Popen:
     """:func:`_command` started, its output unbuffered (a test reads its lines as they come)."""
     return subprocess.Popen(_command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=_default_signals)
 
 
 def _wait_for_line(proc: subprocess.Popen, text: str) -> None:
@@ -131,7 +140,7 @@ def _wait_for_line(proc: subprocess.Popen, text: str) -> None:
 def _driver(point: str, signame: str, *args) -> subprocess.CompletedProcess:
     env = {**os.environ, "FAULT_POINT": point, "FAULT_SIGNAL": signame}
     return subprocess.run([sys.executable, "-c", DRIVER, str(ROOT), *map(str, args)], env=env, capture_output=True,
-                          text=True, timeout=HANG_S)
+                          text=True, timeout=HANG_S, preexec_fn=_default_signals)
 
 
 @pytest.fixture(scope="session")
