@@ -1,5 +1,7 @@
 """depthlight package: the shot as one .usdz with every layer and texture inside."""
 
+import threading
+import time
 import zipfile
 
 from pxr import Usd, UsdGeom, UsdShade, UsdUtils
@@ -74,3 +76,18 @@ def test_run_package_flag_writes_the_package(photo_file, tmp_path, capsys):
     assert zipfile.is_zipfile(out / "shot.usdz")
     assert "shot.usdz" in capsys.readouterr().out  # listed with what the run wrote
     assert Usd.Stage.Open(str(out / "shot.usdz")).GetPrimAtPath("/World/Camera").IsA(UsdGeom.Camera)
+
+
+def test_package_waits_for_the_shots_writer(shot_copy):
+    """A run or render committing swaps the whole shot folder: the package is
+    read under the shot's lock, so it waits for a writer to finish."""
+    from depthlight_usd.core.lock import ShotLock
+    from depthlight_usd.usd.package import package_shot
+
+    with ShotLock(shot_copy.resolve(), log=lambda *_: None):
+        worker = threading.Thread(target=package_shot, args=(shot_copy,))
+        worker.start()
+        time.sleep(1.0)  # packaging this shot takes ~1 s when nothing holds the lock
+        assert worker.is_alive() and not (shot_copy / "shot.usdz").exists()
+    worker.join(timeout=60)
+    assert not worker.is_alive() and (shot_copy / "shot.usdz").is_file()

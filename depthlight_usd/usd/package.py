@@ -8,15 +8,19 @@ textures stay EXR: the ARKit variant (``CreateNewARKitUsdzPackage``) is
 meant for AR Quick Look, which reads PNG and JPEG only, so it is not used.
 The package is written beside its target under a temporary name and renamed
 into place, so a failure leaves no half-written file and an existing
-package is only replaced whole.
+package is only replaced whole. The shot's writer lock is held while it is
+read (a run or render committing meanwhile swaps the whole folder), except
+where the shot's parent is read-only: no writer can change that shot.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
-from depthlight_usd.core import layout
+from depthlight_usd.core import layout, logs
+from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.errors import OutputPathError, ShotStateError
 
 
@@ -55,15 +59,18 @@ def package_shot(shot, out=None, *, force: bool = False) -> Path:
         raise OutputPathError(f"{target} exists; add --force to replace it")
     if not os.access(target.parent, os.W_OK):
         raise OutputPathError(f"folder {target.parent} is not writable; give another --out")
-    _layers, _assets, unresolved = UsdUtils.ComputeAllDependencies(str(root))
-    if unresolved:
-        missing = ", ".join(sorted(str(p) for p in unresolved)[:3])
-        raise ShotStateError(f"{root} names files that do not exist ({missing}); re-run the stages that write them")
-    temporary = target.with_name(f".{target.stem}.{os.getpid()}.partial.usdz")
-    try:
-        if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root)), str(temporary)):
-            raise OutputPathError(f"{target} could not be written (USD refused to package {root})")
-        os.replace(temporary, target)
-    finally:
-        temporary.unlink(missing_ok=True)
+    shot_dir = root.parent.resolve()
+    lock = ShotLock(shot_dir, log=logs.info) if os.access(shot_dir.parent, os.W_OK) else contextlib.nullcontext()
+    with lock:
+        _layers, _assets, unresolved = UsdUtils.ComputeAllDependencies(str(root))
+        if unresolved:
+            missing = ", ".join(sorted(str(p) for p in unresolved)[:3])
+            raise ShotStateError(f"{root} names files that do not exist ({missing}); re-run the stages that write them")
+        temporary = target.with_name(f".{target.stem}.{os.getpid()}.partial.usdz")
+        try:
+            if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root)), str(temporary)):
+                raise OutputPathError(f"{target} could not be written (USD refused to package {root})")
+            os.replace(temporary, target)
+        finally:
+            temporary.unlink(missing_ok=True)
     return target
