@@ -33,37 +33,40 @@ def test_black_photo_gives_the_default_box():
     np.testing.assert_allclose(horizontal[walls], 3.0, atol=1e-4)
 
 
+WIDTH, HEIGHT, CAMERA_M = 256, 128, 1.2
+
+
+def _room_photo(wall_m: float, wall_radiance: float):
+    """A synthetic panorama of a round room (walls ``wall_m`` away, ceiling
+    2.7 m): ``(true depth, LDR with a 0.05 floor under walls of
+    wall_radiance, directions, seen mask of a 90 degree view toward +Z)``."""
+    dirs = conventions.panorama_directions(WIDTH, HEIGHT)
+    true = depth.layout_depth(np.full(WIDTH, wall_m), HEIGHT, CAMERA_M, 2.7, 100.0)
+    pts = conventions.camera_position_m(CAMERA_M) + dirs * true[..., None]
+    ldr = np.where((pts[..., 1] < 1e-3)[..., None], 0.05, wall_radiance).astype(np.float32) * np.ones(3, np.float32)
+    mask = np.zeros((HEIGHT, WIDTH), np.float32)
+    mask[:, 96:160] = 1
+    return true, ldr, dirs, mask
+
+
 def test_floor_boundary_is_found_from_the_photo():
-    # a synthetic panorama: bright wall above the line where the floor meets a wall 2.5 m away
-    width, height, h, r = 256, 128, 1.2, 2.5
-    dirs = conventions.panorama_directions(width, height)
-    true = depth.layout_depth(np.full(width, r), height, h, 2.7, 100.0)
-    pts = conventions.camera_position_m(h) + dirs * true[..., None]
-    ldr = np.where((pts[..., 1] < 1e-3)[..., None], 0.05, 0.6).astype(np.float32) * np.ones(3, np.float32)
-    mask = np.zeros((height, width), np.float32)
-    mask[:, 96:160] = 1  # a 90 degree wide view toward +Z
-    est = depth.room_prior(ldr, mask, h)
+    # a bright wall above the line where the floor meets a wall 2.5 m away
+    true, ldr, _dirs, mask = _room_photo(2.5, 0.6)
+    est = depth.room_prior(ldr, mask, CAMERA_M)
     seen = mask > 0
     rel = np.abs(est[seen] - true[seen]) / true[seen]
     assert np.median(rel) < 0.05
 
 
-
 def test_a_window_reaching_below_the_horizon_is_no_floor_line():
     # the wall 3 m away carries a clipped window from 5 deg below to 25 deg above the horizon; its lower rim
     # is the strongest edge of its columns, 5 deg down (a floor point 13.7 m away if taken for the floor line)
-    width, height, h, r = 256, 128, 1.2, 3.0
-    dirs = conventions.panorama_directions(width, height)
-    true = depth.layout_depth(np.full(width, r), height, h, 2.7, 100.0)
-    pts = conventions.camera_position_m(h) + dirs * true[..., None]
-    ldr = np.where((pts[..., 1] < 1e-3)[..., None], 0.05, 0.15).astype(np.float32) * np.ones(3, np.float32)
+    true, ldr, dirs, mask = _room_photo(3.0, 0.15)
     lat = np.degrees(np.arcsin(dirs[..., 1]))
     lon = np.degrees(np.arctan2(dirs[..., 0], dirs[..., 2]))
     window = (lat > -5) & (lat < 25) & (np.abs(lon) < 12)
     ldr[window] = 1.0  # clipped
-    mask = np.zeros((height, width), np.float32)
-    mask[:, 96:160] = 1
-    est = depth.room_prior(ldr, mask, h)
+    est = depth.room_prior(ldr, mask, CAMERA_M)
     # the window's texels keep the wall's distance within 10 % (the boundary rows are quantised to 1.4 deg;
     # before the fix they were 4.5x too far)
     rel = np.abs(est[window] - true[window]) / true[window]
