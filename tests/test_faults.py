@@ -345,12 +345,17 @@ def test_a_signal_during_a_new_run_leaves_no_shot_and_no_work_folder(base_shot, 
 
 
 def test_a_signal_while_importing_is_one_line(shot):
+    before = _digests(shot)
     proc = _popen("render", shot, "--force")
-    time.sleep(0.5)  # after Python's own start (~0.05 s); numpy, USD and Mitsuba take over a second to import
+    time.sleep(0.5)  # after Python's own start (~0.05 s); numpy, USD and Mitsuba take ~0.5-1.5 s to import
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=HANG_S)
     assert proc.returncode == 130
-    _one_line(err, "interrupted (SIGINT); no shot was being written")
+    # on an idle machine the imports may be done and the render's transaction begun: then the line says the
+    # shot is as it was; either way one line, and the shot untouched
+    line = _one_line(err, "interrupted (SIGINT)")
+    assert "no shot was being written" in line or "nothing was written" in line, line
+    assert _digests(shot) == before
 
 
 def test_a_signal_while_waiting_for_the_lock_is_one_line(shot):
