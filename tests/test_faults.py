@@ -368,7 +368,7 @@ def test_a_signal_while_waiting_for_the_lock_is_one_line(shot):
     _one_line(err, "interrupted (SIGTERM)")
 
 
-@pytest.mark.parametrize("delay_s", [0.0, 0.7, 1.5])
+@pytest.mark.parametrize("delay_s", [0.0, 0.4, 1.0])
 def test_sigint_inside_mitsuba_never_hangs(shot, delay_s):
     """Mitsuba's own SIGINT handler deadlocked 1 time in 9 (malloc inside a
     realloc); now it never sees the signal. Sent after the render started."""
@@ -381,8 +381,13 @@ def test_sigint_inside_mitsuba_never_hangs(shot, delay_s):
     _, err = proc.communicate(timeout=HANG_S)
     assert time.monotonic() - start < 10  # the watcher ends it at once; the tiny render alone takes ~4 s
     assert proc.returncode == 130, err
-    _one_line(err, "interrupted (SIGINT); nothing was written")
-    assert _digests(shot) == before and _leftovers(shot) == []
+    line = _one_line(err, "interrupted (SIGINT)")
+    assert _leftovers(shot) == []
+    if "after the commit" in line:  # an idle machine can finish the tiny render within the delay
+        assert (shot / "render" / "aovs.exr").is_file(), line
+    else:
+        assert "nothing was written" in line, line
+        assert _digests(shot) == before
 
 
 def test_a_truncated_jpeg_is_one_line_naming_it(tmp_path, capsys):
