@@ -3,11 +3,10 @@ shot of the bundled sample reused by the USD tests."""
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
-from helpers import SAMPLES, synthetic_photo, write_photo  # noqa: E402
+from helpers import SAMPLES, copy_shot, synthetic_photo, write_photo  # noqa: E402
 
 import depthlight_usd  # noqa: F401  (registers the schema plugin)
 
@@ -29,6 +28,4 @@ def sample_shot(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def shot_copy(sample_shot, tmp_path) -> Path:
-    dst = tmp_path / "shot"
-    shutil.copytree(sample_shot, dst)
-    return dst
+    return copy_shot(sample_shot, tmp_path)

@@ -3,6 +3,7 @@ fixtures that use them are in conftest.py)."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -30,3 +31,10 @@ def synthetic_photo(width=96, height=64, seed=0, window=True) -> np.ndarray:
 def write_photo(path: Path, pixels: np.ndarray) -> Path:
     image_io.write_png(path, pixels)
     return path
+
+
+def copy_shot(shot: Path, folder: Path) -> Path:
+    """A copy of the shot folder ``shot`` at ``folder/shot`` (a test's own, to change freely)."""
+    out = Path(folder) / "shot"
+    shutil.copytree(shot, out)
+    return out

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import ROOT, SAMPLES, synthetic_photo, write_photo
+from helpers import ROOT, SAMPLES, copy_shot, synthetic_photo, write_photo
 
 import depthlight_usd
 from depthlight_usd import pipeline
@@ -159,17 +159,14 @@ def base_shot(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def rendered_shot(base_shot, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("rendered") / "shot"
-    shutil.copytree(base_shot, out)
+    out = copy_shot(base_shot, tmp_path_factory.mktemp("rendered"))
     pipeline.run_stage("render", out, log=lambda *_: None)
     return out
 
 
 @pytest.fixture
 def shot(base_shot, tmp_path) -> Path:
-    out = tmp_path / "shot"
-    shutil.copytree(base_shot, out)
-    return out
+    return copy_shot(base_shot, tmp_path)
 
 
 def _run_args(shot_dir: Path, *extra, out: Path | None = None) -> list:
