@@ -11,36 +11,28 @@ The objects pass: every mesh not under ``/World/Objects`` (the emitter and
 the catchers: real geometry) is a Cycles *holdout*: it lights, shadows and
 reflects into the objects but gives 0 colour and alpha to camera rays, which
 is what the Mitsuba delegate's ``objects`` AOV means (docs/render.md). The
-catchers are then given what the delegate renders them as where objects are
-lit (docs/render.md, "The catcher is the real surface"): the real surface,
-black, emitting the emitter's texture in the direction the camera sees each
-point (the mesh split into a 16 x 16 grid, each corner's uv the panorama's,
-u unwrapped across the seam; the delegate also leaves out parts the camera
-does not see past the room's mesh, which the sample's table top does not
-have); the shot's USD authors them as Lambertian cards of their albedo, for
-the shadow passes. The
-film is transparent (no world: the shot has none), so ``objects`` is
-premultiplied. Cycles' pixel filter is a 1-pixel box like Mitsuba's, with
-no denoising, adaptive sampling, clamping or glossy blur, so both estimate
-the same integral. The EXR is in the working space (``working_space`` in
-the JSON; Linear Rec.709 by default).
+catchers are imported as the shot authors them, nothing rebuilt: their
+default ``catcherLook`` is ``plate``, black and emitting the emitter's
+texture through their own ``st`` (docs/usd.md), what the delegate renders
+them as where objects are lit. The film is transparent (no world: the shot
+has none), so ``objects`` is premultiplied. Cycles' pixel filter is a
+1-pixel box like Mitsuba's, with no denoising, adaptive sampling, clamping
+or glossy blur, so both estimate the same integral. The EXR is in the
+working space (``working_space`` in the JSON; Linear Rec.709 by default).
 
 The JSON written: the camera (lens and sensor width in mm, horizontal angle,
 position and forward direction converted back to the USD frame: the
 importer turns Y-up into Blender's Z-up, ``(x, y, z)_usd = (x, z, -y)_blender``),
-and the emitter's material wiring (what feeds Principled's Emission Color,
-the texture's colour space and UV map).
+and the emitter's and each catcher's material wiring (what feeds
+Principled's Emission Color and Base Color, the texture's colour space and
+UV map).
 """
 
 import json
-import math
 import sys
 
 import bpy
 from mathutils import Vector
-
-#: edge cuts of a catcher's faces: a 16 x 16 grid per quad, as the delegate splits them
-CATCHER_CUTS = 15
 
 
 def to_usd(v):
@@ -59,10 +51,12 @@ def ancestors(ob):
         ob = ob.parent
 
 
-def emitter_wiring(ob) -> dict:
-    """What the emitter's material connects: Principled Emission Color <- Image Texture <- UV Map."""
+def emission_wiring(ob) -> dict:
+    """What an emitting material connects: Principled Emission Color <- Image Texture <- UV Map;
+    and its Base Color and Emission Strength."""
     facts = {"material": None, "emission_from": None, "image": None, "colorspace": None, "uv_from": None,
-             "uv_map": None, "mesh_uv_layers": [layer.name for layer in ob.data.uv_layers]}
+             "uv_map": None, "mesh_uv_layers": [layer.name for layer in ob.data.uv_layers], "base_color": None,
+             "emission_strength": None}
     material = ob.material_slots[0].material if ob.material_slots else None
     if material is None or material.node_tree is None:
         return facts
@@ -70,6 +64,9 @@ def emitter_wiring(ob) -> dict:
     principled = next((n for n in material.node_tree.nodes if n.type == "BSDF_PRINCIPLED"), None)
     texture = upstream(principled.inputs["Emission Color"]) if principled else None
     facts["emission_from"] = texture.type if texture else None
+    if principled is not None:
+        facts["base_color"] = list(principled.inputs["Base Color"].default_value)[:3]
+        facts["emission_strength"] = principled.inputs["Emission Strength"].default_value
     if texture is not None and texture.type == "TEX_IMAGE":
         facts["image"] = bpy.path.abspath(texture.image.filepath)
         facts["colorspace"] = texture.image.colorspace_settings.name
@@ -77,49 +74,6 @@ def emitter_wiring(ob) -> dict:
         facts["uv_from"] = uv.type if uv else None
         facts["uv_map"] = uv.uv_map if uv is not None and uv.type == "UVMAP" else None
     return facts
-
-
-def panorama_uv(point_usd, centre_usd):
-    """Blender uv (v up) of the panorama texel seen from ``centre_usd`` towards
-    ``point_usd`` (docs/conventions.md: ``u = (1 - atan2(x, z) / pi) / 2``,
-    ``v = 0.5 - asin(y) / pi`` from the top)."""
-    d = point_usd - centre_usd
-    lon = math.atan2(d.x, d.z)
-    lat = math.asin(max(-1.0, min(1.0, d.y / d.length)))
-    return (0.5 * (1.0 - lon / math.pi)) % 1.0, 0.5 + lat / math.pi
-
-
-def make_catcher_surface(ob, image, centre_usd):
-    """The catcher ``ob`` as the delegate renders it where objects are lit."""
-    import bmesh  # only once bpy is imported: the bpy module provides it
-
-    bm = bmesh.new()
-    bm.from_mesh(ob.data)
-    bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=CATCHER_CUTS, use_grid_fill=True)
-    layer = bm.loops.layers.uv.new("panorama")
-    for face in bm.faces:
-        uvs = [panorama_uv(Vector(to_usd(ob.matrix_world @ loop.vert.co)), centre_usd) for loop in face.loops]
-        if max(u for u, _ in uvs) - min(u for u, _ in uvs) > 0.5:  # across u = 0/1
-            uvs = [(u + 1.0 if u < 0.5 else u, v) for u, v in uvs]
-        for loop, uv in zip(face.loops, uvs):
-            loop[layer].uv = uv
-    bm.to_mesh(ob.data)
-    bm.free()
-    material = bpy.data.materials.new(f"{ob.name}Surface")
-    tree = material.node_tree
-    tree.nodes.clear()
-    uv_map = tree.nodes.new("ShaderNodeUVMap")
-    uv_map.uv_map = "panorama"
-    texture = tree.nodes.new("ShaderNodeTexImage")
-    texture.image = image
-    texture.extension = "REPEAT"
-    emission = tree.nodes.new("ShaderNodeEmission")
-    output = tree.nodes.new("ShaderNodeOutputMaterial")
-    tree.links.new(uv_map.outputs["UV"], texture.inputs["Vector"])
-    tree.links.new(texture.outputs["Color"], emission.inputs["Color"])
-    tree.links.new(emission.outputs["Emission"], output.inputs["Surface"])
-    ob.data.materials.clear()
-    ob.data.materials.append(material)
 
 
 def main():
@@ -138,7 +92,7 @@ def main():
                            "position_m": to_usd(cam.matrix_world.translation),
                            "forward": to_usd(rotation @ Vector((0.0, 0.0, -1.0))),
                            "up": to_usd(rotation @ Vector((0.0, 1.0, 0.0)))}
-    catchers = []
+    facts["catchers"] = {}
     for ob in scene.objects:
         if ob.type != "MESH":
             continue
@@ -148,13 +102,9 @@ def main():
             ob.is_holdout = True
             facts["holdouts"].append(ob.name)
             if ob.name == "Emitter":
-                facts["emitter"] = emitter_wiring(ob)
-                emitter = ob
+                facts["emitter"] = emission_wiring(ob)
             else:
-                catchers.append(ob)
-    texture = next(n for n in emitter.material_slots[0].material.node_tree.nodes if n.type == "TEX_IMAGE")
-    for ob in catchers:
-        make_catcher_surface(ob, texture.image, Vector(facts["camera"]["position_m"]))
+                facts["catchers"][ob.name] = emission_wiring(ob)
     render = scene.render
     render.engine = "CYCLES"
     cycles = scene.cycles

@@ -120,14 +120,17 @@ def _sphere_mesh(stage, path: str, radius: float, rings: int = 48):
     return mesh
 
 
-def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only):
+def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only, colour_space=None):
     from pxr import Gf, Sdf, UsdGeom, UsdShade
 
     UsdGeom.Scope.Define(stage, path.rsplit("/", 1)[0])  # Looks is a Scope: importers skip untyped parents
     material = UsdShade.Material.Define(stage, path)
     shader = UsdShade.Shader.Define(stage, f"{path}/Surface")
     shader.CreateIdAttr("UsdPreviewSurface")
-    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*map(float, colour)))
+    diffuse = shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    diffuse.Set(Gf.Vec3f(*map(float, colour)))
+    if colour_space:
+        diffuse.GetAttr().SetColorSpace(colour_space)
     shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
     shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(float(metallic))
     if diffuse_only:
@@ -153,11 +156,14 @@ def sphere_pixels(result, shrink=1.0):
 
 
 def sphere_asset(path: Path, *, radius_m: float, colour=(0.5, 0.5, 0.5), roughness: float = 1.0,
-                 diffuse: bool = True) -> Path:
+                 diffuse: bool = True, metallic: float = 0.0, colour_space: str | None = None) -> Path:
     """A USD object file holding one ``Ball`` (defaultPrim): a tessellated
     sphere mesh of ``radius_m`` resting on its origin, bound to a
-    UsdPreviewSurface of ``colour`` (``diffuse``: specular workflow with black
-    specular, a pure Lambertian) under a ``Looks`` Scope; for ``--object``."""
+    UsdPreviewSurface of ``colour``, ``roughness`` and ``metallic``
+    (``diffuse``: specular workflow with black specular, a pure Lambertian)
+    under a ``Looks`` Scope; ``colour_space`` is authored as the
+    ``colorSpace`` of ``diffuseColor`` (unauthored: the delegate reads ACEScg,
+    docs/usd.md); for ``--object``."""
     from pxr import Gf, Usd, UsdGeom
 
     stage = Usd.Stage.CreateNew(str(path))
@@ -166,6 +172,6 @@ def sphere_asset(path: Path, *, radius_m: float, colour=(0.5, 0.5, 0.5), roughne
     stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/Ball").GetPrim())
     mesh = _sphere_mesh(stage, "/Ball/Geom", radius_m)
     UsdGeom.Xformable(mesh).AddTranslateOp().Set(Gf.Vec3d(0.0, radius_m, 0.0))
-    _bind(stage, mesh.GetPrim(), "/Ball/Looks/Surface", colour, roughness, 0.0, diffuse)
+    _bind(stage, mesh.GetPrim(), "/Ball/Looks/Surface", colour, roughness, metallic, diffuse, colour_space)
     stage.GetRootLayer().Save()
     return path

@@ -45,3 +45,36 @@ def test_albedo_of_a_lambertian_floor_under_uniform_light_is_recovered():
     np.testing.assert_allclose(est, albedo, rtol=1e-3)
     black, _ = catcher.estimate_albedo(0.0, np.array([0.0, 2.0]), 1.0, h, ldr, mask, radiance * 0)
     np.testing.assert_allclose(black, catcher.DEFAULT_ALBEDO)
+
+
+def test_catcher_grid_across_the_seam_behind_the_camera_reads_the_right_texels():
+    """A catcher behind the camera (world -Z, the lat-long seam u = 0/1): no triangle's st runs
+    the long way round, and st interpolated at each triangle's centroid is the centroid's own
+    direction to a tenth of a texel (checked against docs/conventions.md's d(u, v))."""
+    camera = conventions.camera_position_m(1.2)
+    points, triangles, st, rows, error = catcher.tessellate_catcher(np.array([0.0, -1.5]), 0.5, 0.0, camera, 1024)
+    assert error <= catcher.ST_TOLERANCE_TEXELS and rows >= 8
+    st = st.reshape(-1, 3, 2)
+    straddle = np.ptp(np.mod(st[..., 0], 1.0), axis=1) > 0.5   # corners on both sides of u = 0/1
+    assert straddle.any()                                      # the grid does cross the seam
+    assert (np.ptp(st[..., 0], axis=1) < 0.5).all()            # but st is unwrapped there
+    centroid_st = st.mean(axis=1)
+    looked_up = conventions.uv_to_direction(np.mod(centroid_st[:, 0], 1.0), 1.0 - centroid_st[:, 1])
+    own = points[triangles].mean(axis=1) - camera
+    own /= np.linalg.norm(own, axis=1, keepdims=True)
+    angle_texels = np.arccos(np.clip((looked_up * own).sum(axis=1), -1, 1)) * 1024 / np.pi
+    assert angle_texels.max() < catcher.ST_TOLERANCE_TEXELS
+
+
+def test_catcher_grid_is_as_coarse_as_the_tolerance_allows():
+    camera = conventions.camera_position_m(1.2)
+    coarse = catcher.tessellate_catcher(np.array([0.4, 2.2]), 0.4, 0.76, camera, 256)
+    fine = catcher.tessellate_catcher(np.array([0.4, 2.2]), 0.4, 0.76, camera, 1024)
+    assert coarse[3] < fine[3]                       # a finer panorama needs a finer grid
+    assert coarse[4] <= catcher.ST_TOLERANCE_TEXELS and fine[4] <= catcher.ST_TOLERANCE_TEXELS
+    half = catcher.catcher_grid(np.array([0.4, 2.2]), 0.4, 0.76, fine[3] // 2)
+    halved = conventions.uv_interpolation_error_texels(half[0][half[1]], camera, 1024).max()
+    assert halved > catcher.ST_TOLERANCE_TEXELS       # and half as many rows would not do
+    # counter-clockwise seen from +Y: every normal points up
+    tri = fine[0][fine[1]]
+    assert (np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 1] > 0).all()

@@ -2,9 +2,11 @@
 Cycles renders its objects pass, against the Mitsuba delegate.
 
 The shot is built here: the bundled classroom photo at draft quality with
-the bunny (UsdPreviewSurface grey 0.8, roughness 0.6: a glossy dielectric)
-and a diffuse sphere (Lambertian grey 0.5) on the table, on a placed
-catcher. Blender's own Python runs ``tests/bpy_interop_script.py`` in a
+the bunny (UsdPreviewSurface grey 0.8, roughness 0.6: a glossy dielectric),
+a diffuse sphere (Lambertian grey 0.5) and a glossy metal sphere (metallic
+1, roughness 0.3, a gold-like ``diffuseColor``) on the table, on a placed
+catcher, imported by Blender as it stands: the catcher's default look is
+the plate it stands for (docs/usd.md), nothing is rebuilt in Blender. Blender's own Python runs ``tests/bpy_interop_script.py`` in a
 subprocess (``.venv-bpy``, made by ``make bpy-venv``, or the interpreter
 ``DEPTHLIGHT_BPY_PYTHON`` names); without one the tests skip, unless
 ``DEPTHLIGHT_REQUIRE_BPY=1`` (CI) makes that a failure.
@@ -13,7 +15,7 @@ What is checked reads the *meaning* of what was authored, as Blender
 reports it: the camera's horizontal angle, focal length and film width in
 millimetres, position and forward direction; the emitter's texture feeding
 Emission Color through the ``st`` UV map, in the colour space its pixels are
-in; and the objects pass, per object and ACEScg channel, and the ratio of
+in, and the catchers' the same way through their own ``st``; and the objects pass, per object and ACEScg channel, and the ratio of
 the brightness of each object's left and right halves (where the light
 comes from).
 """
@@ -37,6 +39,9 @@ SCRIPT = Path(__file__).with_name("bpy_interop_script.py")
 FOV_DEG = 90.0
 CAMERA_HEIGHT_M = 1.2
 BALL_RADIUS_M = 0.07
+#: the glossy sphere's UsdPreviewSurface: a metal (F0 = diffuseColor), GGX alpha = 0.09; its colour says it
+#: is linear Rec.709, what Blender takes every colour value to be (unauthored, the delegate reads ACEScg)
+GLOSSY = {"colour": (0.9, 0.65, 0.3), "roughness": 0.3, "metallic": 1.0, "colour_space": "lin_rec709_scene"}
 #: render size and samples of both renderers: 480 x 320 (draft width), 64 spp over >= 150 fully covered
 #: pixels per object: Mitsuba's means with two seeds differ by 0.2 % (bunny) and 1 % (sphere), so the
 #: noise is a tenth of the bound below
@@ -75,11 +80,13 @@ def interop(tmp_path_factory):
     python = _bpy_python()
     folder = tmp_path_factory.mktemp("interop")
     ball = sphere_asset(folder / "ball.usda", radius_m=BALL_RADIUS_M, colour=(0.5, 0.5, 0.5))
+    glossy = sphere_asset(folder / "glossy.usda", radius_m=BALL_RADIUS_M, diffuse=False, **GLOSSY)
     out = folder / "shot"
     depthlight_usd.run_shot(SAMPLES / "classroom.jpg", out=out, camera_height_m=CAMERA_HEIGHT_M, fov_deg=FOV_DEG,
                             quality="draft", log=lambda *_: None,
                             objects=[depthlight_usd.ObjectSpec(str(SAMPLES / "bunny.ply"), (0.4, 0.76, 2.2), 1.5),
-                                     depthlight_usd.ObjectSpec(str(ball), (0.02, 0.76, 2.1), 1.0)])
+                                     depthlight_usd.ObjectSpec(str(ball), (0.02, 0.76, 2.1), 1.0),
+                                     depthlight_usd.ObjectSpec(str(glossy), (-0.3, 0.76, 2.15), 1.0)])
     choose_variant(log=lambda *_: None)
     shot = describe_shot(open_shot(out), resolution=RESOLUTION)
     mitsuba = render_passes(shot, spp=SPP, seed=0, log=lambda *_: None)
@@ -115,6 +122,19 @@ def test_emitter_texture_feeds_emission_through_st(interop):
     assert os.path.samefile(wiring["image"], interop["shot"].emitter.texture_path)
 
 
+def test_catchers_come_in_as_the_plate_they_stand_for(interop):
+    """A plain import gives each catcher the emitter's texture on Emission Color through its own
+    ``st``, a black base and emission strength 1: what the delegate renders it as."""
+    catchers = interop["facts"]["catchers"]
+    assert set(catchers) == {c.path.rsplit("/", 1)[1] for c in interop["shot"].catchers}
+    for name, wiring in catchers.items():
+        assert wiring["emission_from"] == "TEX_IMAGE", name
+        assert wiring["uv_from"] == "UVMAP" and wiring["uv_map"] == "st" and "st" in wiring["mesh_uv_layers"], name
+        assert os.path.samefile(wiring["image"], interop["shot"].emitter.texture_path), name
+        assert wiring["colorspace"] == interop["facts"]["emitter"]["colorspace"], name
+        assert wiring["base_color"] == pytest.approx([0.0, 0.0, 0.0]) and wiring["emission_strength"] == 1.0, name
+
+
 def test_emitter_texture_colour_space_is_its_pixels(interop):
     """Blender reads the texture in the colour space its pixels are in (the EXR's own primaries)."""
     wiring = interop["facts"]["emitter"]
@@ -138,7 +158,7 @@ def _object_pixels(interop) -> dict:
         (x0, y0), (x1, y1) = np.floor(px.min(axis=0)).astype(int), np.ceil(px.max(axis=0)).astype(int)
         box = np.zeros_like(mask, dtype=bool)
         box[max(y0, 0):y1 + 1, max(x0, 0):x1 + 1] = True
-        out["ball" if "/ball/" in obj.path.lower() else "bunny"] = box & (mask >= 1.0 - 1e-6)
+        out[obj.path.split("/")[3]] = box & (mask >= 1.0 - 1e-6)   # /World/Objects/<name>/...
     return out
 
 

@@ -1,6 +1,7 @@
 """The composed shot: validation, dependencies, schema, relocation, records."""
 
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -203,7 +204,12 @@ def test_emitter_normals_are_unit_face_normals_facing_the_camera(sample_shot):
     assert mesh.GetDoubleSidedAttr().Get() is False
 
 
-def test_catchers_carry_renderer_hints_and_a_rec709_preview_surface(sample_shot):
+def _surface(prim):
+    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    return material, material.ComputeSurfaceSource()[0]
+
+
+def test_catchers_carry_renderer_hints_and_an_albedo_look(sample_shot):
     from depthlight_usd.core.colour import acescg_to_rec709
 
     stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
@@ -215,9 +221,78 @@ def test_catchers_carry_renderer_hints_and_a_rec709_preview_surface(sample_shot)
         cycles = primvars.GetPrimvar("cycles:object:is_shadow_catcher")
         assert karma.Get() == 2 and karma.GetInterpolation() == UsdGeom.Tokens.constant  # Karma "Background"
         assert cycles.Get() is True and cycles.GetInterpolation() == UsdGeom.Tokens.constant
-        material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
-        diffuse = material.ComputeSurfaceSource()[0].GetInput("diffuseColor")
+        looks = prim.GetVariantSets().GetVariantSet("catcherLook")
+        assert looks.GetVariantNames() == ["albedo", "plate"] and looks.GetVariantSelection() == "plate"
+        assert looks.SetVariantSelection("albedo")
+        material, surface = _surface(prim)
+        assert material.GetPath().name.endswith("Albedo")
+        diffuse = surface.GetInput("diffuseColor")
         assert diffuse.GetAttr().GetColorSpace() == "lin_rec709_scene"
         albedo = np.array(prim.GetAttribute("depthlight:albedo").Get(), dtype=np.float64)
         expected = np.clip(acescg_to_rec709(albedo), 0.0, 1.0)
         np.testing.assert_allclose(np.array(diffuse.Get()), expected, atol=1e-6)  # float32 colour
+
+
+def _latlong_st(directions):
+    """USD st of world directions by docs/conventions.md, written out here: lon = atan2(x, z),
+    lat = asin(y / |d|), s = (1 - lon / pi) / 2, t = 1 - v = 0.5 + lat / pi."""
+    d = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    lon, lat = np.arctan2(d[..., 0], d[..., 2]), np.arcsin(d[..., 1])
+    return np.stack([np.mod(0.5 * (1.0 - lon / np.pi), 1.0), 0.5 + lat / np.pi], axis=-1)
+
+
+def test_catcher_default_look_emits_the_plate_through_its_own_st(sample_shot):
+    """The catcher's default look is black and emits the emitter's texture through an st that is
+    the lat-long coordinate of the camera's ray to each point: interpolated inside any triangle it
+    stays within a tenth of a texel (as an angle) of the point's own direction."""
+    from depthlight_usd.core.image_io import read_image
+
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    _, emitter_surface = _surface(stage.GetPrimAtPath("/World/DepthLight/Emitter"))
+    emitter_file = emitter_surface.GetInput("emissiveColor").GetConnectedSources()[0][0].source.GetPrim()
+    emitter_texture = UsdShade.Shader(emitter_file).GetInput("file").Get().resolvedPath
+    height_px = read_image(emitter_texture).shape[0]
+    camera = np.array([0.0, 1.2, 0.0])
+    for prim in [p for p in stage.Traverse() if p.HasAPI("DepthLightShadowCatcherAPI")]:
+        material, surface = _surface(prim)
+        assert material.GetPath().name.endswith("Plate")
+        assert np.array(surface.GetInput("diffuseColor").Get()).tolist() == [0, 0, 0]
+        assert surface.GetInput("useSpecularWorkflow").Get() == 1
+        assert np.array(surface.GetInput("specularColor").Get()).tolist() == [0, 0, 0]
+        texture = UsdShade.Shader(surface.GetInput("emissiveColor").GetConnectedSources()[0][0].source.GetPrim())
+        file_input = texture.GetInput("file")
+        assert file_input.Get().resolvedPath == emitter_texture
+        assert file_input.GetAttr().GetColorSpace() == "lin_ap1_scene" and not texture.GetInput("sourceColorSpace")
+        assert Usd.ColorSpaceAPI(material.GetPrim()).GetColorSpaceNameAttr().Get() == "lin_ap1_scene"
+        reader = UsdShade.Shader(texture.GetInput("st").GetConnectedSources()[0][0].source.GetPrim())
+        assert reader.GetInput("varname").Get() == "st"
+        mesh = UsdGeom.Mesh(prim)
+        points = np.array(mesh.GetPointsAttr().Get(), dtype=np.float64)
+        assert (np.array(mesh.GetFaceVertexCountsAttr().Get()) == 3).all()
+        corners = points[np.array(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)]
+        st_pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+        assert st_pv.GetInterpolation() == UsdGeom.Tokens.faceVarying
+        st = np.array(st_pv.ComputeFlattened(), dtype=np.float64).reshape(-1, 3, 2)
+        assert len(corners) >= 128  # tessellated, not one quad
+        # at the corners: the lat-long coordinate of the ray (s modulo 1: unwrapped across the seam)
+        truth = _latlong_st(corners - camera)
+        np.testing.assert_allclose(np.mod(st[..., 0], 1.0), truth[..., 0], atol=2e-6)  # float32
+        np.testing.assert_allclose(st[..., 1], truth[..., 1], atol=2e-6)
+        assert (np.ptp(st[..., 0], axis=1) < 0.5).all()  # no triangle spans the seam the long way round
+        # inside: 6 barycentric points per triangle, the looked-up direction against the point's own
+        w = np.array([[0.5, 0.5, 0], [0, 0.5, 0.5], [0.5, 0, 0.5], [1 / 3] * 3, [0.6, 0.2, 0.2], [0.2, 0.2, 0.6]])
+        s_in, t_in = st[..., 0] @ w.T, st[..., 1] @ w.T
+        lon, lat = np.pi * (1 - 2 * s_in), np.pi * (t_in - 0.5)
+        looked_up = np.stack([np.sin(lon) * np.cos(lat), np.sin(lat), np.cos(lon) * np.cos(lat)], axis=-1)
+        own = np.einsum("pk,tkc->tpc", w, corners) - camera
+        own /= np.linalg.norm(own, axis=-1, keepdims=True)
+        error_texels = np.arccos(np.clip((looked_up * own).sum(axis=-1), -1, 1)) / (np.pi / height_px)
+        assert error_texels.max() < 0.1, error_texels.max()
+
+
+def test_catcher_arrays_live_in_a_crate_layer(sample_shot):
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    for prim in [p for p in stage.Traverse() if p.HasAPI("DepthLightShadowCatcherAPI")]:
+        for name in ("points", "faceVertexIndices", "normals", "primvars:st", "primvars:st:indices"):
+            layers = [spec.layer for spec in prim.GetAttribute(name).GetPropertyStack()]
+            assert [Path(layer.realPath).name for layer in layers] == ["catcher_geometry.usdc"], name

@@ -103,3 +103,70 @@ def tan_half_fov(fov_deg: float, width_px: int, height_px: int):
     """``(tan(hfov/2), tan(vfov/2))``; the vertical follows from the aspect ratio."""
     tx = np.tan(np.radians(fov_deg) / 2.0)
     return tx, tx * height_px / width_px
+
+
+def triangle_uv(tri_m, centre_m):
+    """Panorama coordinates of the corners of triangles seen from ``centre_m``.
+
+    Parameters
+    ----------
+    tri_m : array_like
+        ``(T, 3, 3)`` triangle corners, world metres.
+    centre_m : array_like
+        ``(3,)`` the panorama's centre (the camera).
+
+    Returns
+    -------
+    u, v : numpy.ndarray
+        ``(T, 3)`` each, :func:`direction_to_uv` of ``corner - centre``, with
+        u *unwrapped* across the seam: a triangle whose corners span more than
+        half the panorama's width straddles u = 0/1, and its corners below
+        ``max(u) - 0.5`` get ``u + 1`` (so u is in [0, 1.5)). Interpolated
+        inside the triangle these read the right texels from a texture that
+        wraps (repeats) in u.
+    """
+    u, v = direction_to_uv(np.asarray(tri_m, dtype=np.float64) - np.asarray(centre_m, dtype=np.float64))
+    u = np.where(u.max(axis=1, keepdims=True) - u > 0.5, u + 1.0, u)
+    return u, v
+
+
+#: barycentric weights where :func:`uv_interpolation_error_texels` compares: the order-4 grid of a
+#: triangle without its corners (edge points and interior), where linear interpolation errs most
+_BARYCENTRIC_PROBES = np.array([(i / 4, j / 4, 1 - (i + j) / 4) for i in range(5) for j in range(5 - i)
+                                if max(i, j, 4 - i - j) < 4])
+
+
+def uv_interpolation_error_texels(tri_m, centre_m, height_px: int) -> np.ndarray:
+    r"""How far a renderer's linear interpolation of corner panorama coordinates
+    inside each triangle lands from the direction the point really has, in
+    texels of a panorama ``height_px`` rows high.
+
+    For the points ``p = sum_k w_k c_k`` at the barycentric probes ``w`` (edges
+    and interior of an order-4 grid), the texel looked up is at
+    ``(u, v) = sum_k w_k (u_k, v_k)`` (corner coordinates of :func:`triangle_uv`,
+    unwrapped across the seam) where the point's own direction is
+    ``(p - centre) / |p - centre|``. The error is the angle between the two
+    directions over a texel's angular height:
+
+    .. math:: e = \max_w \arccos\big(d(\textstyle\sum_k w_k u_k, \sum_k w_k v_k) \cdot \hat p_w\big)\, H / \pi
+
+    (an angle, not a distance in uv: near a pole the columns converge, so a
+    u error there moves the lookup little). It falls as the square of the
+    triangle's angular size (the error of linear interpolation, Burden and
+    Faires, "Numerical Analysis", piecewise-linear interpolation), so halving
+    the edges quarters it.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(T,)`` the largest error over each triangle's probes, texels.
+    """
+    tri = np.asarray(tri_m, dtype=np.float64)
+    centre = np.asarray(centre_m, dtype=np.float64)
+    u, v = triangle_uv(tri, centre)
+    w = _BARYCENTRIC_PROBES                                    # (P, 3)
+    looked_up = uv_to_direction(u @ w.T, v @ w.T)               # (T, P, 3)
+    true = np.einsum("pk,tkc->tpc", w, tri) - centre
+    true /= np.maximum(np.linalg.norm(true, axis=-1, keepdims=True), 1e-12)
+    angle = np.arccos(np.clip((looked_up * true).sum(axis=-1), -1.0, 1.0))
+    return angle.max(axis=1) * height_px / np.pi

@@ -28,6 +28,8 @@ EMITTER_LAYER = "layers/emitter.usda"
 #: the emitter mesh's arrays in crate (binary), sublayered by EMITTER_LAYER
 EMITTER_GEOMETRY = "layers/emitter_geometry.usdc"
 CATCHER_LAYER = "layers/catcher.usda"
+#: the catchers' arrays (points, face lists, normals, st) in crate, sublayered by CATCHER_LAYER
+CATCHER_GEOMETRY = "layers/catcher_geometry.usdc"
 OBJECTS_LAYER = "layers/objects.usda"
 RENDER_LAYER = "layers/render.usda"
 #: shot.usda's sublayers, strongest first

@@ -259,9 +259,15 @@ def catcher_shapes(shot: ShotScene) -> dict:
             for i, c in enumerate(shot.catchers)}
 
 
-#: each catcher triangle is split into this many rows of sub-triangles (n^2 each) for its emission: the
-#: panorama's uv is interpolated linearly inside a sub-triangle, the projection from the camera is not
-CATCHER_SUBDIVISIONS = 16
+#: rows of sub-triangles (n^2 each) tried in turn for a catcher's triangles: the panorama's uv is
+#: interpolated linearly inside a sub-triangle, the projection from the camera is not, so each catcher
+#: is split by the first n whose uv stays within CATCHER_UV_TOLERANCE_TEXELS of every point's own direction
+#: (1 for the catcher stage's own grids, which meet it already)
+CATCHER_SUBDIVISIONS = (1, 2, 4, 8, 16, 32)
+CATCHER_UV_TOLERANCE_TEXELS = 0.1
+#: no finer split once a catcher has this many sub-triangles (a catcher holding the panorama's pole,
+#: straight below the camera, where the lat-long map is singular, never meets the tolerance)
+CATCHER_MAX_TRIANGLES = 1 << 16
 #: share of light samples each catcher surface gets (the room's mesh has 1); a surface under an object
 #: fills much of its lower hemisphere, where BSDF samples find it too
 CATCHER_SAMPLING_WEIGHT = 0.25
@@ -310,8 +316,9 @@ def catcher_surface_shapes(shot: ShotScene, representation: str = "mesh") -> dic
     is seen (a Lambertian surface sends the same radiance every way). So it
     is built like the emitter: a black surface (what it reflects is in its
     radiance already) with an ``area`` emitter of the panorama's texture,
-    its triangles split (:data:`CATCHER_SUBDIVISIONS`) and given the
-    panorama's uv of their corners (u unwrapped across the seam), turned to
+    its triangles split (:data:`CATCHER_SUBDIVISIONS`, until the uv is
+    within :data:`CATCHER_UV_TOLERANCE_TEXELS`) and given the panorama's uv
+    of their corners (u unwrapped across the seam), turned to
     face the camera, sampled by area. Where a catcher lies on the emitter
     mesh (the floor) it sends what the mesh there does. Its parts the camera
     does not see past the room's mesh (the floor under a real table) are
@@ -327,17 +334,21 @@ def catcher_surface_shapes(shot: ShotScene, representation: str = "mesh") -> dic
     room = make_mesh("catcher_visibility", shot.emitter.mesh.points, shot.emitter.mesh.faces)
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "repeat"})
     area_sampled = lights.radiance_texture(bitmap, shot, None, "uniform")
+    height_px = shot.emitter.radiance_rec709.shape[0]
     shapes = {}
     for i, catcher in enumerate(shot.catchers):
-        tri = subdivide_triangles(catcher.points[catcher.faces], CATCHER_SUBDIVISIONS)
+        for n in CATCHER_SUBDIVISIONS:
+            tri = subdivide_triangles(catcher.points[catcher.faces], n)
+            error = conventions.uv_interpolation_error_texels(tri, centre_m, height_px).max()
+            if error <= CATCHER_UV_TOLERANCE_TEXELS or 4 * len(tri) > CATCHER_MAX_TRIANGLES:
+                break
         tri = tri[seen_from(centre_m, tri.mean(axis=1), room)]
         if len(tri) == 0:
             continue
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         away = (normal * (centre_m - tri.mean(axis=1))).sum(axis=1) < 0
         tri[away] = tri[away][:, [0, 2, 1]]
-        u, v = conventions.direction_to_uv(tri - centre_m)
-        u = np.where(u.max(axis=1, keepdims=True) - u > 0.5, u + 1.0, u)  # a triangle across u = 0/1
+        u, v = conventions.triangle_uv(tri, centre_m)  # u unwrapped across u = 0/1
         points = tri.reshape(-1, 3)
         faces = np.arange(len(points)).reshape(-1, 3)
         emitter = mi.load_dict({"type": "area", "radiance": area_sampled, "sampling_weight": CATCHER_SAMPLING_WEIGHT})

@@ -22,13 +22,35 @@ the HDR panorama, taken as distant, is ``E = sum L_hdr(d) max(d_y, 0) dOmega``.
 A Lambertian surface has ``L = albedo E / pi``, so ``albedo = pi L / E``,
 clipped to [0.02, 0.95]. With no seen pixel or no light the albedo is 0.5.
 
+Tessellation and st. A catcher is the real surface, and its look in any
+renderer is what the plate shows there: the emission panorama looked up
+from the camera toward each of its points (docs/render.md, "The catcher is
+the real surface"). Renderers interpolate texture coordinates linearly
+inside a triangle while the lat-long projection is not linear, so the quad
+is a grid of ``rows x rows`` squares, two triangles each, with ``rows`` the
+first of :data:`GRID_ROWS` whose interpolated st stays within
+:data:`ST_TOLERANCE_TEXELS` of each point's own direction
+(:func:`~depthlight_usd.core.conventions.uv_interpolation_error_texels`);
+``primvars:st`` is face-varying, ``(u, 1 - v)`` of
+:func:`~depthlight_usd.core.conventions.triangle_uv` (u unwrapped across the
+u = 0/1 seam per triangle, the texture repeats in s). The arrays live in the
+crate layer ``layers/catcher_geometry.usdc`` that ``layers/catcher.usda``
+sublayers.
+
 What other renderers read. The schema (``schemas/schema.usda``) is the
-source of truth: ``depthlight:albedo`` in ACEScg. Each catcher also carries
-a ``UsdPreviewSurface`` of that albedo in linear Rec.709 (``diffuseColor``
+source of truth: ``depthlight:albedo`` in ACEScg. Each catcher carries a
+variant set ``catcherLook`` choosing its bound material: ``plate`` (the
+default) is :func:`~depthlight_usd.usd.authoring.author_emission_material`
+of the same ``textures/pano_hdr.exr`` the emitter emits, through the
+catcher's own st: black, emitting what the camera sees there, so a plain
+import (Blender, Karma, any UsdPreviewSurface reader) renders the objects
+pass the way the Mitsuba delegate does; ``albedo`` is a Lambertian
+``UsdPreviewSurface`` of the albedo in linear Rec.709 (``diffuseColor``
 with ``colorSpace = "lin_rec709_scene"``: what Blender's importer and most
-DCCs take a colour value to be), and the per-renderer hints of
-:data:`RENDERER_HINTS` (Karma's holdout mode "Background", the Cycles Hydra
-delegate's ``is_shadow_catcher``), constant primvars those renderers read;
+DCCs take a colour value to be), for a shadow-pass setup or a card. Both
+also carry the per-renderer hints of :data:`RENDERER_HINTS` (Karma's
+holdout mode "Background", the Cycles Hydra delegate's
+``is_shadow_catcher``), constant primvars those renderers read;
 docs/usd.md lists who honours which.
 """
 
@@ -39,6 +61,7 @@ import numpy as np
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.sampling import point_cloud
 from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.usd.authoring import add_crate_sublayer, author_emission_material, relative_asset
 
 #: constant primvars that make a catcher a shadow catcher in renderers that define one:
 #: Karma's holdout mode 2 = "Background" (receives shadows and reflections, is the plate
@@ -52,6 +75,15 @@ SAME_HEIGHT_M = 0.02
 UP_NORMAL_DEG = 15.0
 DEFAULT_ALBEDO = 0.5
 ALBEDO_RANGE = (0.02, 0.95)
+#: how far, in texels of the emission texture, the st a renderer interpolates inside a catcher triangle
+#: may look from the point's own direction: well under a texel
+ST_TOLERANCE_TEXELS = 0.1
+#: grid rows per side tried in turn for a catcher; past the last (a catcher holding the panorama's pole,
+#: straight below the camera, where the lat-long map is singular) a note says how far st is off
+GRID_ROWS = (4, 8, 16, 32, 64)
+#: the variant set choosing a catcher's material, and its variants (the first is the default)
+LOOK_VARIANT_SET = "catcherLook"
+LOOKS = ("plate", "albedo")
 
 
 def find_support(points, normals, base_m, footprint_m: float, support_gap_m: float = 0.05):
@@ -134,6 +166,39 @@ def plan_catchers(bounds: dict, points, normals, *, support_gap_m: float, min_ha
     return groups
 
 
+def catcher_grid(centre_xz, half_size_m: float, height_m: float, rows: int):
+    """A horizontal square of ``rows x rows`` cells, two triangles each.
+
+    Returns ``points`` ``((rows + 1)^2, 3)`` metres and ``triangles``
+    ``(2 rows^2, 3)`` vertex indices, counter-clockwise seen from +Y (normal
+    up): the cell ``(i, j)`` (i along x, j along z) is ``(i, j), (i, j + 1),
+    (i + 1, j + 1)`` and ``(i, j), (i + 1, j + 1), (i + 1, j)``."""
+    cx, cz = float(centre_xz[0]), float(centre_xz[1])
+    xs = np.linspace(cx - half_size_m, cx + half_size_m, rows + 1)
+    zs = np.linspace(cz - half_size_m, cz + half_size_m, rows + 1)
+    x, z = np.meshgrid(xs, zs, indexing="ij")
+    points = np.stack([x, np.full_like(x, height_m), z], axis=-1).reshape(-1, 3)
+    index = np.arange((rows + 1) ** 2).reshape(rows + 1, rows + 1)
+    a, b, c, d = index[:-1, :-1], index[:-1, 1:], index[1:, 1:], index[1:, :-1]
+    triangles = np.concatenate([np.stack([a, b, c], axis=-1).reshape(-1, 3), np.stack([a, c, d], axis=-1).reshape(-1, 3)])
+    return points, triangles
+
+
+def tessellate_catcher(centre_xz, half_size_m: float, height_m: float, camera_m, texture_height_px: int):
+    """The coarsest :func:`catcher_grid` of :data:`GRID_ROWS` whose st, interpolated linearly inside
+    each triangle, stays within :data:`ST_TOLERANCE_TEXELS` of each point's direction from
+    ``camera_m`` in a panorama ``texture_height_px`` rows high; returns ``points, triangles, st,
+    rows, error_texels`` (``st`` face-varying ``(3 T, 2)``: USD's ``(u, 1 - v)``, see module doc)."""
+    for rows in GRID_ROWS:
+        points, triangles = catcher_grid(centre_xz, half_size_m, height_m, rows)
+        error = float(conventions.uv_interpolation_error_texels(points[triangles], camera_m, texture_height_px).max())
+        if error <= ST_TOLERANCE_TEXELS:
+            break
+    u, v = conventions.triangle_uv(points[triangles], camera_m)
+    st = np.stack([u, 1.0 - v], axis=-1).reshape(-1, 2)
+    return points, triangles, st, rows, error
+
+
 def _inputs(params, shot_dir):
     return [layout.DEPTH, layout.PANO_HDR, layout.PANO_LDR, layout.PANO_MASK, layout.OBJECTS_LAYER]
 
@@ -143,7 +208,7 @@ def _parameters(params, preset):
 
 
 def _compute(ctx):
-    from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
     from depthlight_usd.core.colour import acescg_to_rec709
     from depthlight_usd.usd.schema import SHADOW_CATCHER_API
@@ -159,6 +224,9 @@ def _compute(ctx):
     mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
     radiance = image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3]
     stage = ctx.new_layer(layout.CATCHER_LAYER)
+    geometry = add_crate_sublayer(stage, ctx.path(layout.CATCHER_GEOMETRY))
+    texture_asset = relative_asset(ctx.path(layout.PANO_HDR), ctx.path(layout.CATCHER_LAYER))
+    camera_m = conventions.camera_position_m(h)
     UsdGeom.Scope.Define(stage, "/World/DepthLight")
     UsdGeom.Scope.Define(stage, layout.CATCHERS_PATH)
     UsdGeom.Scope.Define(stage, f"{layout.CATCHERS_PATH}/Looks")
@@ -169,13 +237,20 @@ def _compute(ctx):
         name = "Floor" if g["kind"] == "floor" and counts["floor"] == 1 else f"{g['kind'].capitalize()}_{counts[g['kind']]:02d}"
         albedo, how = estimate_albedo(g["height_m"], g["centre_xz"], g["half_size_m"], h, ldr, mask, radiance)
         cx, cz, s, y = float(g["centre_xz"][0]), float(g["centre_xz"][1]), g["half_size_m"], g["height_m"]
+        grid, triangles, st, rows, st_error = tessellate_catcher(g["centre_xz"], s, y, camera_m, radiance.shape[0])
         mesh = UsdGeom.Mesh.Define(stage, f"{layout.CATCHERS_PATH}/{name}")
-        corners = [(cx - s, y, cz - s), (cx - s, y, cz + s), (cx + s, y, cz + s), (cx + s, y, cz - s)]
-        mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*c) for c in corners]))
-        mesh.CreateFaceVertexCountsAttr([4])
-        mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])  # counter-clockwise seen from +Y: normal up
-        mesh.CreateNormalsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 1, 0)] * 4))
-        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        with Usd.EditContext(stage, geometry):
+            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(grid.astype(np.float32)))
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(triangles), 3, np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(triangles.astype(np.int32).ravel()))
+            mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.tile(np.float32([0, 1, 0]), (len(grid), 1))))
+            mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+            # indexed: a vertex's st repeats in each triangle around it, unless the seam unwraps it
+            st_values, st_indices = np.unique(st.astype(np.float32), axis=0, return_inverse=True)
+            st_pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                            UsdGeom.Tokens.faceVarying)
+            st_pv.Set(Vt.Vec2fArray.FromNumpy(st_values))
+            st_pv.SetIndices(Vt.IntArray.FromNumpy(st_indices.astype(np.int32).ravel()))
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(cx - s, y, cz - s), Gf.Vec3f(cx + s, y, cz + s)]))
         colour = Gf.Vec3f(*map(float, albedo))
@@ -191,28 +266,41 @@ def _compute(ctx):
         primvars = UsdGeom.PrimvarsAPI(prim)
         for hint, type_name, value in RENDERER_HINTS:
             primvars.CreatePrimvar(hint, getattr(Sdf.ValueTypeNames, type_name), UsdGeom.Tokens.constant).Set(value)
-        material = UsdShade.Material.Define(stage, f"{layout.CATCHERS_PATH}/Looks/{name}Material")
-        shader = UsdShade.Shader.Define(stage, f"{material.GetPath()}/PreviewSurface")
+        plate = author_emission_material(stage, f"{layout.CATCHERS_PATH}/Looks/{name}Plate", texture_asset)
+        card = UsdShade.Material.Define(stage, f"{layout.CATCHERS_PATH}/Looks/{name}Albedo")
+        shader = UsdShade.Shader.Define(stage, f"{card.GetPath()}/PreviewSurface")
         shader.CreateIdAttr("UsdPreviewSurface")
         diffuse = shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
         diffuse.Set(colour_rec709)
         diffuse.GetAttr().SetColorSpace("lin_rec709_scene")
         shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
-        material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
-        UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
+        card.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+        binding = UsdShade.MaterialBindingAPI.Apply(prim)
+        looks = prim.GetVariantSets().AddVariantSet(LOOK_VARIANT_SET)
+        for look, material in zip(LOOKS, (plate, card)):
+            looks.AddVariant(look)
+            looks.SetVariantSelection(look)
+            with looks.GetVariantEditContext():
+                binding.Bind(material)
+        looks.SetVariantSelection(LOOKS[0])
+        notes.append(f"{name}: {rows}x{rows} grid, st within {st_error:.3f} texels of each point's direction")
+        if st_error > ST_TOLERANCE_TEXELS:
+            notes.append(f"{name}: holds the panorama's pole (below the camera); its plate look is off by up to "
+                         f"{st_error:.1f} texels there")
         notes.append(f"{name}: {g['kind']} at y = {y:.3f} m, half-size {s:.2f} m, albedo "
                      f"({albedo[0]:.2f}, {albedo[1]:.2f}, {albedo[2]:.2f}) {how}")
         if g["kind"] == "placed":
             notes.append(f"{name}: no surface in the depth under {', '.join(o[0].split('/')[-1] for o in g['objects'])}; "
                          "a catcher was placed at the object's base")
+    geometry.Save()
     ctx.save_stage(stage, layout.CATCHER_LAYER)
     return notes
 
 
 SPEC = StageSpec(
     name="catcher",
-    version=2,
-    outputs=(layout.CATCHER_LAYER,),
+    version=3,
+    outputs=(layout.CATCHER_LAYER, layout.CATCHER_GEOMETRY),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,

@@ -74,3 +74,51 @@ def relative_asset(target: Path, layer_path: Path) -> str:
     or ../ so USD anchors it to the layer)."""
     rel = os.path.relpath(Path(target), Path(layer_path).parent).replace(os.sep, "/")
     return rel if rel.startswith(".") else f"./{rel}"
+
+
+#: the emission texture's colour space (docs/conventions.md), as OpenUSD names it
+ACESCG_SPACE = "lin_ap1_scene"
+
+
+def author_emission_material(stage, path: str, texture_asset: str):
+    """A material at ``path`` that emits a texture and reflects nothing.
+
+    A ``UsdPreviewSurface`` with black ``diffuseColor``, the specular
+    workflow with black ``specularColor`` (no specular lobe at all; the
+    metallic workflow's default would add a dielectric coat of ``ior`` 1.5),
+    roughness 1, and ``emissiveColor`` connected to a ``UsdUVTexture`` of
+    ``texture_asset`` (``wrapS = repeat`` across the lat-long seam, ``wrapT =
+    clamp`` at the poles) read through ``primvars:st`` (a
+    ``UsdPrimvarReader_float2``, ``varname`` a string). The texture is ACEScg
+    and says so in ``inputs:file``'s ``colorSpace`` and the material's
+    ``ColorSpaceAPI``; ``sourceColorSpace`` stays unauthored (``auto``):
+    Blender then honours the EXR's own chromaticities (docs/usd.md).
+
+    The emitter's material and the catchers' ``plate`` look are this one:
+    both emit the panorama, each through its own st.
+    """
+    from pxr import Gf, Sdf, Usd, UsdShade
+
+    material = UsdShade.Material.Define(stage, path)
+    Usd.ColorSpaceAPI.Apply(material.GetPrim()).CreateColorSpaceNameAttr(ACESCG_SPACE)
+    surface = UsdShade.Shader.Define(stage, f"{path}/PreviewSurface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    surface.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    surface.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    texture = UsdShade.Shader.Define(stage, f"{path}/RadianceTexture")
+    texture.CreateIdAttr("UsdUVTexture")
+    file_input = texture.CreateInput("file", Sdf.ValueTypeNames.Asset)
+    file_input.Set(Sdf.AssetPath(texture_asset))
+    file_input.GetAttr().SetColorSpace(ACESCG_SPACE)
+    texture.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("repeat")
+    texture.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+    texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    rgb = texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    surface.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    return material
