@@ -42,6 +42,8 @@ BALL_RADIUS_M = 0.07
 #: the glossy sphere's UsdPreviewSurface: a metal (F0 = diffuseColor), GGX alpha = 0.09; its colour says it
 #: is linear Rec.709, what Blender takes every colour value to be (unauthored, the delegate reads ACEScg)
 GLOSSY = {"colour": (0.9, 0.65, 0.3), "roughness": 0.3, "metallic": 1.0, "colour_space": "lin_rec709_scene"}
+#: a sphere half metal, half dielectric (metallic is continuous), low roughness: a blue-grey satin
+SATIN = {"colour": (0.3, 0.45, 0.7), "roughness": 0.2, "metallic": 0.5, "colour_space": "lin_rec709_scene"}
 #: render size and samples of both renderers: 480 x 320 (draft width), 64 spp over >= 150 fully covered
 #: pixels per object: Mitsuba's means with two seeds differ by 0.2 % (bunny) and 1 % (sphere), so the
 #: noise is a tenth of the bound below
@@ -81,12 +83,14 @@ def interop(tmp_path_factory):
     folder = tmp_path_factory.mktemp("interop")
     ball = sphere_asset(folder / "ball.usda", radius_m=BALL_RADIUS_M, colour=(0.5, 0.5, 0.5))
     glossy = sphere_asset(folder / "glossy.usda", radius_m=BALL_RADIUS_M, diffuse=False, **GLOSSY)
+    satin = sphere_asset(folder / "satin.usda", radius_m=BALL_RADIUS_M, diffuse=False, **SATIN)
     out = folder / "shot"
     depthlight_usd.run_shot(SAMPLES / "classroom.jpg", out=out, camera_height_m=CAMERA_HEIGHT_M, fov_deg=FOV_DEG,
                             quality="draft", log=lambda *_: None,
                             objects=[depthlight_usd.ObjectSpec(str(SAMPLES / "bunny.ply"), (0.4, 0.76, 2.2), 1.5),
                                      depthlight_usd.ObjectSpec(str(ball), (0.02, 0.76, 2.1), 1.0),
-                                     depthlight_usd.ObjectSpec(str(glossy), (-0.3, 0.76, 2.15), 1.0)])
+                                     depthlight_usd.ObjectSpec(str(glossy), (-0.3, 0.76, 2.15), 1.0),
+                                     depthlight_usd.ObjectSpec(str(satin), (0.7, 0.76, 2.0), 1.0)])
     choose_variant(log=lambda *_: None)
     shot = describe_shot(open_shot(out), resolution=RESOLUTION)
     mitsuba = render_passes(shot, spp=SPP, seed=0, log=lambda *_: None)
@@ -159,6 +163,7 @@ def _object_pixels(interop) -> dict:
         box = np.zeros_like(mask, dtype=bool)
         box[max(y0, 0):y1 + 1, max(x0, 0):x1 + 1] = True
         out[obj.path.split("/")[3]] = box & (mask >= 1.0 - 1e-6)   # /World/Objects/<name>/...
+    assert sum(inside.astype(int) for inside in out.values()).max() == 1, "objects overlap on screen; move them"
     return out
 
 

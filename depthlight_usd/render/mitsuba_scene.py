@@ -17,11 +17,11 @@ Emitter
     clamped), sampled as :mod:`~depthlight_usd.render.lights` says. Area
     lights emit on the front side: the emitter's faces point at the camera.
 Objects
-    The ``UsdPreviewSurface`` as a Principled-style layered BSDF (what
-    Blender's importer makes of it, and the reading of the UsdPreviewSurface
-    specification: specular F0 from ``ior`` on the metallic workflow), see
-    :func:`bsdf_dict`, wrapped in ``twosided`` (assets often have
-    inconsistent winding), ``mask`` for opacity < 1.
+    The ``UsdPreviewSurface`` as a Principled-style layered BSDF (the
+    UsdPreviewSurface specification's diffuse + one GGX lobe, as Blender's
+    importer makes of it): metallic continuous, the specular workflow's F0,
+    ``ior``, see :func:`bsdf_dict`; wrapped in ``twosided`` (assets often
+    have inconsistent winding), ``mask`` for opacity < 1.
 Catchers
     In the shadow passes: Lambertian receivers of ``depthlight:albedo``
     (:func:`catcher_shapes`). Where objects are lit: the real surface itself,
@@ -154,48 +154,68 @@ def _f0_to_eta(f0):
     return (1.0 + root) / (1.0 - root)
 
 
+def _coat_over_diffuse(base, eta_rgb, alpha: float) -> dict:
+    """A GGX dielectric reflection of relative index ``eta_rgb`` (per channel) over a Lambertian ``base``
+    that gets the light the coat does not reflect: ``f = f_spec + base (1 - E_spec) / pi``, ``E_spec``
+    the coat's cosine-weighted albedo per channel (:func:`dielectric_specular_albedo`), so a white base
+    conserves energy. Mitsuba has no sum of BSDFs: ``blendbsdf`` mixes ``(1 - w) f_0 + w f_1``, so the
+    components carry ``1 / (1 - w)`` and ``1 / w``; ``w`` is the coat's share of the albedo (the share
+    of samples it gets)."""
+    eta_rgb = np.broadcast_to(np.asarray(eta_rgb, dtype=np.float64), (3,))
+    spec_albedo = np.array([dielectric_specular_albedo(round(alpha, 4), round(float(e), 4)) for e in eta_rgb])
+    base_mean = np.asarray(base, dtype=np.float64).reshape(-1, 3).mean(axis=0)
+    diffuse_albedo = float(np.mean(base_mean * (1.0 - spec_albedo)))
+    w = float(np.clip(np.mean(spec_albedo) / max(np.mean(spec_albedo) + diffuse_albedo, 1e-12), MIN_COMPONENT_SHARE,
+                      1.0 - MIN_COMPONENT_SHARE))
+    return {"type": "blendbsdf", "weight": w,
+            "bsdf_0": {"type": "diffuse", "reflectance": _factor_texture(base * ((1.0 - spec_albedo) / (1.0 - w)))},
+            "bsdf_1": {"type": "roughconductor", "distribution": "ggx", "alpha": alpha,
+                       "eta": _factor_texture(eta_rgb) if np.ptp(eta_rgb) > 0 else float(eta_rgb[0]), "k": 0.0,
+                       "specular_reflectance": _factor_texture(np.full(3, 1.0 / w))}}
+
+
 def bsdf_dict(material) -> dict:
     """The Mitsuba BSDF of a :class:`~depthlight_usd.usd.scene.Material`.
 
-    The mapping is that of a Principled BSDF (Blender's import of a
-    UsdPreviewSurface; B. Burley, "Physically based shading at Disney", 2012,
+    The UsdPreviewSurface specification's model (OpenUSD, "UsdPreviewSurface
+    Specification": a Lambertian diffuse under one GGX specular lobe whose
+    Fresnel runs from F0 at normal incidence to F90 at grazing), as far as
+    Mitsuba's plugins express it and as Blender's importer reads it (a
+    Principled BSDF; B. Burley, "Physically based shading at Disney", 2012,
     and the energy-conserving layering of Blender 4's Principled BSDF), with
-    ``alpha = roughness^2`` (floored at 1e-3):
+    ``alpha = roughness^2`` (floored at 1e-3) and GGX microfacets throughout.
+    The specular lobe is ``roughconductor`` with a real index ``eta`` (k = 0):
+    the unpolarised dielectric Fresnel of ``eta``, F0 = ((eta - 1) /
+    (eta + 1))^2, rising to 1 at grazing.
 
-    ``diffuse``
-        Lambertian ``base``.
-    ``plastic`` (metallic workflow, metallic < 0.5)
-        A GGX dielectric reflection of index ``ior`` (``roughconductor``,
-        ``eta = ior, k = 0``: F0 = 0.04 at 1.5) over a Lambertian base that
-        gets the light the coat does not reflect,
-        ``f = f_spec + base (1 - E_spec) / pi`` with ``E_spec`` the coat's
-        cosine-weighted albedo (:func:`dielectric_specular_albedo`), so a white
-        base conserves energy. Mitsuba has no sum of BSDFs: ``blendbsdf``
-        mixes ``(1 - w) f_0 + w f_1``, so the components carry ``1 / (1 - w)``
-        and ``1 / w``; ``w`` is the coat's share of the albedo (the share of
-        samples it gets).
-    ``conductor`` (metallic >= 0.5)
-        GGX reflection whose Fresnel curve has F0 = base per channel: a
-        dielectric Fresnel of ``eta = (1 + sqrt F0) / (1 - sqrt F0)``, rising
-        to 1 at grazing like Principled's metallic Schlick curve.
+    Lambertian (specular workflow, ``specularColor`` black)
+        ``diffuse`` of ``base``.
+    Specular workflow, ``specularColor`` = F0 (edge white)
+        The coat of ``eta = (1 + sqrt F0) / (1 - sqrt F0)`` per channel over
+        ``base`` (:func:`_coat_over_diffuse`).
+    Metallic workflow, ``metallic`` = m
+        ``(1 - m) f_dielectric + m f_metal`` (``blendbsdf`` of weight m; the
+        specification interpolates F0, F90 and the diffuse, and a Fresnel
+        linear in them makes that this mix): ``f_dielectric`` the coat of
+        ``eta = ior`` (F0 = 0.04 at 1.5) over ``base``; ``f_metal`` GGX
+        reflection of F0 = ``base`` per channel rising to 1 at grazing, like
+        Principled's metallic F82 curve (the specification keeps F90 = base).
+    ``opacity`` < 1
+        ``mask`` of that opacity around the whole (Principled's Alpha).
     """
     alpha = max(material.roughness ** 2, MIN_ALPHA)
     base = material.base if isinstance(material.base, np.ndarray) else np.asarray(material.base, dtype=np.float64)
-    if material.kind == "conductor":
-        inner = {"type": "roughconductor", "distribution": "ggx", "alpha": alpha, "eta": _factor_texture(_f0_to_eta(base)),
-                 "k": 0.0}
-    elif material.kind == "plastic":
-        spec_albedo = dielectric_specular_albedo(round(alpha, 4), round(float(material.ior), 4))
-        base_mean = float(np.mean(base))
-        diffuse_albedo = base_mean * (1.0 - spec_albedo)
-        w = float(np.clip(spec_albedo / max(spec_albedo + diffuse_albedo, 1e-12), MIN_COMPONENT_SHARE,
-                          1.0 - MIN_COMPONENT_SHARE))
-        inner = {"type": "blendbsdf", "weight": w,
-                 "bsdf_0": {"type": "diffuse", "reflectance": _factor_texture(base * ((1.0 - spec_albedo) / (1.0 - w)))},
-                 "bsdf_1": {"type": "roughconductor", "distribution": "ggx", "alpha": alpha, "eta": float(material.ior), "k": 0.0,
-                            "specular_reflectance": _factor_texture(np.full(3, 1.0 / w))}}
-    else:
+    if material.is_lambertian:
         inner = {"type": "diffuse", "reflectance": _texture(material.base)}
+    elif material.specular_f0 is not None:
+        inner = _coat_over_diffuse(base, _f0_to_eta(np.asarray(material.specular_f0, dtype=np.float64)), alpha)
+    else:
+        metal = {"type": "roughconductor", "distribution": "ggx", "alpha": alpha, "eta": _factor_texture(_f0_to_eta(base)),
+                 "k": 0.0}
+        dielectric = _coat_over_diffuse(base, float(material.ior), alpha)
+        m = float(material.metallic)
+        inner = dielectric if m <= 0.0 else metal if m >= 1.0 else {
+            "type": "blendbsdf", "weight": m, "bsdf_0": dielectric, "bsdf_1": metal}
     bsdf = {"type": "twosided", "bsdf": inner}
     if material.opacity < 1.0:
         bsdf = {"type": "mask", "opacity": {"type": "rgb", "value": [material.opacity] * 3}, "bsdf": bsdf}

@@ -75,16 +75,29 @@ class Camera:
 @dataclass
 class Material:
     """A UsdPreviewSurface in renderer terms; colours linear Rec.709.
-    ``base`` is an RGB triple or an ``(H, W, 3)`` texture array (image row 0
-    = top, Mitsuba's v = 0)."""
 
-    kind: str = "diffuse"            # diffuse | plastic | conductor
+    ``base`` (``diffuseColor``) is an RGB triple or an ``(H, W, 3)`` texture
+    array (image row 0 = top, Mitsuba's v = 0). ``specular_f0`` is
+    ``specularColor`` on the specular workflow (``useSpecularWorkflow = 1``),
+    the coat's reflectance at normal incidence; ``None`` on the metallic
+    workflow, where ``metallic`` in [0, 1] blends a dielectric coat of
+    ``ior`` over the base (0) with a metal of F0 = base (1). ``opacity`` is
+    the presence in [0, 1] after ``opacityThreshold``. The default is a
+    grey Lambertian (specular workflow, black specular)."""
+
     base: object = (0.5, 0.5, 0.5)
     roughness: float = 0.5
+    metallic: float = 0.0
+    specular_f0: tuple | None = (0.0, 0.0, 0.0)
     ior: float = 1.5
     opacity: float = 1.0
     emission: tuple | None = None
     source: str = "default"
+
+    @property
+    def is_lambertian(self) -> bool:
+        """No specular lobe at all: the specular workflow with a black ``specularColor``."""
+        return self.specular_f0 is not None and not any(float(c) > 0.0 for c in self.specular_f0)
 
 
 @dataclass
@@ -298,10 +311,18 @@ def _input_value(shader, name, default):
 
 
 def describe_material(prim, notes: list) -> Material:
-    """Map the bound UsdPreviewSurface: metallic >= 0.5 -> conductor (base
-    colour as specular reflectance), no specular (specular workflow with black
-    specularColor) -> diffuse, else a rough plastic (diffuse base + GGX
-    dielectric coat of ``ior``), ``alpha = roughness ** 2``."""
+    """The bound UsdPreviewSurface as a :class:`Material`.
+
+    Read as the UsdPreviewSurface specification (OpenUSD, "UsdPreviewSurface
+    Specification", v2.5) defines its inputs: ``diffuseColor`` (value, or a
+    directly connected ``UsdUVTexture``), ``roughness``, ``useSpecularWorkflow``
+    with ``specularColor`` (F0, edge white) or else ``metallic`` (continuous,
+    clipped to [0, 1]) with ``ior`` (F0 = ((ior - 1) / (ior + 1))^2 of the
+    dielectric part), ``opacity`` and ``opacityThreshold`` (above 0, opacity is
+    a cut-out: 1 where ``opacity >= opacityThreshold``, else 0), a constant
+    ``emissiveColor``; fallbacks are the specification's. Textured roughness,
+    metallic, specularColor and opacity use their authored value, with a note.
+    """
     from pxr import UsdShade
 
     material, _rel = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
@@ -320,28 +341,29 @@ def describe_material(prim, notes: list) -> Material:
         value = _input_value(shader, "diffuseColor", (0.18, 0.18, 0.18))
         base = tuple(np.clip(_colour_to_rec709(value, _space_of(diffuse.GetAttr()) if diffuse else ""), 0.0, 1.0))
     roughness = float(_input_value(shader, "roughness", 0.5))
-    metallic = float(_input_value(shader, "metallic", 0.0))
-    for name in ("roughness", "metallic", "opacity"):
+    metallic = float(np.clip(_input_value(shader, "metallic", 0.0), 0.0, 1.0))
+    for name in ("roughness", "metallic", "specularColor", "opacity"):
         if _connected_texture(shader.GetInput(name)) is not None:
             notes.append(f"{prim.GetPath()}: textured {name} is not supported; its authored value is used")
-    specular_workflow = int(_input_value(shader, "useSpecularWorkflow", 0))
-    specular = np.asarray(_input_value(shader, "specularColor", (0.0, 0.0, 0.0)), dtype=float)
+    specular_f0 = None
+    if int(_input_value(shader, "useSpecularWorkflow", 0)):
+        specular = shader.GetInput("specularColor")
+        value = _input_value(shader, "specularColor", (0.0, 0.0, 0.0))
+        specular_f0 = tuple(np.clip(_colour_to_rec709(value, _space_of(specular.GetAttr()) if specular else ""),
+                                    0.0, 1.0))
+    opacity = float(np.clip(_input_value(shader, "opacity", 1.0), 0.0, 1.0))
+    threshold = float(_input_value(shader, "opacityThreshold", 0.0))
+    if threshold > 0.0:
+        opacity = 1.0 if opacity >= threshold else 0.0
     emissive_in = shader.GetInput("emissiveColor")
     emission = None
     if emissive_in and _connected_texture(emissive_in) is None:
         value = _input_value(shader, "emissiveColor", (0.0, 0.0, 0.0))
         if np.any(np.asarray(value) != 0):
             emission = tuple(_colour_to_rec709(value, _space_of(emissive_in.GetAttr())))
-    if metallic >= 0.5:
-        kind = "conductor"
-    elif specular_workflow and not np.any(specular > 0):
-        kind = "diffuse"
-    else:
-        kind = "plastic"
-    return Material(kind=kind, base=base, roughness=float(np.clip(roughness, 0.0, 1.0)),
-                    ior=float(_input_value(shader, "ior", 1.5)),
-                    opacity=float(np.clip(_input_value(shader, "opacity", 1.0), 0.0, 1.0)), emission=emission,
-                    source=str(material.GetPath()))
+    return Material(base=base, roughness=float(np.clip(roughness, 0.0, 1.0)), metallic=metallic,
+                    specular_f0=specular_f0, ior=float(_input_value(shader, "ior", 1.5)), opacity=opacity,
+                    emission=emission, source=str(material.GetPath()))
 
 
 def _primvar(geom, names):
@@ -524,7 +546,7 @@ def describe_catchers(stage) -> list:
         albedo = attr.Get() if attr and attr.Get() is not None else (0.5, 0.5, 0.5)
         base = tuple(np.clip(colour.acescg_to_rec709(np.asarray(albedo, dtype=np.float64)), 0.0, 1.0))
         out.append(mesh_data(UsdGeom.Mesh(prim), _matrix(cache.GetLocalToWorldTransform(prim)),
-                             material=Material(kind="diffuse", base=base, source="depthlight:albedo")))
+                             material=Material(base=base, source="depthlight:albedo")))
     return out
 
 
