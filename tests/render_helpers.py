@@ -23,7 +23,8 @@ def make_shot(folder: Path, *, radiance_acescg, depth_m=3.0, camera_height_m=1.2
     radiance_acescg : (H, W, 3) lat-long emitter texture (ACEScg)
     depth_m : float or (H, W) depth panorama (metres)
     spheres : dicts ``centre``, ``radius``, optional ``colour`` (ACEScg), ``roughness``, ``metallic``,
-        ``diffuse`` (default True: specular workflow with black specular), ``mesh`` (a tessellated
+        ``diffuse`` (default True: specular workflow with black specular), ``specular`` (an RGB
+        specularColor, ACEScg: the specular workflow with it), ``mesh`` (a tessellated
         ``UsdGeom.Mesh`` with vertex normals instead of a ``UsdGeom.Sphere``: what DCC importers bind
         materials to)
     catchers : dicts ``y``, ``centre_xz``, ``half_size``, ``albedo`` (ACEScg)
@@ -62,7 +63,8 @@ def make_shot(folder: Path, *, radiance_acescg, depth_m=3.0, camera_height_m=1.2
             sphere.CreateRadiusAttr(float(s["radius"]))
         UsdGeom.Xformable(sphere).AddTranslateOp().Set(Gf.Vec3d(*map(float, s["centre"])))
         _bind(stage, sphere.GetPrim(), f"/World/Objects/Looks/M{i}", s.get("colour", (1.0, 1.0, 1.0)),
-              s.get("roughness", 1.0), s.get("metallic", 0.0), diffuse_only=s.get("diffuse", True))
+              s.get("roughness", 1.0), s.get("metallic", 0.0), diffuse_only=s.get("diffuse", True),
+              specular=s.get("specular"))
     if cube is not None:
         geom = UsdGeom.Cube.Define(stage, "/World/Objects/Cube")
         geom.CreateSizeAttr(float(cube["size"]))
@@ -120,7 +122,7 @@ def _sphere_mesh(stage, path: str, radius: float, rings: int = 48):
     return mesh
 
 
-def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only, colour_space=None):
+def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only, colour_space=None, specular=None):
     from pxr import Gf, Sdf, UsdGeom, UsdShade
 
     UsdGeom.Scope.Define(stage, path.rsplit("/", 1)[0])  # Looks is a Scope: importers skip untyped parents
@@ -133,9 +135,10 @@ def _bind(stage, prim, path, colour, roughness, metallic, diffuse_only, colour_s
         diffuse.GetAttr().SetColorSpace(colour_space)
     shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
     shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(float(metallic))
-    if diffuse_only:
+    if diffuse_only or specular is not None:
         shader.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
-        shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0, 0, 0))
+        shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(
+            Gf.Vec3f(*map(float, specular)) if specular is not None else Gf.Vec3f(0, 0, 0))
     material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
     UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
 

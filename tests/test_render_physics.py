@@ -548,3 +548,15 @@ def test_white_glossy_sphere_conserves_energy_in_a_furnace(tmp_path):
     # 2 %: noise as in the Lambertian furnace test, and the perspective view's slight departure from
     # cosine-weighted view angles (fov 40)
     assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02)
+
+
+def test_coloured_specular_workflow_conserves_energy_per_channel_in_a_furnace(tmp_path):
+    """A white base under a coat of a coloured specularColor (F0 differs per channel, so the
+    light the coat takes out of the base does too) reflects all it gets in every channel."""
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), resolution=(32, 32), fov_deg=40.0, max_depth=4,
+                     spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6, "roughness": 0.4, "diffuse": False,
+                               "specular": (0.6, 0.25, 0.05)}])
+    result = render(shot, spp=128)
+    rgb = result.aovs["objects"][..., :3][sphere_pixels(result)]
+    # 2 % as in the white glossy furnace test above
+    assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02), rgb.mean(axis=0)
