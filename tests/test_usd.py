@@ -242,20 +242,21 @@ def _latlong_st(directions):
 
 
 def test_catcher_default_look_emits_the_plate_through_its_own_st(sample_shot):
-    """The catcher's default look is black and emits the emitter's texture through an st that is
-    the lat-long coordinate of the camera's ray to each point: interpolated inside any triangle it
-    stays within a tenth of a texel (as an angle) of the point's own direction."""
+    """The catcher's default look is the emitter's own material, black and emitting the panorama,
+    read through the catcher's st: the lat-long coordinate of the camera's ray to each point;
+    interpolated inside any triangle it stays within a tenth of a texel (as an angle) of the
+    point's own direction."""
     from depthlight_usd.core.image_io import read_image
 
     stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
-    _, emitter_surface = _surface(stage.GetPrimAtPath("/World/DepthLight/Emitter"))
+    emitter_material, emitter_surface = _surface(stage.GetPrimAtPath("/World/DepthLight/Emitter"))
     emitter_file = emitter_surface.GetInput("emissiveColor").GetConnectedSources()[0][0].source.GetPrim()
     emitter_texture = UsdShade.Shader(emitter_file).GetInput("file").Get().resolvedPath
     height_px = read_image(emitter_texture).shape[0]
     camera = np.array([0.0, 1.2, 0.0])
     for prim in [p for p in stage.Traverse() if p.HasAPI("DepthLightShadowCatcherAPI")]:
         material, surface = _surface(prim)
-        assert material.GetPath().name.endswith("Plate")
+        assert material.GetPath() == emitter_material.GetPath()
         assert np.array(surface.GetInput("diffuseColor").Get()).tolist() == [0, 0, 0]
         assert surface.GetInput("useSpecularWorkflow").Get() == 1
         assert np.array(surface.GetInput("specularColor").Get()).tolist() == [0, 0, 0]

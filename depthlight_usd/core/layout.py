@@ -64,6 +64,8 @@ OBJECTS_PATH = "/World/Objects"
 DEPTHLIGHT_PATH = "/World/DepthLight"
 EMITTER_PATH = "/World/DepthLight/Emitter"
 LOOKS_PATH = "/World/DepthLight/Looks"
+#: the emitter's material: emits pano_hdr.exr through the bound mesh's primvars:st (the catchers' plate look too)
+EMITTER_MATERIAL_PATH = f"{LOOKS_PATH}/EmitterMaterial"
 CATCHERS_PATH = "/World/DepthLight/ShadowCatchers"
 RENDER_SCOPE = "/Render"
 RENDER_SETTINGS_PATH = "/Render/Settings"

@@ -40,17 +40,17 @@ sublayers.
 What other renderers read. The schema (``schemas/schema.usda``) is the
 source of truth: ``depthlight:albedo`` in ACEScg. Each catcher carries a
 variant set ``catcherLook`` choosing its bound material: ``plate`` (the
-default) is :func:`~depthlight_usd.usd.authoring.author_emission_material`
-of the same ``textures/pano_hdr.exr`` the emitter emits, through the
-catcher's own st: black, emitting what the camera sees there, so a plain
-import (Blender, Karma, any UsdPreviewSurface reader) renders the objects
-pass the way the Mitsuba delegate does; ``albedo`` is a Lambertian
-``UsdPreviewSurface`` of the albedo in linear Rec.709 (``diffuseColor``
-with ``colorSpace = "lin_rec709_scene"``: what Blender's importer and most
-DCCs take a colour value to be), for a shadow-pass setup or a card. Both
-also carry the per-renderer hints of :data:`RENDERER_HINTS` (Karma's
-holdout mode "Background", the Cycles Hydra delegate's
-``is_shadow_catcher``), constant primvars those renderers read;
+default) binds the emitter's own material (``layout.EMITTER_MATERIAL_PATH``,
+in ``layers/emitter.usda``): black, emitting ``textures/pano_hdr.exr``
+through the bound mesh's st, here the catcher's, so a plain import
+(Blender, Karma, any UsdPreviewSurface reader) renders the catcher as what
+the camera sees there, the way the Mitsuba delegate does in the objects
+pass; ``albedo`` binds a Lambertian ``UsdPreviewSurface`` of the albedo in
+linear Rec.709 (``diffuseColor`` with ``colorSpace = "lin_rec709_scene"``:
+what Blender's importer and most DCCs take a colour value to be), for a
+shadow-pass setup or a card. Both also carry the per-renderer hints of
+:data:`RENDERER_HINTS` (Karma's holdout mode "Background", the Cycles Hydra
+delegate's ``is_shadow_catcher``), constant primvars those renderers read;
 docs/usd.md lists who honours which.
 """
 
@@ -61,7 +61,7 @@ import numpy as np
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.sampling import point_cloud
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.usd.authoring import add_crate_sublayer, author_emission_material, relative_asset
+from depthlight_usd.usd.authoring import add_crate_sublayer
 
 #: constant primvars that make a catcher a shadow catcher in renderers that define one:
 #: Karma's holdout mode 2 = "Background" (receives shadows and reflections, is the plate
@@ -225,7 +225,6 @@ def _compute(ctx):
     radiance = image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3]
     stage = ctx.new_layer(layout.CATCHER_LAYER)
     geometry = add_crate_sublayer(stage, ctx.path(layout.CATCHER_GEOMETRY))
-    texture_asset = relative_asset(ctx.path(layout.PANO_HDR), ctx.path(layout.CATCHER_LAYER))
     camera_m = conventions.camera_position_m(h)
     UsdGeom.Scope.Define(stage, "/World/DepthLight")
     UsdGeom.Scope.Define(stage, layout.CATCHERS_PATH)
@@ -266,7 +265,6 @@ def _compute(ctx):
         primvars = UsdGeom.PrimvarsAPI(prim)
         for hint, type_name, value in RENDERER_HINTS:
             primvars.CreatePrimvar(hint, getattr(Sdf.ValueTypeNames, type_name), UsdGeom.Tokens.constant).Set(value)
-        plate = author_emission_material(stage, f"{layout.CATCHERS_PATH}/Looks/{name}Plate", texture_asset)
         card = UsdShade.Material.Define(stage, f"{layout.CATCHERS_PATH}/Looks/{name}Albedo")
         shader = UsdShade.Shader.Define(stage, f"{card.GetPath()}/PreviewSurface")
         shader.CreateIdAttr("UsdPreviewSurface")
@@ -277,11 +275,11 @@ def _compute(ctx):
         card.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
         binding = UsdShade.MaterialBindingAPI.Apply(prim)
         looks = prim.GetVariantSets().AddVariantSet(LOOK_VARIANT_SET)
-        for look, material in zip(LOOKS, (plate, card)):
+        for look, material in zip(LOOKS, (layout.EMITTER_MATERIAL_PATH, card.GetPath())):
             looks.AddVariant(look)
             looks.SetVariantSelection(look)
             with looks.GetVariantEditContext():
-                binding.Bind(material)
+                binding.GetDirectBindingRel().SetTargets([Sdf.Path(str(material))])
         looks.SetVariantSelection(LOOKS[0])
         notes.append(f"{name}: {rows}x{rows} grid, st within {st_error:.3f} texels of each point's direction")
         if st_error > ST_TOLERANCE_TEXELS:

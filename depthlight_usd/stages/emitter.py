@@ -68,15 +68,12 @@ import numpy as np
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.usd.authoring import (
-    ACESCG_SPACE,
-    add_crate_sublayer,
-    author_emission_material,
-    relative_asset,
-)
+from depthlight_usd.usd.authoring import add_crate_sublayer, relative_asset
 
-MATERIAL_PATH = f"{layout.LOOKS_PATH}/EmitterMaterial"
+MATERIAL_PATH = layout.EMITTER_MATERIAL_PATH
 HORIZONTAL_KEEP_DEG = 5.0
+#: the emission texture's colour space (docs/conventions.md), as OpenUSD names it
+ACESCG_SPACE = "lin_ap1_scene"
 
 
 def grid_rings_for_budget(face_budget: int) -> int:
@@ -229,7 +226,28 @@ def author_emitter(stage, mesh: dict, texture_asset: str, *, geometry_layer=None
     prim.SetCustomDataByKey("depthlight:role", "emitter")
 
     UsdGeom.Scope.Define(stage, layout.LOOKS_PATH)
-    material = author_emission_material(stage, MATERIAL_PATH, texture_asset)
+    material = UsdShade.Material.Define(stage, MATERIAL_PATH)
+    Usd.ColorSpaceAPI.Apply(material.GetPrim()).CreateColorSpaceNameAttr(ACESCG_SPACE)
+    surface = UsdShade.Shader.Define(stage, f"{MATERIAL_PATH}/PreviewSurface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    surface.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    surface.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    reader = UsdShade.Shader.Define(stage, f"{MATERIAL_PATH}/StReader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    texture = UsdShade.Shader.Define(stage, f"{MATERIAL_PATH}/RadianceTexture")
+    texture.CreateIdAttr("UsdUVTexture")
+    file_input = texture.CreateInput("file", Sdf.ValueTypeNames.Asset)
+    file_input.Set(Sdf.AssetPath(texture_asset))
+    file_input.GetAttr().SetColorSpace(ACESCG_SPACE)
+    texture.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("repeat")
+    texture.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+    texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    rgb = texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    surface.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
     UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
 
     if mesh_light:
