@@ -45,6 +45,7 @@ from depthlight_usd.errors import (
 )
 from depthlight_usd.framework.stage import StageContext, stored_record
 from depthlight_usd.render import stage as render_stage
+from depthlight_usd.sequence.frames import is_pattern
 from depthlight_usd.stages import SPECS
 
 #: every stage by name: the estimation stages, then the render delegate and the compositor
@@ -77,9 +78,61 @@ def resolve_input_kind(path: Path, kind: str) -> str:
     return "pano-ldr" if abs(width / height - 2.0) < 0.02 else "photo"
 
 
+def plate_sequence(pattern, frames, camera_track, *, step: int = 1, fps: float = 24.0, reference_frame=None,
+                   fov_deg: float = 90.0) -> tuple:
+    """A plate sequence's ``ShotParams`` fields from ``depthlight run``'s
+    arguments: ``(reference frame's file, sequence dict, fov_deg, tilt_deg)``,
+    the field of view and tilt being the track's at the reference frame
+    (``fov_deg`` where the track has no lens). One line for a bad range, a
+    missing frame, a track that is short or malformed (docs/sequences.md)."""
+    from depthlight_usd.sequence.frames import is_pattern, parse_frame_range, plate_aspect, sequence_files
+    from depthlight_usd.sequence.tracks import pitch_roll_deg, shot_track
+
+    if not is_pattern(pattern):
+        raise InvalidParameterError(f"--frames needs a frame pattern as the input, got {pattern}; name the frames "
+                                    f"with #### or %04d, e.g. plate.####.exr")
+    if frames is None:
+        raise InvalidParameterError(f"{pattern} is a sequence: give its frame range, e.g. --frames 1001-1096")
+    if camera_track is None:
+        raise InvalidParameterError(f"{pattern} is a sequence: give its camera track, --camera track.usda "
+                                    f"(or .chan / .csv, docs/sequences.md)")
+    frame_range = parse_frame_range(frames) if isinstance(frames, str) else frames
+    reference = frame_range.first if reference_frame is None else int(reference_frame)
+    if not frame_range.first <= reference <= frame_range.last:
+        raise InvalidParameterError(f"--reference-frame {reference} is outside --frames {frame_range.text()}")
+    if not (isinstance(step, int) and step >= 1):
+        raise InvalidParameterError(f"--frame-step must be a whole number >= 1, got {step}")
+    if not (math.isfinite(fps) and fps > 0):
+        raise InvalidParameterError(f"--fps must be positive, got {fps}")
+    files = sequence_files(Path(pattern).expanduser(), frame_range)
+    track_path = Path(camera_track).expanduser()
+    sequence = {"pattern": str(Path(pattern).expanduser().absolute()), "first": frame_range.first,
+                "last": frame_range.last, "reference": reference, "track": str(track_path.absolute()),
+                "step": int(step), "fps": float(fps)}
+    reference_file = files[reference - frame_range.first]
+    track = shot_track(sequence, 1.0, plate_aspect(reference_file))
+    pitch, _roll = pitch_roll_deg(track.rotation[track.index(reference)])
+    return str(reference_file), sequence, track.fov_deg(reference, fov_deg), pitch
+
+
+def _check_sequence(params: ShotParams) -> None:
+    """A sequence's frames and track are still there and cover the range."""
+    from depthlight_usd.sequence.frames import FrameRange, plate_aspect, sequence_files
+    from depthlight_usd.sequence.tracks import shot_track
+
+    seq = params.sequence
+    sequence_files(seq["pattern"], FrameRange(seq["first"], seq["last"]))
+    shot_track(seq, params.camera_height_m, plate_aspect(params.input_path))
+    if params.input_kind != "photo":
+        raise InvalidParameterError(f"a plate sequence is photos, not panoramas: --input-kind photo "
+                                    f"(got {params.input_kind})")
+
+
 def validate(params: ShotParams) -> ShotParams:
     """Check every parameter before anything is written; returns the params
     with absolute paths and the input kind resolved."""
+    if params.sequence and params.input_kind == "auto":
+        params = replace(params, input_kind="photo")  # an EXR frame is a plate, not a panorama
     path = Path(params.input_path).expanduser()
     if not path.exists():
         raise InputFileError(f"input not found: {path} (check the path)")
@@ -139,6 +192,8 @@ def validate(params: ShotParams) -> ShotParams:
             raise InputFileError(f"depth file not found: {dpath} (give a depth EXR in metres)")
         depth_file = str(dpath.resolve())
     resolved = replace(params, input_path=str(path), input_kind=kind, objects=objects, depth_file=depth_file)
+    if resolved.sequence:
+        _check_sequence(resolved)
     check_stage_options(resolved)
     return resolved
 
@@ -505,9 +560,17 @@ def _covered_pixels(lo, hi, camera_m, fov_deg: float, tilt_deg: float, width_px:
 def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: float | None = None,
              tilt_deg: float | None = None, input_kind: str | None = None, quality: str | None = None, objects=(),
              methods=None, options=None, depth_file=None, config=None, force: bool = False, render: bool = False,
-             comp: bool = False, log: Callable = logs.info, wait: bool = True, force_overwrite: bool = False) -> dict:
+             comp: bool = False, log: Callable = logs.info, wait: bool = True, force_overwrite: bool = False,
+             frames=None, camera_track=None, frame_step: int = 1, fps: float = 24.0, reference_frame=None) -> dict:
     """Run every stage from one photo or panorama to ``out/shot.usda``, then
     (``render`` / ``comp``) the Mitsuba render and the composite.
+
+    A plate sequence: ``input_path`` a frame pattern (``plate.####.exr``),
+    ``frames`` its range (``"1001-1096"``), ``camera_track`` its track
+    (USD, ``.chan``, CSV); ``frame_step`` fuses every n-th frame into the
+    panorama, ``fps`` is the shot's rate, ``reference_frame`` (default the
+    first) the frame the still stages see (:func:`plate_sequence`,
+    docs/sequences.md).
 
     Parameters mirror ``depthlight run`` (see ``depthlight run --help``);
     methods per stage go in ``methods={"depth": "onnx"}``, their options in
@@ -530,6 +593,11 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
         raise InvalidParameterError("the camera height is needed: --camera-height METRES "
                                     "(or camera_height_m under [run] in the config)")
     fov_deg, tilt_deg = pick(fov_deg, "fov_deg", 90.0), pick(tilt_deg, "tilt_deg", 0.0)
+    sequence = {}
+    if frames is not None or camera_track is not None or is_pattern(input_path):
+        input_path, sequence, fov_deg, tilt_deg = plate_sequence(
+            input_path, frames, camera_track, step=frame_step, fps=float(fps), reference_frame=reference_frame,
+            fov_deg=float(fov_deg))
     input_kind, quality = pick(input_kind, "input_kind", "auto"), pick(quality, "quality", DEFAULT_QUALITY)
     # a stage whose method is switched away from the config's drops the config's options for it
     switched = {k for k, v in (methods or {}).items() if cfg.methods.get(k, v) != v}
@@ -548,7 +616,7 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
             tilt_deg=float(tilt_deg), input_kind=input_kind, quality=quality,
             objects=[o if isinstance(o, ObjectSpec) else ObjectSpec(**o) for o in objects],
             methods=dict(methods or {}), options={k: dict(v) for k, v in (options or {}).items()},
-            depth_file=str(depth_file) if depth_file else None,
+            depth_file=str(depth_file) if depth_file else None, sequence=sequence,
         )
     )
     _note_orientation(params, log)

@@ -13,11 +13,11 @@ LAYERS = (
     ("depthlight_usd.errors", "depthlight_usd.version"),
     ("depthlight_usd.core",),
     ("depthlight_usd.usd",),
-    ("depthlight_usd.models", "depthlight_usd.lightfit"),
+    ("depthlight_usd.models", "depthlight_usd.lightfit", "depthlight_usd.sequence"),
     ("depthlight_usd.framework",),
     ("depthlight_usd.stages", "depthlight_usd.render", "depthlight_usd.comp"),
     ("depthlight_usd.pipeline",),
-    ("depthlight_usd.console", "depthlight_usd.eval", "depthlight_usd.bench", "depthlight_usd"),
+    ("depthlight_usd.console", "depthlight_usd.eval", "depthlight_usd.bench", "depthlight_usd.farm", "depthlight_usd"),
 )
 #: sibling packages of one layer that must not import each other
 SIBLINGS = ("depthlight_usd.stages", "depthlight_usd.render", "depthlight_usd.comp")

@@ -38,19 +38,30 @@ def _node(kind: str, knobs: dict) -> str:
 
 
 def nuke_script(width: int, height: int, *, plate: str = "plate.exr", aovs: str = "../render/aovs.exr",
-                output: str = "comp_nuke.exr", bleeding: bool = False, version: str = "") -> str:
-    """The ``.nk`` text; paths are relative to the script's folder."""
+                output: str = "comp_nuke.exr", bleeding: bool = False, version: str = "",
+                frames: tuple | None = None) -> str:
+    """The ``.nk`` text; paths are relative to the script's folder.
+
+    ``frames = (first, last)``: a plate sequence; the paths are then
+    ``####`` patterns, the Root carries ``first_frame`` / ``last_frame``
+    and each Read ``first`` / ``last`` (``origfirst`` / ``origlast``)."""
+    frame_knobs = {}
+    root_frames = {}
+    if frames is not None:
+        first, last = (int(f) for f in frames)
+        frame_knobs = {"first": first, "last": last, "origfirst": first, "origlast": last}
+        root_frames = {"first_frame": first, "last_frame": last}
     background = ("catcher", "plus") if bleeding else ("shadow", "multiply")
     formula = ("objects + (1 - objects.A) * (plate + catcher)" if bleeding
                else "objects + (1 - objects.A) * plate * shadow")
     parts = [
         f"#! nuke script written by depthlight-usd {version}".rstrip(),
         f"# DepthLight differential composite (ACEScg, raw reads): comp = {formula}",
-        _node("Root", {"inputs": 0, "format": f"{width} {height} 0 0 {width} {height} 1 DepthLight"}),
+        _node("Root", {"inputs": 0, **root_frames, "format": f"{width} {height} 0 0 {width} {height} 1 DepthLight"}),
         _node("Read", {"inputs": 0, "file": f"{SCRIPT_DIR}/{plate}", "format": f"{width} {height} 0 0 {width} {height} 1 DepthLight",
-                       "raw": True, "name": "Read_plate"}),
+                       **frame_knobs, "raw": True, "name": "Read_plate"}),
         "set N_plate [stack 0]",
-        _node("Read", {"inputs": 0, "file": f"{SCRIPT_DIR}/{aovs}", "raw": True, "name": "Read_aovs"}),
+        _node("Read", {"inputs": 0, "file": f"{SCRIPT_DIR}/{aovs}", **frame_knobs, "raw": True, "name": "Read_aovs"}),
         "set N_aovs [stack 0]",
         _node("Shuffle", {"in": background[0], "alpha": "white" if not bleeding else "black",
                           "name": f"Shuffle_{background[0]}"}),
@@ -70,6 +81,14 @@ def nuke_script(width: int, height: int, *, plate: str = "plate.exr", aovs: str 
                         "channels": "rgb", "raw": True, "name": "Write_comp"}),
     ]
     return "\n".join(parts) + "\n"
+
+
+def write_sequence_script(path, width: int, height: int, first: int, last: int, bleeding: bool = False) -> Path:
+    """``comp/comp_sequence.nk``: the composite of a plate sequence's frames
+    ``first .. last`` (``plate.####.exr``, ``../render/aovs.####.exr`` ->
+    ``comp_nuke.####.exr``)."""
+    return write_nuke_script(path, width, height, plate="plate.####.exr", aovs="../render/aovs.####.exr",
+                             output="comp_nuke.####.exr", bleeding=bleeding, frames=(first, last))
 
 
 def write_nuke_script(path, width: int, height: int, **kwargs) -> Path:

@@ -10,6 +10,8 @@ of ``sRGB - Display`` for the PNG, default ``Un-tone-mapped``).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from depthlight_usd.core import image_io, layout
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
@@ -32,20 +34,41 @@ def _parameters(params, preset):
     return {"options": _options(params)}
 
 
-def _compute(ctx):
+def composite_shot(shot_dir, params, aovs_rel: str, frame=None) -> tuple:
+    """``(comp, plate)`` (ACEScg, render resolution) of the AOVs
+    ``aovs_rel`` over the camera's plate at ``frame`` (None: a still)."""
     from depthlight_usd.comp.composite import composite, plate_acescg, read_aovs
-    from depthlight_usd.comp.nuke import write_nuke_script
     from depthlight_usd.usd.scene import describe_camera, open_shot
 
-    options = _options(ctx.params)
-    aovs = read_aovs(ctx.path(layout.AOVS))
+    aovs = read_aovs(Path(shot_dir) / aovs_rel)
     height, width = aovs["objects"].shape[:2]
-    camera = describe_camera(open_shot(ctx.path(layout.SHOT)), layout.CAMERA_PATH, (width, height))
+    camera = describe_camera(open_shot(Path(shot_dir) / layout.SHOT), layout.CAMERA_PATH, (width, height), frame)
     if camera.plate is None:
         raise InvalidParameterError("the camera has no depthlight:plate; re-run 'depthlight stage camera'")
     plate = plate_acescg(camera.plate, width, height)
+    return composite(aovs, plate, bleeding=bool(_options(params).get("bleeding", False))), plate
+
+
+def comp_frame(shot_dir, params, frame: int, record: dict) -> str:
+    """Frame ``frame`` of a plate sequence: ``comp/comp.####.exr`` and the
+    plate as composited, ``comp/plate.####.exr`` (each written to a hidden
+    temporary name and renamed), from ``render/aovs.####.exr``; ``record``
+    in the comp's header. Returns the comp's shot-relative path."""
+    comp, plate = composite_shot(shot_dir, params, layout.frame_relpath(layout.AOVS_FRAMES, frame), frame)
+    image_io.write_exr(Path(shot_dir) / layout.frame_relpath(layout.COMP_PLATE_FRAMES, frame), plate, force_float=True)
+    rel = layout.frame_relpath(layout.COMP_FRAMES, frame)
+    image_io.write_exr(Path(shot_dir) / rel, comp, force_float=True, record=record,
+                       attributes={"depthlight:frame": int(frame)})
+    return rel
+
+
+def _compute(ctx):
+    from depthlight_usd.comp.nuke import write_nuke_script
+
+    options = _options(ctx.params)
+    comp, plate = composite_shot(ctx.shot_dir, ctx.params, layout.AOVS)
+    height, width = comp.shape[:2]
     bleeding = bool(options.get("bleeding", False))
-    comp = composite(aovs, plate, bleeding=bleeding)
     ctx.write_exr(layout.COMP, comp, force_float=True)
     ctx.write_exr(layout.COMP_PLATE, plate, force_float=True)
     ctx.write_png(layout.COMP_PNG, image_io.display_srgb(comp, options.get("view", "Un-tone-mapped")))

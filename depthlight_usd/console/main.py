@@ -149,7 +149,8 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
                     "Works in a sibling folder under the shot's lock and swaps it into place in one step when "
                     "every stage succeeded (docs/failures.md).",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("input", help="the photo (JPEG/PNG/TIFF) or a 2:1 panorama (.hdr/.exr for HDR)")
+    p.add_argument("input", help="the photo (JPEG/PNG/TIFF), a 2:1 panorama (.hdr/.exr for HDR) or a plate "
+                                 "sequence's frame pattern (plate.####.exr, with --frames and --camera)")
     p.add_argument("--out", required=True, help="shot folder to create (refused if it exists, unless --force)")
     p.add_argument("--config", help="a TOML file of defaults: [run] and a table per stage (docs/config.md); "
                                     "flags given here win")
@@ -190,6 +191,7 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
                    help="any method option, e.g. --set emitter.dome=true --set depth.wall_distance_m=4")
     p.add_argument("--force", action="store_true", help="update an existing shot folder (unchanged stages skip)")
+    _add_sequence_flags(p)
     _add_safety_flags(p)
     p.add_argument("--render", action="store_true", help="also render the AOVs with Mitsuba (render/aovs.exr)")
     p.add_argument("--comp", action="store_true", help="also composite into the plate (comp/; needs --render)")
@@ -198,6 +200,20 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
     _add_render_flags(p)
     p.add_argument("--bleeding", action="store_true", help="comp: additive form with the catcher term")
     return p
+
+
+def _add_sequence_flags(p) -> None:
+    """A plate sequence's flags (docs/sequences.md)."""
+    p.add_argument("--frames", help="a plate sequence's frame range FIRST-LAST, e.g. 1001-1096 (the input is then "
+                                    "a pattern, plate.####.exr)")
+    p.add_argument("--camera", dest="camera_track", metavar="TRACK",
+                   help="the sequence's camera track: a USD camera with time samples, a Nuke .chan or a CSV "
+                        "(docs/sequences.md)")
+    p.add_argument("--frame-step", dest="frame_step", type=int, default=1, metavar="N",
+                   help="fuse every N-th frame into the panorama (default 1: every frame)")
+    p.add_argument("--fps", type=float, default=24.0, help="the sequence's frames per second (default 24)")
+    p.add_argument("--reference-frame", dest="reference_frame", type=int, metavar="FRAME",
+                   help="the frame the light fit sees and the world is anchored at (default the first)")
 
 
 def _add_safety_flags(p) -> None:
@@ -285,7 +301,9 @@ def _cmd_run(args) -> int:
                       tilt_deg=args.tilt_deg, input_kind=args.input_kind, quality=args.quality, objects=objects,
                       methods=methods, options=_collect_options(args), depth_file=args.depth_file,
                       config=args.config, force=args.force, render=args.render, comp=args.comp, log=LOGGER.info,
-                      wait=not args.no_wait, force_overwrite=args.force_overwrite)
+                      wait=not args.no_wait, force_overwrite=args.force_overwrite, frames=args.frames,
+                      camera_track=args.camera_track, frame_step=args.frame_step, fps=args.fps,
+                      reference_frame=args.reference_frame)
     if args.package:
         from depthlight_usd.usd.package import package_shot
 
@@ -338,11 +356,57 @@ def _cmd_render(args) -> int:
     from depthlight_usd.pipeline import run_stage
 
     shot = _shot_dir(args.shot)
+    if args.frames is not None:
+        return _render_frames(args, shot)
     result = run_stage("render", shot, options=_render_options(args), force=args.force, log=LOGGER.info,
                        wait=not args.no_wait, force_overwrite=args.force_overwrite)
     _print_outputs(shot, ["render/aovs.exr", "render/objects.png", "render/shadow.png"])
     print(f"next: depthlight comp {result['shot']}")
     return 0
+
+
+def _frame_range(text: str) -> tuple:
+    from depthlight_usd.sequence.frames import parse_frame_range
+
+    frame_range = parse_frame_range(text)
+    return frame_range.first, frame_range.last
+
+
+def _farm_client(args):
+    """None (serial) or a Dask client of ``--scheduler`` / a LocalCluster of ``--workers``."""
+    from depthlight_usd.farm.batch import dask_client
+
+    if args.scheduler or args.workers:
+        return dask_client(args.scheduler, args.workers or 2)
+    return None
+
+
+def _render_frames(args, shot: Path) -> int:
+    """``depthlight render SHOT --frames [A-B]``: each frame's AOVs and composite."""
+    from depthlight_usd.core import layout
+    from depthlight_usd.farm.batch import render_sequence
+
+    frames = None if args.frames == "all" else _frame_range(args.frames)
+    comp = {"bleeding": True} if args.bleeding else {}
+    client = _farm_client(args)
+    try:
+        result = render_sequence(shot, frames, render=_render_options(args), comp=comp, client=client,
+                                 chunk=args.chunk, lock=not args.no_shot_lock, log=LOGGER.info)
+    finally:
+        if client is not None:
+            client.close()
+    print(f"rendered {result['frames_rendered']} frames in {result['seconds']:.1f} s: "
+          f"{shot / layout.AOVS_FRAMES}, {shot / layout.COMP_FRAMES}, {shot / layout.NUKE_SEQUENCE}")
+    return 0
+
+
+def _add_farm_flags(p, batch: bool) -> None:
+    """Where the frames run: serial here, a LocalCluster, or a studio's Dask scheduler."""
+    p.add_argument("--scheduler", metavar="tcp://HOST:8786", help="a Dask scheduler to run the frames on")
+    p.add_argument("--workers", type=int, default=2 if batch else 0,
+                   help="worker processes of a local Dask cluster (" + ("default 2; " if batch else "default 0: ")
+                        + "0 runs every task in this process)")
+    p.add_argument("--chunk", type=int, default=4, help="frames per task (default 4)")
 
 
 def _cmd_comp(args) -> int:
@@ -485,8 +549,56 @@ def _add_render_parser(sub) -> argparse.ArgumentParser:
     r.add_argument("shot", help="shot.usda or the shot folder")
     _add_render_flags(r, quality=True)
     r.add_argument("--force", action="store_true", help="render even when nothing changed")
+    r.add_argument("--frames", nargs="?", const="all", metavar="A-B",
+                   help="a plate sequence: render and composite these frames (default all) into "
+                        "render/aovs.####.exr and comp/comp.####.exr, skipping frames already done")
+    r.add_argument("--bleeding", action="store_true", help="--frames: composite in the additive form")
+    r.add_argument("--no-shot-lock", dest="no_shot_lock", action="store_true",
+                   help="--frames: do not hold the shot's lock (an OpenCue frame layer, ordered after the "
+                        "estimation layer; its chunks write disjoint frames)")
+    _add_farm_flags(r, batch=False)
     _add_safety_flags(r)
     return r
+
+
+def _add_batch_parser(sub) -> argparse.ArgumentParser:
+    b = sub.add_parser("batch", help="many shots and their frames as tasks on Dask (or an OpenCue job)",
+                       description="Run a batch file's shots (TOML: [defaults], [render], [comp], one [[shot]] "
+                                   "each; docs/sequences.md): the estimation stages once per shot, then the frames "
+                                   "in chunks, on a local Dask cluster (--workers), a studio's scheduler "
+                                   "(--scheduler) or serially (--workers 0). Resumable: stages and frames already "
+                                   "done are skipped. --export-opencue writes the OpenCue job instead of running.")
+    b.add_argument("batch_file", metavar="BATCH.toml", help="the batch file")
+    _add_farm_flags(b, batch=True)
+    b.add_argument("--export-opencue", dest="export_opencue", metavar="JOB.xml",
+                   help="write the OpenCue job spec (one estimation layer and one frame-range layer per shot) "
+                        "and run nothing")
+    b.add_argument("--show", default="depthlight", help="--export-opencue: the show (default depthlight)")
+    b.add_argument("--user", help="--export-opencue: the user (default $USER)")
+    return b
+
+
+def _cmd_batch(args) -> int:
+    from depthlight_usd.farm.batch import load_batch, run_batch
+
+    batch = load_batch(args.batch_file)
+    if args.export_opencue:
+        from depthlight_usd.farm.opencue import write_job
+
+        path = write_job(batch, args.export_opencue, show=args.show, user=args.user, chunk=args.chunk)
+        print(f"wrote {path} ({len(batch.jobs)} shots; submit it with cuecmd or CueGUI)")
+        return 0
+    client = _farm_client(args)
+    try:
+        result = run_batch(batch, client=client, chunk=args.chunk, log=LOGGER.info)
+    finally:
+        if client is not None:
+            client.close()
+    for name, shot in result["shots"].items():
+        print(f"{name}: stages run: {', '.join(shot['ran']) or 'none'}; frames rendered: "
+              f"{sum(r['rendered'] for r in shot['frames'])}")
+    print(f"batch done in {result['seconds']:.1f} s ({result['frames_rendered']} frames rendered)")
+    return 0
 
 
 def _add_comp_parser(sub) -> argparse.ArgumentParser:
@@ -621,7 +733,7 @@ def _add_log_flags(parser: argparse.ArgumentParser, default) -> None:
 
 
 SUBCOMMANDS = (_add_run_parser, _add_stage_parser, _add_render_parser, _add_comp_parser, _add_package_parser,
-               _add_status_parser, _add_methods_parser,
+               _add_status_parser, _add_methods_parser, _add_batch_parser,
                _add_bench_parser, _add_eval_parser)
 
 
@@ -692,7 +804,8 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # --help, --version, or the one line of _Parser.error
         return 0 if exc.code in (0, None) else 1
     handlers = {"run": _cmd_run, "stage": _cmd_stage, "render": _cmd_render, "comp": _cmd_comp, "package": _cmd_package,
-                "status": _cmd_status, "methods": _cmd_methods, "bench": _cmd_bench, "eval": _cmd_eval}
+                "status": _cmd_status, "methods": _cmd_methods, "bench": _cmd_bench, "eval": _cmd_eval,
+                "batch": _cmd_batch}
     if args.command is None:
         parser.print_help()
         return 0

@@ -52,6 +52,13 @@ AOVS = "render/aovs.exr"
 OBJECTS_PREVIEW = "render/objects.png"
 SHADOW_PREVIEW = "render/shadow.png"
 
+#: a plate sequence's per-frame outputs (``####`` = the frame number, 4 digits or more: :func:`frame_relpath`)
+AOVS_FRAMES = "render/aovs.####.exr"
+COMP_FRAMES = "comp/comp.####.exr"
+COMP_PLATE_FRAMES = "comp/plate.####.exr"
+#: the Nuke script that reads the sequences over the frame range
+NUKE_SEQUENCE = "comp/comp_sequence.nk"
+
 COMP = "comp/comp.exr"
 COMP_PNG = "comp/comp.png"
 NUKE = "comp/comp.nk"
@@ -97,6 +104,12 @@ AOV_MEANING = {
 def aov_channel_names() -> list:
     """``layer.channel`` names in file order."""
     return [f"{layer}.{c}" for layer, chans in AOV_CHANNELS.items() for c in chans]
+
+
+def frame_relpath(template: str, frame: int) -> str:
+    """A per-frame output's path: ``####`` of ``template`` replaced by the
+    frame number zero-padded to 4 digits (``render/aovs.1001.exr``)."""
+    return template.replace("####", f"{int(frame):04d}")
 
 
 def asset_layers(name: str) -> tuple:

@@ -40,6 +40,10 @@ class ShotParams:
     options: dict = field(default_factory=dict)
     depth_file: str | None = None
     source: str = ""
+    #: a plate sequence (empty for a still): ``pattern`` (absolute, ``####``), ``first``, ``last``,
+    #: ``reference`` (the frame the still stages see, ``input_path``), ``track`` (absolute),
+    #: ``step`` (every step-th frame fused into the panorama), ``fps`` (docs/sequences.md)
+    sequence: dict = field(default_factory=dict)
 
     def method(self, stage: str) -> str | None:
         return self.methods.get(stage)
@@ -57,8 +61,16 @@ class ShotParams:
         """The plate inside the shot."""
         return layout.plate_relpath(self.input_kind, self.input_path)
 
+    @property
+    def frames(self) -> list:
+        """The sequence's frame numbers (empty for a still)."""
+        return list(range(self.sequence["first"], self.sequence["last"] + 1)) if self.sequence else []
+
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        data = asdict(self)
+        if not data["sequence"]:
+            del data["sequence"]  # a still's parameters (and so its records) are as before sequences existed
+        return json.dumps(data, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> "ShotParams":

@@ -51,10 +51,14 @@ def sample_panorama_for_camera(pano, fov_deg, tilt_deg, width_px, height_px) -> 
     return sample_panorama(pano, u, v)
 
 
-def photo_coordinates(dirs_world: np.ndarray, fov_deg: float, tilt_deg: float, width_px: int, height_px: int):
+def photo_coordinates(dirs_world: np.ndarray, fov_deg: float, tilt_deg: float, width_px: int, height_px: int,
+                      camera_to_world: np.ndarray | None = None):
     """Photo pixel coordinates (col, row) of world directions and whether each
-    is seen (in front of the camera and inside the frame)."""
-    cam = dirs_world @ conventions.camera_rotation(tilt_deg)  # R^T d, row vectors
+    is seen (in front of the camera and inside the frame). ``camera_to_world``
+    (3x3) replaces the shot camera's rotation ``camera_rotation(tilt_deg)``
+    (a tracked frame of a sequence)."""
+    rotation = conventions.camera_rotation(tilt_deg) if camera_to_world is None else np.asarray(camera_to_world)
+    cam = dirs_world @ rotation  # R^T d, row vectors
     forward = -cam[..., 2]
     tx, ty = conventions.tan_half_fov(fov_deg, width_px, height_px)
     safe = np.where(forward > 1e-9, forward, 1.0)

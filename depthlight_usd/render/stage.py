@@ -23,6 +23,8 @@ worldToCamera`` with the USD camera space (looking down -Z, +Y up);
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from depthlight_usd.core import colour, image_io, layout
@@ -82,27 +84,49 @@ def _parameters(params, preset):
     return {"options": render_options(params), "quality": params.quality}
 
 
-def _compute(ctx):
+def render_aovs(shot_usda, params, log, frame=None):
+    """The passes of the shot ``shot_usda`` at ``frame`` (None: a still):
+    ``(packed AOVs (H, W, 14), EXR header attributes, the passes' result,
+    settings, variant)``."""
     from depthlight_usd.render.passes import render_passes
     from depthlight_usd.render.variant import choose_variant
 
-    options = render_options(ctx.params)
-    stage = open_shot(ctx.path(layout.SHOT))
-    settings = render_settings(ctx.params, stage)
-    variant = choose_variant(options.get("variant"), log=ctx.log)
+    options = render_options(params)
+    stage = open_shot(shot_usda)
+    settings = render_settings(params, stage)
+    variant = choose_variant(options.get("variant"), log=log)
     shot = describe_shot(stage, resolution=settings["resolution"], spp=settings["spp"],
-                         max_depth=settings["max_depth"])
+                         max_depth=settings["max_depth"], frame=frame)
     result = render_passes(shot, sampling=options.get("sampling"), sampler=options.get("sampler"),
                            representation=options.get("light", "mesh"),
                            seed=int(options.get("seed", 0)),
-                           crop=bool(options.get("crop", True)), log=ctx.log)
+                           crop=bool(options.get("crop", True)), log=log)
     cam = shot.camera
     attributes = {"worldToCamera": cam.world_to_camera.astype(np.float32).ravel(),
                   "worldToNDC": cam.world_to_ndc.astype(np.float32).ravel(),
                   "depthlight:variant": variant, "depthlight:spp": settings["spp"],
                   "depthlight:maxDepth": settings["max_depth"], "depthlight:quality": settings["quality"],
                   "depthlight:lightSampling": result.sampling, "depthlight:pixelSampler": result.sampler}
-    ctx.write_exr(layout.AOVS, pack_aovs(result.aovs), channels=layout.aov_channel_names(), force_float=True,
+    if frame is not None:
+        attributes["depthlight:frame"] = int(frame)
+    return pack_aovs(result.aovs), attributes, result, settings, variant
+
+
+def render_frame(shot_dir, params, frame: int, record: dict, log) -> str:
+    """Frame ``frame`` of a plate sequence into ``render/aovs.####.exr``
+    (:data:`~depthlight_usd.core.layout.AOVS_FRAMES`), written to a hidden
+    temporary name and renamed (a killed render leaves no half-written
+    frame), ``record`` in its header. Returns the shot-relative path."""
+    packed, attributes, _result, _settings, _variant = render_aovs(Path(shot_dir) / layout.SHOT, params, log, frame)
+    rel = layout.frame_relpath(layout.AOVS_FRAMES, frame)
+    image_io.write_exr(Path(shot_dir) / rel, packed, channels=layout.aov_channel_names(), force_float=True,
+                       attributes=attributes, record=record)
+    return rel
+
+
+def _compute(ctx):
+    packed, attributes, result, settings, variant = render_aovs(ctx.path(layout.SHOT), ctx.params, ctx.log)
+    ctx.write_exr(layout.AOVS, packed, channels=layout.aov_channel_names(), force_float=True,
                   attributes=attributes)
     ctx.write_png(layout.OBJECTS_PREVIEW, image_io.display_srgb(result.aovs["objects"][..., :3]))
     ctx.write_png(layout.SHADOW_PREVIEW, colour.srgb_encode(np.clip(result.aovs["shadow"], 0.0, 1.0)))

@@ -10,6 +10,14 @@ Lens: a horizontal aperture of 36 mm (full-frame), focal length
 ``f = (36 / 2) / tan(fov / 2)`` mm, vertical aperture ``36 * H / W`` mm,
 authored in USD's unit for them, tenths of a scene unit: on the metres stage
 18 mm is ``focalLength = 0.18`` (:func:`depthlight_usd.usd.authoring.lens_units_from_mm`).
+
+A plate sequence's camera carries the track (anchored into the shot's world,
+:func:`depthlight_usd.sequence.tracks.anchor`): one ``xformOp:transform``
+and ``focalLength`` time sample per frame (time code = frame number), the
+default values being the reference frame's, and ``depthlight:plate`` time
+samples naming each frame's file; the layer carries ``timeCodesPerSecond``,
+``framesPerSecond`` and the frame range as ``startTimeCode`` /
+``endTimeCode``.
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ import numpy as np
 
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.usd.authoring import lens_units_from_mm, relative_asset
+from depthlight_usd.usd.authoring import lens_units_from_mm, relative_asset, set_frame_range
 
 HORIZONTAL_APERTURE_MM = 36.0
 PANO_PLATE_SIZE_PX = (1536, 1024)
@@ -35,7 +43,7 @@ def focal_length_mm(fov_deg: float, horizontal_aperture_mm: float = HORIZONTAL_A
 
 
 def _inputs(params, shot_dir):
-    return [params.input_path]
+    return [params.input_path, *([params.sequence["track"]] if params.sequence else [])]
 
 
 def _parameters(params, preset):
@@ -44,6 +52,7 @@ def _parameters(params, preset):
         "tilt_deg": params.tilt_deg,
         "camera_height_m": params.camera_height_m,
         "input_kind": params.input_kind,
+        **({"sequence": params.sequence} if params.sequence else {}),
     }
 
 
@@ -62,9 +71,10 @@ def _compute(ctx) -> list:
     stage = ctx.new_layer(layout.CAMERA_LAYER)
     cam = UsdGeom.Camera.Define(stage, "/World/Camera")
     xf = UsdGeom.Xformable(cam)
-    xf.AddTranslateOp().Set(Gf.Vec3d(*conventions.camera_position_m(params.camera_height_m)))
-    xf.AddRotateYOp().Set(180.0)
-    xf.AddRotateXOp().Set(float(params.tilt_deg))
+    if not params.sequence:
+        xf.AddTranslateOp().Set(Gf.Vec3d(*conventions.camera_position_m(params.camera_height_m)))
+        xf.AddRotateYOp().Set(180.0)
+        xf.AddRotateXOp().Set(float(params.tilt_deg))
     cam.CreateProjectionAttr(UsdGeom.Tokens.perspective)
     cam.CreateHorizontalApertureAttr(lens_units_from_mm(HORIZONTAL_APERTURE_MM))
     cam.CreateVerticalApertureAttr(lens_units_from_mm(HORIZONTAL_APERTURE_MM * height_px / width_px))
@@ -78,8 +88,30 @@ def _compute(ctx) -> list:
     )
     prim.CreateAttribute("depthlight:fovDeg", Sdf.ValueTypeNames.Double, custom=True).Set(float(params.fov_deg))
     prim.SetCustomDataByKey("depthlight:sourcePath", params.input_path)
+    if params.sequence:
+        notes.append(_author_track(stage, cam, plate_attr, params, width_px / height_px))
     ctx.save_stage(stage, layout.CAMERA_LAYER)
     return notes
+
+
+def _author_track(stage, cam, plate_attr, params, aspect: float) -> str:
+    """The sequence's poses, lenses and plates as time samples (module docstring)."""
+    from pxr import Gf, Sdf, UsdGeom
+
+    from depthlight_usd.sequence.frames import frame_path
+    from depthlight_usd.sequence.tracks import shot_track
+
+    seq = params.sequence
+    track = shot_track(seq, params.camera_height_m, aspect)
+    op = UsdGeom.Xformable(cam).AddTransformOp()
+    op.Set(Gf.Matrix4d(track.usd_matrix(seq["reference"]).tolist()))
+    focal = cam.GetFocalLengthAttr()
+    for frame in params.frames:
+        op.Set(Gf.Matrix4d(track.usd_matrix(frame).tolist()), float(frame))
+        focal.Set(lens_units_from_mm(focal_length_mm(track.fov_deg(frame, params.fov_deg))), float(frame))
+        plate_attr.Set(Sdf.AssetPath(str(frame_path(seq["pattern"], frame))), float(frame))
+    set_frame_range(stage, seq)
+    return f"camera track {seq['track']}: frames {seq['first']}-{seq['last']} at {seq['fps']:g} fps"
 
 
 def _write_pano_plate(ctx, source: Path) -> None:

@@ -12,6 +12,11 @@ seen when ``-c_z > 0`` and ``|x|, |y| <= 1``), sampled bilinearly from the
 photo after an area prefilter to the panorama's angular resolution. Seen
 pixels are exactly that projection whatever the fill method.
 
+A plate sequence (``ShotParams.sequence``) projects every ``step``-th frame
+through its tracked pose and fuses the views by a per-texel median
+(:mod:`depthlight_usd.sequence.fusion`); the fill then starts from the
+reference frame (its mirror) and the fused seen part.
+
 Methods (``--panorama-method``):
 
 ``classical`` (default)
@@ -71,8 +76,12 @@ def prefilter_photo(photo: np.ndarray, fov_deg: float, pano_width_px: int) -> np
     return image_io.resize_area(photo, target_w, target_h)
 
 
-def project_photo(photo: np.ndarray, fov_deg: float, tilt_deg: float, pano_width_px: int):
+def project_photo(photo: np.ndarray, fov_deg: float, tilt_deg: float, pano_width_px: int,
+                  camera_to_world: np.ndarray | None = None, rows: tuple | None = None):
     """F_proj: the photo (linear, ``(H, W, 3)``) in a ``W x W/2`` panorama.
+
+    ``camera_to_world`` (3x3) is a tracked frame's rotation instead of the
+    shot camera's tilt; ``rows = (row0, row1)`` projects only those rows.
 
     Returns
     -------
@@ -82,7 +91,9 @@ def project_photo(photo: np.ndarray, fov_deg: float, tilt_deg: float, pano_width
     photo = prefilter_photo(photo, fov_deg, pano_width_px)
     height_px, width_px = photo.shape[:2]
     dirs = conventions.panorama_directions(pano_width_px, pano_width_px // 2)
-    col, row, seen = photo_coordinates(dirs, fov_deg, tilt_deg, width_px, height_px)
+    if rows is not None:
+        dirs = dirs[rows[0]:rows[1]]
+    col, row, seen = photo_coordinates(dirs, fov_deg, tilt_deg, width_px, height_px, camera_to_world)
     pano = np.zeros(dirs.shape[:2] + (3,), np.float32)
     pano[seen] = sample_bilinear(photo, col[seen], row[seen])
     return pano, seen.astype(np.float32)
@@ -224,16 +235,47 @@ def fill_command(photo, seen_pano, mask, fov_deg, tilt_deg, pano_width_px, *, co
 
 # -------------------------------------------------------------------- stage
 def photo_acescg(path) -> np.ndarray:
-    """A photo file as linear ACEScg (sRGB-decoded, Rec.709 -> AP1)."""
+    """A photo file as linear ACEScg (sRGB-decoded, Rec.709 -> AP1); an EXR
+    or HDR plate frame is already linear ACEScg (the plate convention of
+    :mod:`depthlight_usd.comp.composite`), clipped to [0, 1] as an LDR photo
+    holds it (the hdr stage brings back what clipped)."""
     pixels = image_io.to_rgb(image_io.require_finite(image_io.read_image(path, what="photo"), path, what="photo"))
+    if str(path).lower().endswith(image_io.HDR_EXTENSIONS):
+        return np.clip(pixels, 0.0, 1.0).astype(np.float32)
     return rec709_to_acescg(srgb_decode(pixels)).astype(np.float32)
+
+
+def fused_sequence(params, pano_width_px):
+    """(seen_pano, mask, frames used) of a plate sequence: every ``step``-th
+    frame through its tracked pose, fused (module docstring)."""
+    from depthlight_usd.sequence import fusion
+    from depthlight_usd.sequence.frames import frame_path, plate_aspect
+    from depthlight_usd.sequence.tracks import shot_track
+
+    seq = params.sequence
+    track = shot_track(seq, params.camera_height_m, plate_aspect(params.input_path))
+    used = fusion.frames_used(params.frames, seq.get("step", 1), seq["reference"])
+    fovs = [track.fov_deg(f, params.fov_deg) for f in used]
+    photos = [prefilter_photo(photo_acescg(frame_path(seq["pattern"], f)), fov, pano_width_px)
+              for f, fov in zip(used, fovs)]
+
+    def sample(view, row0, row1):
+        pano, seen = project_photo(photos[view], fovs[view], 0.0, pano_width_px,
+                                   track.rotation[track.index(used[view])], rows=(row0, row1))
+        return pano, seen > 0
+
+    seen_pano, mask = fusion.fuse_views(len(used), pano_width_px // 2, pano_width_px, sample)
+    return seen_pano, mask, used
 
 
 def panorama_from_inputs(params, source, pano_width_px):
     """(pano_ldr_acescg, mask) for any input kind."""
     if params.input_kind == "photo":
         photo = photo_acescg(source)
-        seen_pano, mask = project_photo(photo, params.fov_deg, params.tilt_deg, pano_width_px)
+        if params.sequence:
+            seen_pano, mask, _used = fused_sequence(params, pano_width_px)
+        else:
+            seen_pano, mask = project_photo(photo, params.fov_deg, params.tilt_deg, pano_width_px)
         method = METHODS.get(params.method("panorama"))
         options = params.stage_options("panorama")
         pano = method.function(photo, seen_pano, mask, params.fov_deg, params.tilt_deg, pano_width_px, **options)
@@ -245,7 +287,19 @@ def panorama_from_inputs(params, source, pano_width_px):
 
 
 def _inputs(params, shot_dir):
-    return [params.source_relpath, *model_inputs(params, "panorama")]
+    return [params.source_relpath, *model_inputs(params, "panorama"), *_sequence_inputs(params)]
+
+
+def _sequence_inputs(params) -> list:
+    """The track and the frames the fusion reads (absolute: the user's files)."""
+    if not params.sequence:
+        return []
+    from depthlight_usd.sequence.frames import frame_path
+    from depthlight_usd.sequence.fusion import frames_used
+
+    seq = params.sequence
+    used = frames_used(params.frames, seq.get("step", 1), seq["reference"])
+    return [seq["track"], *(str(frame_path(seq["pattern"], f)) for f in used)]
 
 
 def _parameters(params, preset):
@@ -255,6 +309,7 @@ def _parameters(params, preset):
         "tilt_deg": params.tilt_deg,
         "input_kind": params.input_kind,
         "options": params.stage_options("panorama"),
+        **({"sequence": params.sequence} if params.sequence else {}),
     }
 
 
@@ -264,7 +319,15 @@ def _compute(ctx):
     ctx.write_exr(layout.PANO_LDR, pano)
     ctx.write_exr(layout.PANO_MASK, mask)
     seen = float(mask.mean())
+    if params.sequence:
+        return [f"{_frames_fused(params)} frames fused: they cover {100 * seen:.1f} % of the sphere"]
     return [f"photo covers {100 * seen:.1f} % of the sphere"] if params.input_kind == "photo" else []
+
+
+def _frames_fused(params) -> int:
+    from depthlight_usd.sequence.fusion import frames_used
+
+    return len(frames_used(params.frames, params.sequence.get("step", 1), params.sequence["reference"]))
 
 
 SPEC = StageSpec(

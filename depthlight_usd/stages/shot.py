@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from depthlight_usd.core import image_io, layout
 from depthlight_usd.framework.stage import StageSpec
+from depthlight_usd.usd.authoring import set_frame_range
 
 
 def author_render_settings(stage, resolution, preset, product_path: str = layout.AOVS):
@@ -76,6 +77,8 @@ def _compute(ctx):
     UsdGeom.SetStageUpAxis(shot, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(shot, 1.0)
     layer.defaultPrim = "World"
+    if ctx.params.sequence:  # the composed stage's frame range is the root layer's (docs/sequences.md)
+        set_frame_range(shot, ctx.params.sequence)
     data = {"depthlight": {**layer_record_data(ctx.record), "shotParams": ctx.params.to_json()}}
     layer.customLayerData = data
     layer.Save()

@@ -74,3 +74,14 @@ def relative_asset(target: Path, layer_path: Path) -> str:
     or ../ so USD anchors it to the layer)."""
     rel = os.path.relpath(Path(target), Path(layer_path).parent).replace(os.sep, "/")
     return rel if rel.startswith(".") else f"./{rel}"
+
+
+def set_frame_range(stage, sequence: dict) -> None:
+    """A plate sequence's ``timeCodesPerSecond`` and ``framesPerSecond``
+    (``sequence["fps"]``) and frame range (``startTimeCode`` /
+    ``endTimeCode``: ``first`` / ``last``; time code = frame number) on
+    ``stage``'s root layer."""
+    stage.SetTimeCodesPerSecond(float(sequence["fps"]))
+    stage.SetFramesPerSecond(float(sequence["fps"]))
+    stage.SetStartTimeCode(float(sequence["first"]))
+    stage.SetEndTimeCode(float(sequence["last"]))

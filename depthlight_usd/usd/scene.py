@@ -223,15 +223,24 @@ def _transform_normals(normals, m):
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
-def describe_camera(stage, camera_path: str, resolution) -> Camera:
-    from pxr import Usd, UsdGeom
+def time_code(frame=None):
+    """``Usd.TimeCode(frame)``, or the default time for a still (``None``)."""
+    from pxr import Usd
+
+    return Usd.TimeCode.Default() if frame is None else Usd.TimeCode(float(frame))
+
+
+def describe_camera(stage, camera_path: str, resolution, frame=None) -> Camera:
+    """The camera at ``frame`` (time code = frame number; None: the default
+    values, a still's)."""
+    from pxr import UsdGeom
 
     from depthlight_usd.usd.authoring import lens_units_to_mm
 
     prim = stage.GetPrimAtPath(camera_path)
     if not prim or not prim.IsA(UsdGeom.Camera):
         raise RenderError(f"the shot has no camera at {camera_path}; re-run 'depthlight stage camera'")
-    gf_cam = UsdGeom.Camera(prim).GetCamera(Usd.TimeCode.Default())
+    gf_cam = UsdGeom.Camera(prim).GetCamera(time_code(frame))
     h_ap, v_ap, focal = gf_cam.horizontalAperture, gf_cam.verticalAperture, gf_cam.focalLength
     if focal <= 0 or h_ap <= 0:
         raise RenderError(f"camera {camera_path} has focal length {focal} / aperture {h_ap}; both must be positive")
@@ -244,8 +253,8 @@ def describe_camera(stage, camera_path: str, resolution) -> Camera:
     projection = _matrix(gf_cam.frustum.ComputeProjectionMatrix())
     plate = None
     attr = prim.GetAttribute("depthlight:plate")
-    if attr and attr.Get() is not None:
-        plate = attr.Get().resolvedPath or None
+    if attr and attr.Get(time_code(frame)) is not None:
+        plate = attr.Get(time_code(frame)).resolvedPath or None
     meters_per_unit = UsdGeom.GetStageMetersPerUnit(stage)
     aperture_mm = (lens_units_to_mm(h_ap, meters_per_unit), lens_units_to_mm(v_ap, meters_per_unit))
     return Camera(camera_path, to_world, float(np.degrees(2 * np.arctan(h_ap / (2 * focal)))), float(near), float(far),
@@ -412,12 +421,13 @@ def triangulate(counts, indices):
     return np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
 
 
-def mesh_data(geom, to_world, *, uv_names=("st", "st0", "UVMap", "uv"), material=None) -> MeshData:
+def mesh_data(geom, to_world, *, uv_names=("st", "st0", "UVMap", "uv"), material=None, frame=None) -> MeshData:
     """A UsdGeom.Mesh as world-space triangles; vertices are split where a
-    face-varying st or normal differs (unique (point, st, normal) corners)."""
+    face-varying st or normal differs (unique (point, st, normal) corners).
+    ``frame``: the points at that time code (a deforming mesh)."""
     from pxr import UsdGeom
 
-    points = np.asarray(geom.GetPointsAttr().Get() or [], dtype=np.float64).reshape(-1, 3)
+    points = np.asarray(geom.GetPointsAttr().Get(time_code(frame)) or [], dtype=np.float64).reshape(-1, 3)
     counts = np.asarray(geom.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
     indices = np.asarray(geom.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
     path = str(geom.GetPath())
@@ -474,13 +484,13 @@ def _is_similarity(m3) -> bool:
     return bool(s.max() - s.min() <= 1e-6 * s.max())
 
 
-def describe_objects(stage, notes: list) -> list:
+def describe_objects(stage, notes: list, frame=None) -> list:
     from pxr import Usd, UsdGeom
 
     root = stage.GetPrimAtPath(OBJECTS_ROOT)
     if not root:
         return []
-    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    cache = UsdGeom.XformCache(time_code(frame))
     out = []
     for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies()):
         if not prim.IsA(UsdGeom.Gprim):
@@ -492,7 +502,7 @@ def describe_objects(stage, notes: list) -> list:
         to_world = _matrix(cache.GetLocalToWorldTransform(prim))
         material = describe_material(prim, notes)
         if prim.IsA(UsdGeom.Mesh):
-            out.append(mesh_data(UsdGeom.Mesh(prim), to_world, material=material))
+            out.append(mesh_data(UsdGeom.Mesh(prim), to_world, material=material, frame=frame))
         elif prim.IsA(UsdGeom.Sphere):
             radius = float(UsdGeom.Sphere(prim).GetRadiusAttr().Get())
             if _is_similarity(to_world[:3, :3]):
@@ -550,10 +560,12 @@ def describe_catchers(stage) -> list:
     return out
 
 
-def describe_shot(stage, *, resolution=None, spp=None, max_depth=None) -> ShotScene:
+def describe_shot(stage, *, resolution=None, spp=None, max_depth=None, frame=None) -> ShotScene:
     """Everything the delegate renders, from the composed stage.
 
-    ``resolution`` / ``spp`` / ``max_depth`` override ``/Render/Settings``.
+    ``resolution`` / ``spp`` / ``max_depth`` override ``/Render/Settings``;
+    ``frame``: the camera and the objects at that time code (a plate
+    sequence, animated objects; None: the default values).
     """
     from pxr import UsdRender
 
@@ -572,12 +584,12 @@ def describe_shot(stage, *, resolution=None, spp=None, max_depth=None) -> ShotSc
     res = tuple(int(x) for x in (resolution or res))
     if min(res) < 1:
         raise RenderError(f"render resolution {res} must be at least 1x1")
-    camera = describe_camera(stage, camera_path, res)
+    camera = describe_camera(stage, camera_path, res, frame)
     emitter = describe_emitter(stage, notes)
     if emitter is not None:
         face_camera(emitter.mesh, camera.to_world_usd[3, :3])
     return ShotScene(camera=camera, resolution=res, spp=int(spp or s_spp), max_depth=int(max_depth or s_depth),
-                     emitter=emitter, objects=describe_objects(stage, notes),
+                     emitter=emitter, objects=describe_objects(stage, notes, frame),
                      catchers=describe_catchers(stage), notes=notes)
 
 

@@ -1,0 +1,125 @@
+"""``depthlight bench --sequence``: what a plate sequence buys and what the farm costs.
+
+1. **Fusion**: a procedural room (:func:`depthlight_usd.eval.scenes.room`)
+   rendered as a true HDR panorama; a camera pans across it over 48 frames
+   (known poses, a locked exposure, phone-like 8-bit frames); the panorama
+   stage fuses 1, 4, 12 and 48 of them (every 48th, 12th, 4th, every frame),
+   the hdr stage makes the HDR, and a diffuse probe sphere lit by it is
+   compared with the one lit by the truth (scale-invariant RMSE, the hdri
+   suite's protocol: :mod:`depthlight_usd.eval.hdri`). Printed: the seen
+   fraction of the sphere (solid-angle weighted) and that error per count.
+2. **Farm**: frames per minute at ``draft`` of the same shot's frames
+   rendered and composited serially and on a ``LocalCluster`` of 2 workers,
+   and whether the two runs wrote byte-identical EXRs.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from depthlight_usd.core import conventions, image_io, logs
+
+FIRST_FRAME = 1001
+FRAME_COUNTS = (1, 4, 12, 48)
+
+
+def pan_headings_deg(n_frames: int, pan_deg: float, pano_width_px: int) -> list:
+    """``n_frames`` headings from 0 to ``pan_deg`` (positive: toward +X),
+    each snapped to a whole column of a ``pano_width_px`` panorama so a crop
+    re-projects exactly (:func:`depthlight_usd.eval.probes.crop_shift_px`)."""
+    step = 360.0 / pano_width_px
+    return [round(pan_deg * k / max(1, n_frames - 1) / step) * step for k in range(n_frames)]
+
+
+def write_pan_plate(folder, pano_rec709: np.ndarray, headings_deg, fov_deg: float, size_px, exposure: float,
+                    first: int = FIRST_FRAME) -> str:
+    """The frames a camera at the panorama's centre sees at each heading,
+    exposed by ``exposure`` like a phone (8-bit sRGB PNG): ``plate.####.png``
+    in ``folder``; returns that pattern."""
+    from depthlight_usd.eval.probes import panorama_crop
+    from depthlight_usd.eval.scenes import phone_ldr
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    width, height = size_px
+    for k, heading in enumerate(headings_deg):
+        view = panorama_crop(pano_rec709, fov_deg, heading, width, height)
+        image_io.write_png(folder / f"plate.{first + k:04d}.png", phone_ldr(view, exposure))
+    return str(folder / "plate.####.png")
+
+
+def write_csv_track(path, headings_deg, fov_deg: float, camera_height_m: float, *, first: int = FIRST_FRAME,
+                    origin_m=(0.0, 0.0, 0.0), yaw_offset_deg: float = 0.0) -> Path:
+    """A CSV track (docs/sequences.md) of a camera at ``origin + (0, h, 0)``
+    turning to each heading, in a track space turned by ``yaw_offset_deg``
+    about +Y from the shot's (rotation ZXY: ``ry = 180 + heading + offset``,
+    a camera looks down its -Z)."""
+    lines = ["frame,tx_m,ty_m,tz_m,rx_deg,ry_deg,rz_deg,hfov_deg"]
+    x, y, z = (float(c) for c in origin_m)
+    for k, heading in enumerate(headings_deg):
+        lines.append(f"{first + k},{x!r},{y + camera_height_m!r},{z!r},0,{180.0 + heading + yaw_offset_deg!r},0,"
+                     f"{fov_deg!r}")
+    path = Path(path)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def seen_fraction(mask: np.ndarray) -> float:
+    """The part of the sphere a mask covers, weighted by solid angle: ``sum(mask dOmega) / 4 pi``."""
+    height, width = mask.shape
+    return float((mask * conventions.pixel_solid_angle_sr(width, height)).sum() / (4.0 * math.pi))
+
+
+def room_truth(seed: int, pano_width_px: int, spp: int) -> np.ndarray:
+    """A procedural room's true HDR panorama (linear Rec.709) at its camera."""
+    from depthlight_usd.eval import scenes
+
+    r = scenes.room(seed)
+    radiance, _distance = scenes.render_panorama(scenes.room_shapes(r), scenes.Frame.level(r.camera_height_m),
+                                                 pano_width_px, spp)
+    return np.maximum(radiance, 0.0).astype(np.float32)
+
+
+def fusion_table(work, *, seed: int = 0, n_frames: int = 48, pan_deg: float = 180.0, fov_deg: float = 60.0,
+                 pano_width_px: int = 256, photo_px=(160, 120), probe_px: int = 48, probe_spp: int = 36,
+                 counts=FRAME_COUNTS, log=logs.info) -> list:
+    """Rows ``{frames, seen, diffuse_si_rmse}`` (module docstring, part 1)."""
+    from depthlight_usd.core.colour import acescg_to_rec709
+    from depthlight_usd.eval import metrics
+    from depthlight_usd.eval.probes import probe_spheres
+    from depthlight_usd.eval.scenes import phone_exposure
+    from depthlight_usd.pipeline import ShotParams
+    from depthlight_usd.stages.hdr import METHODS as HDR_METHODS
+    from depthlight_usd.stages.panorama import fill_classical, fused_sequence, photo_acescg
+
+    work = Path(work)
+    truth = room_truth(seed, pano_width_px, spp=16)
+    headings = pan_headings_deg(n_frames, pan_deg, pano_width_px)
+    from depthlight_usd.eval.probes import panorama_crop
+
+    exposure = phone_exposure(panorama_crop(truth, fov_deg, headings[0], *photo_px))
+    pattern = write_pan_plate(work / "plate", truth, headings, fov_deg, photo_px, exposure)
+    track = write_csv_track(work / "track.csv", headings, fov_deg, 1.5)
+    true_probes, disc = probe_spheres(exposure * truth, probe_px, probe_spp)
+    rows = []
+    for count in counts:
+        step = max(1, n_frames // count)
+        sequence = {"pattern": pattern, "first": FIRST_FRAME, "last": FIRST_FRAME + n_frames - 1,
+                    "reference": FIRST_FRAME, "track": str(track), "step": step, "fps": 24.0}
+        reference = str(Path(pattern).with_name(f"plate.{FIRST_FRAME:04d}.png"))
+        params = ShotParams(input_path=reference, camera_height_m=1.5, fov_deg=fov_deg, input_kind="photo",
+                            sequence=sequence)
+        seen_pano, mask, used = fused_sequence(params, pano_width_px)
+        ldr = fill_classical(photo_acescg(reference), seen_pano, mask, fov_deg, 0.0, pano_width_px)
+        hdr = np.maximum(acescg_to_rec709(HDR_METHODS.get(None).function(ldr)), 0.0)
+        probes, _ = probe_spheres(hdr, probe_px, probe_spp)
+        error = metrics.si_rmse(probes["diffuse"], true_probes["diffuse"], disc)
+        rows.append({"frames": len(used), "seen": seen_fraction(mask), "diffuse_si_rmse": float(error)})
+        log(f"[sequence] {len(used):>2} frames: seen {100 * rows[-1]['seen']:.1f} % of the sphere, diffuse "
+            f"si-RMSE {error:.4f}")
+    return rows
