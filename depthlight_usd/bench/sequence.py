@@ -7,7 +7,9 @@
    the hdr stage makes the HDR, and a diffuse probe sphere lit by it is
    compared with the one lit by the truth (scale-invariant RMSE, the hdri
    suite's protocol: :mod:`depthlight_usd.eval.hdri`). Printed: the seen
-   fraction of the sphere (solid-angle weighted) and that error per count.
+   fraction of the sphere (solid-angle weighted) and that error per count,
+   and the floor no fill can go below: the hdr stage on the true LDR
+   panorama, every texel seen (``360``).
 2. **Farm**: frames per minute at ``draft`` of the same shot's frames
    rendered and composited serially and on a ``LocalCluster`` of 2 workers,
    and whether the two runs wrote byte-identical EXRs.
@@ -85,14 +87,15 @@ def room_truth(seed: int, pano_width_px: int, spp: int) -> np.ndarray:
     return np.maximum(radiance, 0.0).astype(np.float32)
 
 
-def fusion_table(work, *, seed: int = 0, n_frames: int = 48, pan_deg: float = 180.0, fov_deg: float = 60.0,
+def fusion_table(work, *, seed: int = 0, n_frames: int = 48, pan_deg: float = 345.0, fov_deg: float = 60.0,
                  pano_width_px: int = 256, photo_px=(160, 120), probe_px: int = 48, probe_spp: int = 36,
                  counts=FRAME_COUNTS, log=logs.info) -> list:
-    """Rows ``{frames, seen, diffuse_si_rmse}`` (module docstring, part 1)."""
-    from depthlight_usd.core.colour import acescg_to_rec709
+    """Rows ``{frames, seen, diffuse_si_rmse}`` (module docstring, part 1),
+    the last one the all-seen floor (``frames`` = "360")."""
+    from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_decode
     from depthlight_usd.eval import metrics
-    from depthlight_usd.eval.probes import probe_spheres
-    from depthlight_usd.eval.scenes import phone_exposure
+    from depthlight_usd.eval.probes import panorama_crop, probe_spheres
+    from depthlight_usd.eval.scenes import phone_exposure, phone_ldr
     from depthlight_usd.pipeline import ShotParams
     from depthlight_usd.stages.hdr import METHODS as HDR_METHODS
     from depthlight_usd.stages.panorama import fill_classical, fused_sequence, photo_acescg
@@ -100,12 +103,16 @@ def fusion_table(work, *, seed: int = 0, n_frames: int = 48, pan_deg: float = 18
     work = Path(work)
     truth = room_truth(seed, pano_width_px, spp=16)
     headings = pan_headings_deg(n_frames, pan_deg, pano_width_px)
-    from depthlight_usd.eval.probes import panorama_crop
-
     exposure = phone_exposure(panorama_crop(truth, fov_deg, headings[0], *photo_px))
     pattern = write_pan_plate(work / "plate", truth, headings, fov_deg, photo_px, exposure)
     track = write_csv_track(work / "track.csv", headings, fov_deg, 1.5)
     true_probes, disc = probe_spheres(exposure * truth, probe_px, probe_spp)
+
+    def diffuse_error(ldr_acescg) -> float:
+        hdr = np.maximum(acescg_to_rec709(HDR_METHODS.get(None).function(ldr_acescg)), 0.0)
+        probes, _ = probe_spheres(hdr, probe_px, probe_spp)
+        return float(metrics.si_rmse(probes["diffuse"], true_probes["diffuse"], disc))
+
     rows = []
     for count in counts:
         step = max(1, n_frames // count)
@@ -115,11 +122,70 @@ def fusion_table(work, *, seed: int = 0, n_frames: int = 48, pan_deg: float = 18
         params = ShotParams(input_path=reference, camera_height_m=1.5, fov_deg=fov_deg, input_kind="photo",
                             sequence=sequence)
         seen_pano, mask, used = fused_sequence(params, pano_width_px)
-        ldr = fill_classical(photo_acescg(reference), seen_pano, mask, fov_deg, 0.0, pano_width_px)
-        hdr = np.maximum(acescg_to_rec709(HDR_METHODS.get(None).function(ldr)), 0.0)
-        probes, _ = probe_spheres(hdr, probe_px, probe_spp)
-        error = metrics.si_rmse(probes["diffuse"], true_probes["diffuse"], disc)
-        rows.append({"frames": len(used), "seen": seen_fraction(mask), "diffuse_si_rmse": float(error)})
-        log(f"[sequence] {len(used):>2} frames: seen {100 * rows[-1]['seen']:.1f} % of the sphere, diffuse "
-            f"si-RMSE {error:.4f}")
-    return rows
+        error = diffuse_error(fill_classical(photo_acescg(reference), seen_pano, mask, fov_deg, 0.0, pano_width_px))
+        rows.append({"frames": len(used), "seen": seen_fraction(mask), "diffuse_si_rmse": error})
+        log(f"[sequence] room {seed}, {len(used):>2} frames: seen {100 * rows[-1]['seen']:.1f} % of the sphere, "
+            f"diffuse si-RMSE {error:.4f}")
+    true_ldr = rec709_to_acescg(srgb_decode(phone_ldr(exposure * truth, 1.0))).astype(np.float32)
+    rows.append({"frames": "360", "seen": 1.0, "diffuse_si_rmse": diffuse_error(true_ldr)})
+    log(f"[sequence] room {seed}, all seen: diffuse si-RMSE {rows[-1]['diffuse_si_rmse']:.4f} (the hdr stage's floor)")
+    return rows, pattern, str(track)
+
+
+def farm_rate(pattern: str, track: str, work, *, n_frames: int = 8, workers: int = 2, log=logs.info) -> dict:
+    """Frames per minute of render + comp at ``draft`` (module docstring,
+    part 2): one shot of the pan's first ``n_frames`` frames, its frames
+    rendered serially into one copy and on a LocalCluster of ``workers``
+    into another; ``identical``: whether the two wrote the same bytes."""
+    from depthlight_usd.eval.scenes import sphere_usd
+    from depthlight_usd.farm.batch import dask_client, render_sequence
+    from depthlight_usd.pipeline import ObjectSpec, run_shot
+
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    ball = sphere_usd(work / "ball.usda", radius_m=0.25)
+    shot = work / "serial"
+    if shot.exists():
+        shutil.rmtree(shot)
+    start = time.monotonic()
+    run_shot(pattern, out=shot, camera_height_m=1.5, quality="draft", frames=f"{FIRST_FRAME}-{FIRST_FRAME + n_frames - 1}",
+             camera_track=track, objects=[ObjectSpec(str(ball), (0.3, 0.9, 3.0), 1.0)], log=lambda *_: None)
+    estimate_s = time.monotonic() - start
+    parallel = work / f"workers{workers}"
+    if parallel.exists():
+        shutil.rmtree(parallel)
+    shutil.copytree(shot, parallel)
+    serial = render_sequence(shot, log=lambda *_: None)
+    client = dask_client(None, workers)
+    try:
+        client.run(lambda: __import__("mitsuba"))  # worker start-up is not frame time
+        dask = render_sequence(parallel, client=client, chunk=1, log=lambda *_: None)
+    finally:
+        client.close()
+    files = sorted(p.relative_to(shot) for p in shot.glob("*/*.*.exr"))
+    identical = all((shot / f).read_bytes() == (parallel / f).read_bytes() for f in files)
+    result = {"frames": n_frames, "estimate_s": estimate_s, "serial_fpm": 60.0 * n_frames / serial["seconds"],
+              "workers": workers, "dask_fpm": 60.0 * n_frames / dask["seconds"], "identical": identical,
+              "exr_files": len(files)}
+    log(f"[sequence] {n_frames} frames at draft: serial {result['serial_fpm']:.2f} frames/min, {workers} workers "
+        f"{result['dask_fpm']:.2f} frames/min; {len(files)} EXRs byte-identical: {identical}")
+    return result
+
+
+def bench_sequence(work, *, seeds=(0, 9, 10), log=logs.info) -> dict:
+    """Both parts (module docstring); prints the tables and returns them."""
+    work = Path(work)
+    tables = {}
+    for seed in seeds:
+        tables[seed], pattern, track = fusion_table(work / f"room{seed}", seed=seed, log=log)
+    farm = farm_rate(pattern, track, work / "farm", log=log)
+    lines = ["| room | frames used | seen (sphere) | diffuse si-RMSE | / 1 frame |", "|---|---|---|---|---|"]
+    for seed, rows in tables.items():
+        single = rows[0]["diffuse_si_rmse"]
+        for row in rows:
+            lines.append(f"| {seed} | {row['frames']} | {100 * row['seen']:.1f} % | {row['diffuse_si_rmse']:.4f} | "
+                         f"{row['diffuse_si_rmse'] / single:.2f} |")
+    lines += ["", "| frames | serial frames/min | 2 workers frames/min | byte-identical |", "|---|---|---|---|",
+              f"| {farm['frames']} | {farm['serial_fpm']:.2f} | {farm['dask_fpm']:.2f} | {farm['identical']} |"]
+    print("\n".join(lines))
+    return {"fusion": tables, "farm": farm}

@@ -485,7 +485,11 @@ def _cmd_bench(args) -> int:
         from depthlight_usd.bench.models import bench_models
 
         bench_models(args.input, preset=(args.preset or ["preview"])[0], repeats=args.repeats, fov_deg=args.fov_deg)
-    if args.stages or not (args.render or args.lights or args.onnx):
+    if args.sequence:
+        from depthlight_usd.bench.sequence import bench_sequence
+
+        bench_sequence(args.work, log=LOGGER.info)
+    if args.stages or not (args.render or args.lights or args.onnx or args.sequence):
         from depthlight_usd.bench.stages import bench_stages
 
         bench_stages(args.input, presets=presets, repeats=args.repeats, fov_deg=args.fov_deg,
@@ -676,6 +680,10 @@ def _add_bench_parser(sub) -> argparse.ArgumentParser:
                    help="light sampling methods at equal spp against a 4096 spp reference (needs --shot)")
     b.add_argument("--onnx", action="store_true",
                    help="seconds per stage of the ONNX path, with stand-in models of realistic size built here")
+    b.add_argument("--sequence", action="store_true",
+                   help="plate sequences: seen fraction and diffuse lighting error vs frames fused (1, 4, 12, 48) "
+                        "on procedural rooms, and frames/minute of render + comp at draft, serial vs 2 Dask workers")
+    b.add_argument("--work", default="bench/sequence", help="--sequence: the folder for its plates and shots")
     b.add_argument("--shot", help="shot for --lights")
     b.add_argument("--spp", type=int, default=16, help="--lights: samples per pixel compared (default 16)")
     b.add_argument("--width", dest="width_px", type=int, default=960, help="render width for --render (default 960)")
