@@ -415,6 +415,28 @@ def test_killed_worker_frames_are_rerun_whole(shot, serial, tmp_path):
     assert not list((out / "render").glob(".*")) and not list((out / "comp").glob(".*"))
 
 
+def test_frames_of_no_shot_is_one_line(tmp_path, capsys):
+    assert main(["render", str(tmp_path / "nothing"), "--frames", "1001-1002"]) == 1
+    err = capsys.readouterr().err
+    assert "is not a DepthLight shot" in err and err.count("\n") == 1
+
+
+def test_a_moving_camera_is_noted(plate, tmp_path):
+    """Parallax is what the fusion ignores: a dolly says so, a pan does not."""
+    from depthlight_usd.pipeline import ShotParams
+    from depthlight_usd.stages.panorama import _sequence_notes
+
+    dolly = tmp_path / "dolly.csv"
+    rows = [f"{FIRST + k},{0.1 * k},1.5,0,0,180,0,{FOV_DEG}" for k in range(N_FRAMES)]
+    dolly.write_text("frame,tx_m,ty_m,tz_m,rx_deg,ry_deg,rz_deg,hfov_deg\n" + "\n".join(rows) + "\n")
+    for track, said in ((plate["track"], None), (dolly, "moves up to 0.50 m")):
+        sequence = {"pattern": plate["pattern"], "first": FIRST, "last": FIRST + N_FRAMES - 1, "reference": FIRST,
+                    "track": str(track), "step": 1, "fps": 24.0}
+        notes = _sequence_notes(ShotParams(input_path=str(seqframes.frame_path(plate["pattern"], FIRST)),
+                                           camera_height_m=HEIGHT_M, input_kind="photo", sequence=sequence))
+        assert (notes == []) if said is None else (said in notes[0])
+
+
 # ------------------------------------------------------------------ batch files and OpenCue
 def _batch_file(tmp_path, plate, shot_out, assets: Path) -> Path:
     """The two-shot batch: the pan (as the ``shot`` fixture made it) and a still."""

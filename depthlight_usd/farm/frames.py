@@ -55,13 +55,13 @@ def frame_params(shot_dir, render_options: dict | None = None, comp_options: dic
 def render_inputs(shot_dir, params) -> dict:
     """Digests of what every frame's render reads (module docstring); once per shot."""
     shot_dir = Path(shot_dir)
-    plates = {str(frame_path(params.sequence["pattern"], f)) for f in params.frames}
+    plates = {str(frame_path(params.sequence["pattern"], f).resolve()) for f in params.frames}
     with native_stderr_silenced():
         files = shot_dependencies(shot_dir / layout.SHOT, shot_dir)
     digests = {}
     for rel in files:
         full = Path(rel) if Path(rel).is_absolute() else shot_dir / rel
-        if str(full) in plates or not full.is_file():
+        if str(full.resolve()) in plates or not full.is_file():
             continue
         digests[rel] = file_digest(full)
     return digests

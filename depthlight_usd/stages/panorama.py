@@ -61,6 +61,10 @@ from depthlight_usd.core.sampling import (
 from depthlight_usd.framework.stage import StageSpec, model_inputs
 
 METHODS = Registry("panorama", default="classical")
+#: a sequence's camera moving further than this from the reference frame (metres) is noted: parallax is ignored
+PARALLAX_NOTE_M = 0.05
+#: a reference frame rolled more than this (degrees) is noted
+ROLL_NOTE_DEG = 1.0
 
 
 def prefilter_photo(photo: np.ndarray, fov_deg: float, pano_width_px: int) -> np.ndarray:
@@ -268,6 +272,27 @@ def fused_sequence(params, pano_width_px):
     return seen_pano, mask, used
 
 
+def _sequence_notes(params) -> list:
+    """What the fusion assumed and the track does otherwise: a camera that
+    moves (parallax is ignored: views are fused as seen from the reference
+    camera) or a rolled reference frame (the fill's mirror ignores roll)."""
+    from depthlight_usd.sequence.frames import plate_aspect
+    from depthlight_usd.sequence.tracks import pitch_roll_deg, shot_track
+
+    track = shot_track(params.sequence, params.camera_height_m, plate_aspect(params.input_path))
+    reference = track.index(params.sequence["reference"])
+    moved_m = float(np.linalg.norm(track.position_m - track.position_m[reference], axis=1).max())
+    notes = []
+    if moved_m > PARALLAX_NOTE_M:
+        notes.append(f"the camera moves up to {moved_m:.2f} m from the reference frame: views are fused as seen "
+                     f"from it (a surface at distance r is off by about {moved_m:.2f} m / r radians)")
+    _pitch, roll = pitch_roll_deg(track.rotation[reference])
+    if abs(roll) > ROLL_NOTE_DEG:
+        notes.append(f"the reference frame is rolled {roll:.1f} deg: the frames project with it, the fill's "
+                     f"mirror and the light fit ignore it")
+    return notes
+
+
 def panorama_from_inputs(params, source, pano_width_px):
     """(pano_ldr_acescg, mask) for any input kind."""
     if params.input_kind == "photo":
@@ -320,7 +345,8 @@ def _compute(ctx):
     ctx.write_exr(layout.PANO_MASK, mask)
     seen = float(mask.mean())
     if params.sequence:
-        return [f"{_frames_fused(params)} frames fused: they cover {100 * seen:.1f} % of the sphere"]
+        return [f"{_frames_fused(params)} frames fused: they cover {100 * seen:.1f} % of the sphere",
+                *_sequence_notes(params)]
     return [f"photo covers {100 * seen:.1f} % of the sphere"] if params.input_kind == "photo" else []
 
 
