@@ -195,3 +195,47 @@ def test_objects_pass_agrees_with_cycles(interop):
     alpha = interop["cycles"][..., 3]
     for name, inside in pixels.items():
         assert alpha[inside].mean() == pytest.approx(1.0, abs=0.02), name
+
+
+#: run by Blender's Python: import the layer given and print each catcher's Principled Base Color and
+#: whether its Emission Color is fed, as JSON
+_LOOK_PROBE = """
+import bpy, json, sys
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.wm.usd_import(filepath=sys.argv[-1])
+out = {}
+for ob in bpy.context.scene.objects:
+    if ob.type == "MESH" and ob.parent is not None and ob.parent.name == "ShadowCatchers":
+        nodes = ob.material_slots[0].material.node_tree.nodes
+        p = next(n for n in nodes if n.type == "BSDF_PRINCIPLED")
+        out[ob.name] = [list(p.inputs["Base Color"].default_value)[:3], p.inputs["Emission Color"].is_linked]
+print("LOOKS" + json.dumps(out))
+"""
+
+
+def test_albedo_look_is_one_variant_selection_away(interop, tmp_path):
+    """A layer over the shot that selects ``catcherLook = albedo`` gives Blender's importer the
+    Lambertian card of ``depthlight:albedo`` (linear Rec.709) instead of the plate."""
+    from pxr import Sdf, Usd
+
+    from depthlight_usd.core.colour import acescg_to_rec709
+    from depthlight_usd.usd.scene import open_shot
+
+    catchers = {c.path.rsplit("/", 1)[1]: c for c in interop["shot"].catchers}
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "albedo_look.usda"))
+    layer.subLayerPaths.append(str(interop["dir"] / "shot.usda"))
+    over = Usd.Stage.Open(layer)
+    for catcher in catchers.values():   # authored in the new layer, over the shot
+        assert over.GetPrimAtPath(catcher.path).GetVariantSet("catcherLook").SetVariantSelection("albedo")
+    layer.Save()
+    run = subprocess.run([_bpy_python(), "-c", _LOOK_PROBE, "--", layer.realPath], capture_output=True, text=True,
+                         timeout=300, check=False)
+    line = next((x for x in run.stdout.splitlines() if x.startswith("LOOKS")), None)
+    assert line is not None, run.stdout[-2000:] + run.stderr[-2000:]
+    looks = json.loads(line[len("LOOKS"):])
+    assert set(looks) == set(catchers)
+    stage = open_shot(interop["dir"])
+    for name, (base_colour, emission_fed) in looks.items():
+        albedo = np.array(stage.GetPrimAtPath(catchers[name].path).GetAttribute("depthlight:albedo").Get())
+        assert base_colour == pytest.approx(np.clip(acescg_to_rec709(albedo), 0, 1).tolist(), abs=1e-6), name
+        assert not emission_fed, name
