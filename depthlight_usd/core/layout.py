@@ -41,6 +41,8 @@ PANO_MASK = "textures/pano_mask.exr"
 PANO_HDR_ESTIMATE = "textures/pano_hdr_estimate.exr"
 #: the emission texture: the light stage's refined HDR panorama (ACEScg)
 PANO_HDR = "textures/pano_hdr.exr"
+#: the emitter's emission texture (mesh and dome): PANO_HDR, with the sun taken out when a distant light holds it
+PANO_EMISSION = "textures/pano_emission.exr"
 DEPTH = "textures/depth.exr"
 ASSETS = "assets"
 #: the packaged shot (``depthlight package``): every layer and texture in one zip
@@ -73,6 +75,9 @@ EMITTER_PATH = "/World/DepthLight/Emitter"
 LOOKS_PATH = "/World/DepthLight/Looks"
 #: the emitter's material: emits pano_hdr.exr through the bound mesh's primvars:st (the catchers' plate look too)
 EMITTER_MATERIAL_PATH = f"{LOOKS_PATH}/EmitterMaterial"
+#: the far field at infinity (UsdLux.DomeLight) and the sun (UsdLux.DistantLight) of the hybrid emitter
+FAR_FIELD_PATH = "/World/DepthLight/FarField"
+SUN_PATH = "/World/DepthLight/Sun"
 CATCHERS_PATH = "/World/DepthLight/ShadowCatchers"
 RENDER_SCOPE = "/Render"
 RENDER_SETTINGS_PATH = "/Render/Settings"

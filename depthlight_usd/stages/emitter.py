@@ -1,4 +1,5 @@
-"""Stage ``emitter``: the depth panorama as an emissive, textured mesh.
+"""Stage ``emitter``: the depth panorama as an emissive, textured mesh (and,
+in the ``hybrid`` representation, a dome and a sun at infinity).
 
 Writes ``layers/emitter.usda`` with ``/World/DepthLight/Emitter`` (a
 ``UsdGeom.Mesh``) bound to ``/World/DepthLight/Looks/EmitterMaterial``: a
@@ -7,7 +8,25 @@ from a ``UsdUVTexture`` of ``textures/pano_hdr.exr`` (ACEScg) read through
 ``primvars:st``. Every face radiates the light the photo saw in its
 direction, from where it is.
 
-Tessellation
+Representation (option ``representation``)
+    ``mesh``: the whole panorama as the mesh (the paper's form). ``hybrid``
+    (:mod:`depthlight_usd.emission.analysis`): the sun, when the panorama has
+    one, becomes a ``UsdLux.DistantLight`` at ``/World/DepthLight/Sun`` and
+    is taken out of the texture; faces whose three vertices are all beyond
+    ``D_far = r_max / sin(parallax_deg)`` (seen from anywhere among the
+    objects within ``parallax_deg`` of the camera's direction) are left out,
+    and a ``UsdLux.DomeLight`` at ``/World/DepthLight/FarField`` of the same
+    texture is seen through the opening: the mesh occludes the dome
+    everywhere else, so nothing is counted twice. The emission texture is
+    ``textures/pano_emission.exr`` (``pano_hdr.exr`` less the sun). The
+    analysis (shares of the sphere, the far depth, the sun) is the record's
+    ``result``.
+Methods
+    ``uniform`` (default): the lat-long grid below. ``adaptive``: a
+    restricted quadtree on a finer lat-long grid
+    (:mod:`depthlight_usd.emission.adaptive`) within ``budget_share`` (0.1)
+    of the face budget.
+Tessellation (``uniform``)
     A lat-long grid of ``W_m = 2 H_m`` columns and ``H_m - 1`` vertex rings
     (ring j at ``v = j / H_m``), plus one vertex at each pole joined to the
     nearest ring by triangles (no collapsed quads), gives
@@ -21,19 +40,10 @@ Tessellation
     sampled bilinearly; pole vertices take the mean depth of the polar row.
     Triangles face the camera (their normals point inward).
 Discontinuity culling and hole filling
-    A triangle stretched across a depth discontinuity (say a table edge in
-    front of a far wall) is seen almost edge-on from the camera. Triangles
-    whose normal makes more than ``max_incidence_deg`` (default 85) degrees
-    with the ray to their centroid are dropped, except horizontal ones
-    (normal within 5 degrees of vertical: a floor seen at grazing angles is
-    real, not a discontinuity). Each dropped triangle leaves a hole through
-    which nothing emits; it is filled by the same triangle pushed back along
-    its rays to its farthest vertex, ``q_k = c + d_k * max_k r_k`` (c the
-    camera, d_k and r_k the direction and depth of vertex k): it covers the
-    same solid angle with the same texture coordinates, on the surface
-    behind the edge, and faces the camera like the rest (scaling about c
-    keeps the winding seen from c). The vertex already at that depth is
-    reused; the others are new points, one per (vertex, depth) pair.
+    Triangles stretched across a depth edge (more than ``max_incidence_deg``,
+    85, off the ray to their centroid; horizontal ones kept) are dropped and
+    each is put back behind the edge, pushed along its rays to its farthest
+    vertex (:mod:`depthlight_usd.emission.mesh`), for every method.
 Normals
     Per face (``uniform``), the unit normal of each triangle, pointing at the
     camera: the emitter is flat-shaded, its normals are its geometry.
@@ -57,8 +67,19 @@ MeshLightAPI
     dropped. Path tracers (Karma, RenderMan, Cycles, our Mitsuba delegate)
     light the scene from emissive geometry without it. ``mesh_light=True``
     applies it with that sync mode for renderers that need it;
-    ``dome=True`` adds a ``UsdLux.DomeLight`` of the same texture (the
-    infinitely distant HDRI), for comparisons.
+    ``dome=True`` adds an *inactive* ``UsdLux.DomeLight`` of the same
+    texture at ``/World/DepthLight/Dome`` (the infinitely distant HDRI), for
+    comparisons: activate it (and deactivate the emitter) in a DCC.
+DomeLight and DistantLight orientation
+    UsdLux's DomeLight (not DomeLight_1) maps its latlong texture the
+    OpenEXR way on a Y-up stage, which is this project's panorama mapping
+    (docs/conventions.md): its transform is the identity. A DistantLight
+    shines along its local -Z: its transform turns +Z to the direction
+    toward the sun. It is authored with ``inputs:normalize = true``, so its
+    irradiance on a surface facing it is ``intensity * color``
+    (``2^exposure`` = 1): ``intensity`` is the ACEScg luminance of the
+    irradiance, ``color = E / intensity`` (ACEScg), ``inputs:angle`` its
+    angular diameter in degrees.
 """
 
 from __future__ import annotations
@@ -66,12 +87,19 @@ from __future__ import annotations
 import numpy as np
 
 from depthlight_usd.core import conventions, image_io, layout
+from depthlight_usd.core.colour import luminance_acescg
+from depthlight_usd.core.registry import Registry
+from depthlight_usd.emission import adaptive as adaptive_mesh
+from depthlight_usd.emission import analysis
+from depthlight_usd.emission.mesh import finish
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.usd.authoring import add_crate_sublayer, relative_asset
 
+METHODS = Registry("emitter", default="uniform")
+REPRESENTATIONS = ("mesh", "hybrid")
+DEFAULT_REPRESENTATION = "mesh"
 MATERIAL_PATH = layout.EMITTER_MATERIAL_PATH
-HORIZONTAL_KEEP_DEG = 5.0
 #: the emission texture's colour space (docs/conventions.md), as OpenUSD names it
 ACESCG_SPACE = "lin_ap1_scene"
 
@@ -83,8 +111,12 @@ def grid_rings_for_budget(face_budget: int) -> int:
     return max(2, int(round((1.0 + np.sqrt(1.0 + face_budget)) / 2.0)))
 
 
-def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *, max_incidence_deg: float = 85.0):
-    """Triangulate a depth panorama.
+def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *, max_incidence_deg: float = 85.0,
+               far_depth_m: float = np.inf):
+    """Triangulate a depth panorama on the uniform grid (module docstring).
+
+    Faces whose three vertices are all at least ``far_depth_m`` away are
+    left out (the hybrid representation's far field).
 
     Returns
     -------
@@ -92,7 +124,8 @@ def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *,
     ``st`` (F, 3, 2) face-varying texture coordinates (USD: t = 1 - v),
     ``normals`` (F, 3) unit face normals toward the camera, ``culled``
     number of triangles dropped at depth edges, ``filled`` how many of them
-    were put back behind the edge (all of them), ``grid`` (W_m, H_m).
+    were put back behind the edge (all of them), ``far_faces`` the faces
+    left out as far field, ``grid`` (W_m, H_m).
     """
     if not (0.0 < max_incidence_deg <= 90.0):
         raise InvalidParameterError(f"max_incidence_deg must be in (0, 90], got {max_incidence_deg}")
@@ -143,65 +176,55 @@ def build_mesh(depth_m: np.ndarray, camera_height_m: float, face_budget: int, *,
     last = n_ring - 1
     faces.append(np.stack([np.full(cols, south_i), vid(last, i + 1), vid(last, i)], axis=1))
     st_idx.append(np.stack([south_st0 + i, ring_st_index(last, i + 1), ring_st_index(last, i)], axis=1))
-    faces = np.concatenate(faces)
-    st_idx = np.concatenate(st_idx)
-
-    tri = points[faces]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area2 = np.linalg.norm(normal, axis=1)
-    ray = tri.mean(axis=1) - centre
-    ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
-    unit_n = normal / np.maximum(area2[:, None], 1e-30)
-    facing = np.abs((unit_n * ray).sum(axis=1))
-    horizontal = np.abs(unit_n[:, 1]) > np.cos(np.radians(HORIZONTAL_KEEP_DEG))
-    keep = (area2 > 1e-12) & (horizontal | (facing >= np.cos(np.radians(max_incidence_deg))))
-    culled = (area2 > 1e-12) & ~keep
-    fill_faces, fill_points = _fill_holes(points, faces[culled], centre, len(points))
-    points = np.concatenate([points, fill_points])
-    faces = np.concatenate([faces[keep], fill_faces])
-    st_idx = np.concatenate([st_idx[keep], st_idx[culled]])
-    tri = points[faces]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    return {
-        "points": points.astype(np.float32),
-        "faces": faces.astype(np.int32),
-        "normals": normal.astype(np.float32),
-        "st": st_values[st_idx].astype(np.float32),
-        "st_values": st_values.astype(np.float32),
-        "st_indices": st_idx.astype(np.int32),
-        "culled": int((~keep).sum()),
-        "filled": int(culled.sum()),
-        "grid": (cols, rings),
-    }
+    faces, st_idx, far = _drop_far(points, np.concatenate(faces), np.concatenate(st_idx), centre, far_depth_m)
+    return finish(points, faces, st_values, st_idx, centre, max_incidence_deg, (cols, rings), far_faces=far)
 
 
-def _fill_holes(points, culled_faces, centre, first_index):
-    """The culled triangles pushed back along their rays to their farthest
-    vertex (module docstring): ``(faces (K, 3) indices into points + new
-    points, new points (N, 3))``; new points are numbered from
-    ``first_index``."""
-    if len(culled_faces) == 0:
-        return np.zeros((0, 3), np.int64), np.zeros((0, 3), points.dtype)
-    rays = points[culled_faces] - centre
-    depth = np.linalg.norm(rays, axis=2)
-    far = depth.max(axis=1, keepdims=True)
-    pushed = depth < far  # the farthest vertex keeps its own index
-    keys = np.stack([culled_faces[pushed], np.broadcast_to(far, depth.shape)[pushed]], axis=1)
-    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-    vertex = unique[:, 0].astype(np.int64)
-    ray = points[vertex] - centre
-    new_points = centre + ray / np.linalg.norm(ray, axis=1, keepdims=True) * unique[:, 1:2]
-    faces = culled_faces.astype(np.int64).copy()
-    faces[pushed] = first_index + inverse.ravel()
-    return faces, new_points
+def _drop_far(points, faces, st_idx, centre_m, far_depth_m):
+    """Faces and st indices without the faces whose three vertices are all at least ``far_depth_m``
+    from the camera, and their count."""
+    far = (np.linalg.norm(points[faces] - centre_m, axis=2) >= far_depth_m).all(axis=1)
+    return faces[~far], st_idx[~far], int(far.sum())
+
+
+@METHODS.register("uniform", "a uniform lat-long grid at the preset's face budget (default)")
+def uniform(depth_m, camera_height_m, face_budget, radiance_acescg, focus_m, far_depth_m, *,
+            max_incidence_deg: float = 85.0):
+    return build_mesh(depth_m, camera_height_m, face_budget, max_incidence_deg=max_incidence_deg,
+                      far_depth_m=far_depth_m)
+
+
+@METHODS.register("adaptive", "a quadtree with faces at depth edges, bright texels and near the objects, "
+                              "within a tenth of the budget")
+def adaptive(depth_m, camera_height_m, face_budget, radiance_acescg, focus_m, far_depth_m, *,
+             max_incidence_deg: float = 85.0, budget_share: float = 0.1,
+             geometry_tolerance_deg: float = adaptive_mesh.GEOMETRY_TOLERANCE_DEG,
+             radiance_tolerance: float = adaptive_mesh.RADIANCE_TOLERANCE):
+    """The adaptive quadtree of :mod:`depthlight_usd.emission.adaptive` with at most
+    ``budget_share * face_budget`` faces on a fine grid as fine as the uniform grid of the
+    whole budget (the next power of two)."""
+    if not (0.0 < max_incidence_deg <= 90.0):
+        raise InvalidParameterError(f"max_incidence_deg must be in (0, 90], got {max_incidence_deg}")
+    if not (0.0 < budget_share <= 1.0):
+        raise InvalidParameterError(f"budget_share must be in (0, 1], got {budget_share}")
+    rows = adaptive_mesh.fine_rings(face_budget)
+    tree = adaptive_mesh.build(depth_m, camera_height_m, max(16, int(budget_share * face_budget)),
+                               radiance_acescg=radiance_acescg, focus_m=focus_m, rows=rows,
+                               geometry_tolerance_deg=geometry_tolerance_deg, radiance_tolerance=radiance_tolerance)
+    centre = conventions.camera_position_m(camera_height_m)
+    faces, st_idx, far = _drop_far(tree["points"], tree["faces"], tree["st_idx"], centre, far_depth_m)
+    return finish(tree["points"], faces, tree["st_values"], st_idx, centre, max_incidence_deg, (2 * rows, rows),
+                  far_faces=far, tolerance_scale=tree["sigma"])
 
 
 def author_emitter(stage, mesh: dict, texture_asset: str, *, geometry_layer=None, mesh_light: bool = False,
-                   dome: bool = False):
-    """Author the emitter mesh, its material and (optionally) a dome light;
-    the mesh arrays go to ``geometry_layer`` (a crate sublayer of ``stage``,
-    see :func:`depthlight_usd.usd.authoring.add_crate_sublayer`) when given."""
+                   dome: bool = False, far_field: bool = False, sun: dict | None = None):
+    """Author the emitter mesh, its material, the hybrid representation's
+    lights (``far_field``: a DomeLight of the texture; ``sun``: a
+    DistantLight, :func:`author_sun`) and (``dome``) an inactive comparison
+    dome; the mesh arrays go to ``geometry_layer`` (a crate sublayer of
+    ``stage``, see :func:`depthlight_usd.usd.authoring.add_crate_sublayer`)
+    when given."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
     UsdGeom.Scope.Define(stage, "/World/DepthLight")
@@ -254,10 +277,57 @@ def author_emitter(stage, mesh: dict, texture_asset: str, *, geometry_layer=None
         light = UsdLux.MeshLightAPI.Apply(prim)
         light.CreateMaterialSyncModeAttr("materialGlowTintsLight")
     if dome:
-        dome_light = UsdLux.DomeLight.Define(stage, "/World/DepthLight/Dome")
-        dome_light.CreateTextureFileAttr(Sdf.AssetPath(texture_asset)).SetColorSpace(ACESCG_SPACE)
-        dome_light.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+        _author_dome(stage, "/World/DepthLight/Dome", texture_asset).GetPrim().SetActive(False)
+    if far_field:
+        far = _author_dome(stage, layout.FAR_FIELD_PATH, texture_asset)
+        far.GetPrim().SetCustomDataByKey("depthlight:role", "far-field")
+    if sun is not None:
+        author_sun(stage, sun)
     return geom
+
+
+def _author_dome(stage, path: str, texture_asset: str):
+    """A UsdLux.DomeLight of the lat-long texture, identity transform (module docstring)."""
+    from pxr import Sdf, UsdLux
+
+    light = UsdLux.DomeLight.Define(stage, path)
+    light.CreateTextureFileAttr(Sdf.AssetPath(texture_asset)).SetColorSpace(ACESCG_SPACE)
+    light.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+    light.CreateIntensityAttr(1.0)
+    light.CreateExposureAttr(0.0)
+    return light
+
+
+def sun_transform(direction) -> np.ndarray:
+    """4x4 USD (row-vector) local-to-world matrix whose local +Z is ``direction`` (a DistantLight
+    shines along its -Z); its rows are the images of the local axes."""
+    z = np.asarray(direction, np.float64) / np.linalg.norm(direction)
+    helper = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    matrix = np.eye(4)
+    matrix[0, :3], matrix[1, :3], matrix[2, :3] = x, np.cross(z, x), z
+    return matrix
+
+
+def author_sun(stage, sun: dict):
+    """The sun as a ``UsdLux.DistantLight``: ``inputs:normalize = true``, so its irradiance on a
+    surface facing it is ``intensity * color``; ``intensity`` = the ACEScg luminance of
+    ``sun["irradiance_acescg"]``, ``color`` = irradiance / intensity (ACEScg), ``inputs:angle`` =
+    ``sun["angle_deg"]``."""
+    from pxr import Gf, UsdGeom, UsdLux
+
+    light = UsdLux.DistantLight.Define(stage, layout.SUN_PATH)
+    irradiance = np.asarray(sun["irradiance_acescg"], np.float64)
+    intensity = float(max(luminance_acescg(irradiance), 1e-30))
+    light.CreateIntensityAttr(intensity)
+    light.CreateExposureAttr(0.0)
+    light.CreateNormalizeAttr(True)
+    light.CreateColorAttr(Gf.Vec3f(*map(float, irradiance / intensity))).SetColorSpace(ACESCG_SPACE)
+    light.CreateAngleAttr(float(sun["angle_deg"]))
+    UsdGeom.Xformable(light).AddTransformOp().Set(Gf.Matrix4d(sun_transform(sun["direction"]).tolist()))
+    light.GetPrim().SetCustomDataByKey("depthlight:role", "sun")
+    return light
 
 
 def _inputs(params, shot_dir):
@@ -266,33 +336,92 @@ def _inputs(params, shot_dir):
 
 def _parameters(params, preset):
     return {"mesh_faces": preset.mesh_faces, "camera_height_m": params.camera_height_m,
+            "objects_at_m": [list(map(float, o.at_m)) for o in params.objects],
             "options": params.stage_options("emitter")}
+
+
+#: options the stage reads itself (the methods take the others)
+STAGE_OPTIONS = {"representation": str, "parallax_deg": float, "sun": bool, "mesh_light": bool, "dome": bool,
+                 "face_budget": int}
+
+
+def _solid_angle_sr(rays: np.ndarray) -> np.ndarray:
+    """Solid angle of triangles seen from their apex, rows ``(F, 3, 3)`` of vectors from it (Van
+    Oosterom and Strackee 1983, doi:10.1109/TBME.1983.325207):
+    ``tan(omega / 2) = |a . (b x c)| / (abc + (a.b)c + (a.c)b + (b.c)a)``."""
+    a, b, c = rays[:, 0], rays[:, 1], rays[:, 2]
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+    num = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
+    den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb
+           + np.einsum("ij,ij->i", b, c) * la)
+    return 2.0 * np.arctan2(num, den)
+
+
+def represent(depth_m, radiance_acescg, camera_height_m: float, face_budget: int, *, method: str | None = None,
+              representation: str = DEFAULT_REPRESENTATION, objects_at_m=(), parallax_deg: float = analysis.PARALLAX_DEG,
+              sun: bool = True, **method_options) -> tuple:
+    """The emitter of a depth and an HDR panorama: ``(mesh, emission_acescg, sun or None, result)``;
+    ``result`` is the analysis the record keeps (:func:`analysis.summary_line` reads it)."""
+    if representation not in REPRESENTATIONS:
+        raise InvalidParameterError(f"unknown emitter representation {representation!r}; use one of "
+                                    f"{', '.join(REPRESENTATIONS)}")
+    if not (0.0 < parallax_deg < 90.0):
+        raise InvalidParameterError(f"emitter parallax_deg must be in (0, 90), got {parallax_deg}")
+    chosen = METHODS.get(method)
+    radiance = np.asarray(radiance_acescg, np.float32)[..., :3]
+    focus = analysis.focus_points_m(camera_height_m, objects_at_m)
+    far_m, found = np.inf, None
+    if representation == "hybrid":
+        far_m = analysis.far_depth_m(camera_height_m, focus, parallax_deg)
+        found = analysis.find_sun(radiance) if sun else None
+        if found is not None:
+            radiance = analysis.remove_sun(radiance, found)
+    mesh = chosen.function(depth_m, camera_height_m, face_budget, radiance, focus, far_m, **method_options)
+    rays = mesh["points"].astype(np.float64)[mesh["faces"]] - conventions.camera_position_m(camera_height_m)
+    near_share = float(min(1.0, _solid_angle_sr(rays).sum() / (4.0 * np.pi)))
+    result = {"representation": representation, "method": chosen.name, "faces": int(len(mesh["faces"])),
+              "near_share": near_share, "far_share": 1.0 - near_share if mesh["far_faces"] else 0.0,
+              "far_depth_m": float(far_m) if np.isfinite(far_m) else None, "parallax_deg": float(parallax_deg),
+              "sun": None if found is None else {k: (np.asarray(v).tolist() if k in ("direction", "irradiance_acescg")
+                                                     else v) for k, v in found.items()
+                                                 if k not in ("mask", "removed_acescg", "fill_acescg")}}
+    return mesh, radiance, found, result
 
 
 def _compute(ctx):
     options = ctx.params.stage_options("emitter")
     depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
+    radiance = image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3]
     budget = int(options.get("face_budget", ctx.preset.mesh_faces))
-    mesh = build_mesh(depth, ctx.params.camera_height_m, budget,
-                      max_incidence_deg=float(options.get("max_incidence_deg", 85.0)))
+    method_options = {k: v for k, v in options.items() if k not in STAGE_OPTIONS}
+    mesh, emission, sun, result = represent(
+        depth, radiance, ctx.params.camera_height_m, budget, method=ctx.params.method("emitter"),
+        representation=str(options.get("representation", DEFAULT_REPRESENTATION)),
+        objects_at_m=[o.at_m for o in ctx.params.objects],
+        parallax_deg=float(options.get("parallax_deg", analysis.PARALLAX_DEG)), sun=bool(options.get("sun", True)),
+        **method_options)
+    ctx.write_exr(layout.PANO_EMISSION, emission, force_float=True)
     stage = ctx.new_layer(layout.EMITTER_LAYER)
     geometry = add_crate_sublayer(stage, ctx.path(layout.EMITTER_GEOMETRY))
-    author_emitter(stage, mesh, relative_asset(ctx.path(layout.PANO_HDR), ctx.path(layout.EMITTER_LAYER)),
+    author_emitter(stage, mesh, relative_asset(ctx.path(layout.PANO_EMISSION), ctx.path(layout.EMITTER_LAYER)),
                    geometry_layer=geometry, mesh_light=bool(options.get("mesh_light", False)),
-                   dome=bool(options.get("dome", False)))
+                   dome=bool(options.get("dome", False)), far_field=result["far_share"] > 0, sun=sun)
     geometry.Save()
+    ctx.record["result"] = result
     ctx.save_stage(stage, layout.EMITTER_LAYER)
-    return [f"{len(mesh['faces'])} triangles ({mesh['grid'][0]}x{mesh['grid'][1]} grid; {mesh['culled']} at depth "
-            f"edges moved behind the edge)"]
+    return [f"{len(mesh['faces'])} triangles ({result['method']}, {mesh['grid'][0]}x{mesh['grid'][1]} grid; "
+            f"{mesh['culled']} at depth edges moved behind the edge)", analysis.summary_line(result)]
 
 
 SPEC = StageSpec(
     name="emitter",
-    version=2,
-    outputs=(layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY),
+    version=3,
+    outputs=(layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY, layout.PANO_EMISSION),
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
-    options={"max_incidence_deg": float, "mesh_light": bool, "dome": bool, "face_budget": int},
-    description="emissive textured mesh from depth + HDR panorama",
+    methods=METHODS,
+    method_of=lambda params: params.method("emitter"),
+    options=STAGE_OPTIONS,
+    description="emissive textured mesh from depth + HDR panorama (and, hybrid, a dome and a sun at infinity)",
 )
