@@ -137,3 +137,64 @@ def test_face_normals_are_unit_and_point_at_the_camera():
     # the normal is the winding's (right-handed), and that side faces the camera
     assert ((normals * winding).sum(axis=1) > 0).all()
     assert ((normals * (conventions.camera_position_m(1.2) - tri.mean(axis=1))).sum(axis=1) > 0).all()
+
+
+def _adaptive(d, budget=100_000, radiance=None):
+    if radiance is None:
+        radiance = np.full(d.shape + (3,), 0.3, np.float32)
+    return emitter.adaptive(d, 1.2, budget, radiance, np.array([[0.4, 0.0, 2.2], [0.4, 1.0, 2.2]]), np.inf)
+
+
+def test_adaptive_mesh_is_welded_crack_free_and_within_its_budget():
+    # a plain room with a bright window: the quadtree's leaves differ in size, and still every edge is
+    # shared by exactly two faces (the uniform grid's closed surface: no crack at a T-junction, the seam
+    # welded) and the u = 0/1 seam shares its vertices
+    d = _room(512, 256)
+    radiance = np.full((256, 512, 3), 0.3, np.float32)
+    radiance[60:80, 300:330] = 30.0
+    mesh = _adaptive(d, radiance=radiance)
+    faces = mesh["faces"]
+    assert 16 <= len(faces) <= 10_000  # a tenth of the 100k budget
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert (counts == 2).all()
+    rounded = np.round(mesh["points"].astype(np.float64), 6)
+    assert len(np.unique(rounded, axis=0)) == len(mesh["points"])
+    pts = mesh["points"].astype(np.float64)
+    tri = pts[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert (np.linalg.norm(n, axis=1) > 1e-9).all() and (np.array([len(set(f)) for f in faces]) == 3).all()
+    assert ((n * (conventions.camera_position_m(1.2) - tri.mean(axis=1))).sum(axis=1) > 0).all()
+    assert mesh["st"][..., 0].min() == pytest.approx(0.0) and mesh["st"][..., 0].max() == pytest.approx(1.0)
+    # leaves of several sizes: the window's faces are finer than the dim walls'
+    area = np.linalg.norm(n, axis=1)
+    assert area.max() / area.min() > 16
+
+
+def test_adaptive_mesh_refines_depth_edges_and_closes_the_sphere():
+    d = _room(512, 256)
+    d[80:160, 200:280] = 0.8  # a box close to the camera
+    mesh = _adaptive(d)
+    assert mesh["filled"] == mesh["culled"] > 0
+    rays = mesh["points"].astype(np.float64)[mesh["faces"]] - conventions.camera_position_m(1.2)
+    assert _solid_angle_sr(rays[:, 0], rays[:, 1], rays[:, 2]).sum() == pytest.approx(4.0 * np.pi, rel=1e-6)
+    dist = np.linalg.norm(rays, axis=2)
+    assert not (dist.max(axis=1) / dist.min(axis=1) > 2.0).any()
+    # texture coordinates look where the vertices are (as the uniform grid's)
+    corners = rays.reshape(-1, 3) / np.linalg.norm(rays.reshape(-1, 3), axis=1, keepdims=True)
+    s, t = mesh["st"].reshape(-1, 2).astype(np.float64).T
+    lon, lat = np.pi * (1.0 - 2.0 * s), np.pi * (t - 0.5)
+    expected = np.stack([np.sin(lon) * np.cos(lat), np.sin(lat), np.cos(lon) * np.cos(lat)], axis=1)
+    pole = np.abs(corners[:, 1]) > 1 - 1e-9  # a pole corner's s is its triangle's, any s looks at the pole
+    np.testing.assert_allclose(corners[~pole], expected[~pole], atol=1e-5)
+
+
+def test_adaptive_mesh_keeps_a_tight_budget():
+    d = _room(512, 256)
+    d[80:160, 200:280] = 0.8
+    for budget in (5000, 20_000):
+        mesh = _adaptive(d, budget)
+        # culling puts faces back one for one, so the cap holds after it
+        assert len(mesh["faces"]) <= 0.1 * budget
+    # below the root grid (8 x 16 blocks of 22.5 degrees: 224 triangles, the poles' fans) nothing is cut
+    assert len(_adaptive(d, 500)["faces"]) == 224

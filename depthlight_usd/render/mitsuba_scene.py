@@ -35,7 +35,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from depthlight_usd.core import conventions
+from depthlight_usd.core import colour, conventions
 from depthlight_usd.render import lights
 from depthlight_usd.usd.scene import MeshData, ShotScene, SphereData
 
@@ -403,29 +403,104 @@ def emitter_shapes(shot: ShotScene, occluders: dict, sampling: str | None = None
                    representation: str = "mesh") -> dict:
     """The emitter mesh with its area light (radiance texture sampled as
     ``sampling`` says, see :mod:`depthlight_usd.render.lights`, which reads the
-    geometry of ``occluders``, from :func:`occluder_shapes`).
-    ``representation="mesh"`` adds the same panorama at infinity, which only
-    rays leaving through the mesh's holes reach; ``"mesh-only"`` leaves the
-    holes black; ``"envmap"``: the HDR panorama as an infinitely distant
-    ``envmap`` instead (nothing occludes: there is no room geometry)."""
+    geometry of ``occluders``, from :func:`occluder_shapes`), and the lights
+    at infinity (:func:`infinite_lights`). ``representation="mesh"`` adds a
+    panorama at infinity, which only rays leaving through the mesh's holes
+    and openings reach; ``"mesh-only"`` leaves them black; ``"envmap"``: the
+    HDR panorama as an infinitely distant ``envmap`` instead (nothing
+    occludes: there is no room geometry)."""
     import mitsuba as mi
 
+    shapes = distant_light_shapes(shot)
     if shot.emitter is None:
-        return {}
-    # Mitsuba's envmap lat-long mapping is ours (docs/conventions.md) with the identity to_world:
-    # checked against the emissive mesh 1 km away (tests/test_render_physics.py)
-    environment = {"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(shot.emitter.radiance_rec709,
-                                                                              dtype=np.float32))}
+        if shot.dome is not None and representation != "mesh-only":
+            shapes["far_field"] = _envmap(shot.dome.radiance_rec709, shot.dome.rotation)
+        return shapes
     if representation == "envmap":
-        return {"environment": environment}
+        return {**shapes, "environment": _envmap(shot.emitter.radiance_rec709)}
     mesh: MeshData = shot.emitter.mesh
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "clamp"})
     radiance = lights.radiance_texture(bitmap, shot, occluders["emitter_occluder"], sampling)
     emitter = mi.load_dict({"type": "area", "radiance": radiance})
-    shapes = {"emitter": make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)}
+    shapes["emitter"] = make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)
     if representation == "mesh":
-        shapes["far_field"] = {**environment, "sampling_weight": FAR_FIELD_SAMPLING_WEIGHT}
+        shapes.update(infinite_lights(shot))
     return shapes
+
+
+def _envmap(radiance_rec709, rotation=None, sampling_weight: float | None = None) -> dict:
+    """Mitsuba's ``envmap`` of a lat-long radiance. Its lat-long mapping is ours (docs/conventions.md)
+    with the identity ``to_world``: checked against the emissive mesh 1 km away
+    (tests/test_render_physics.py); ``rotation`` (3x3, dome-local to world) becomes its ``to_world``."""
+    import mitsuba as mi
+
+    env = {"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(radiance_rec709, dtype=np.float32))}
+    if rotation is not None and not np.allclose(rotation, np.eye(3)):
+        matrix = np.eye(4)
+        matrix[:3, :3] = rotation
+        env["to_world"] = mi.ScalarTransform4f(matrix.tolist())
+    if sampling_weight is not None:
+        env["sampling_weight"] = float(sampling_weight)
+    return env
+
+
+def distant_light_shapes(shot: ShotScene) -> dict:
+    """Each ``UsdLux.DistantLight`` as Mitsuba's ``directional`` emitter of its irradiance
+    (propagating along ``-direction``). Mitsuba's is a delta light: the angular diameter is not
+    rendered (a 0.53 degree sun's penumbra is 1 cm wide 1 m from the occluder)."""
+    return {f"distant_{i}": {"type": "directional", "direction": [float(-x) for x in light.direction],
+                             "irradiance": {"type": "rgb", "value": [float(x) for x in light.irradiance_rec709]}}
+            for i, light in enumerate(shot.distant_lights)}
+
+
+#: directions per row of the grid on which the camera's rays find where the emitter mesh is open
+OPENING_GRID_ROWS = 256
+#: the far field's share of light samples is its power over the mesh's (seen from the camera), in these bounds
+FAR_FIELD_WEIGHT_BOUNDS = (FAR_FIELD_SAMPLING_WEIGHT, 10.0)
+
+
+def open_directions(shot: ShotScene, rows: int = OPENING_GRID_ROWS) -> np.ndarray:
+    """``(rows, 2 rows)`` lat-long grid (pixel centres, world directions) of whether a ray from the
+    camera leaves through the emitter mesh without meeting it: where the mesh is open."""
+    import mitsuba as mi
+
+    dirs = conventions.panorama_directions(2 * rows, rows).reshape(-1, 3)
+    centre_m = shot.camera.to_world_usd[3, :3]
+    room = make_mesh("opening_test", shot.emitter.mesh.points, shot.emitter.mesh.faces)
+    scene = mi.load_dict({"type": "scene", "room": room})
+    if mi.variant().startswith("scalar"):
+        hit = np.array([scene.ray_test(mi.Ray3f(mi.Point3f(*centre_m), mi.Vector3f(*d))) for d in dirs], bool)
+    else:
+        ray = mi.Ray3f(mi.Point3f(*[np.full(len(dirs), c) for c in centre_m]),
+                       mi.Vector3f(dirs[:, 0], dirs[:, 1], dirs[:, 2]))
+        hit = np.array(scene.ray_test(ray), dtype=bool)
+    return ~hit.reshape(rows, 2 * rows)
+
+
+def infinite_lights(shot: ShotScene) -> dict:
+    """The light behind the emitter mesh, reached only by rays that leave through it.
+
+    Without a dome: the emitter's panorama at infinity with
+    :data:`FAR_FIELD_SAMPLING_WEIGHT` of the light samples (the holes at
+    depth edges). With a ``UsdLux.DomeLight`` (the hybrid representation's
+    far field): the dome, with a share of the light samples set by the
+    power seen through the mesh's opening from the camera
+    (:func:`open_directions`) over the power seen on the mesh, within
+    :data:`FAR_FIELD_WEIGHT_BOUNDS` (Mitsuba takes one environment emitter
+    per scene, so the dome is not split: its samples toward directions the
+    mesh covers are occluded, noise but no bias)."""
+    if shot.dome is None:
+        return {"far_field": _envmap(shot.emitter.radiance_rec709, sampling_weight=FAR_FIELD_SAMPLING_WEIGHT)}
+    radiance = np.asarray(shot.dome.radiance_rec709, np.float64)
+    height, width = radiance.shape[:2]
+    opening = open_directions(shot)
+    # the opening grid is in world directions; the dome texture's texel t looks along rotation @ d_t
+    u, v = conventions.direction_to_uv(conventions.panorama_directions(width, height) @ shot.dome.rotation.T)
+    rows = opening.shape[0]
+    far = opening[np.minimum((v * rows).astype(int), rows - 1), np.minimum((u * 2 * rows).astype(int), 2 * rows - 1)]
+    power = np.maximum(colour.luminance_rec709(radiance), 0.0) * conventions.pixel_solid_angle_sr(width, height)
+    weight = float(np.clip(power[far].sum() / max(float(power[~far].sum()), 1e-30), *FAR_FIELD_WEIGHT_BOUNDS))
+    return {"far_field": _envmap(radiance, shot.dome.rotation, sampling_weight=weight)}
 
 
 def build_scene(sensor: dict, shapes: dict):

@@ -10,6 +10,12 @@ What is read
     * the emitter: the mesh with ``customData["depthlight:role"] = "emitter"``
       (``/World/DepthLight/Emitter``), its ``UsdPreviewSurface`` ``emissiveColor``
       texture (``UsdUVTexture`` of ``pano_hdr.exr``, ACEScg).
+    * lights at infinity: the first active ``UsdLux.DomeLight`` (its latlong
+      ``inputs:texture:file`` x ``intensity`` x ``2^exposure`` x ``color``, its
+      rotation) and every active ``UsdLux.DistantLight`` (direction: its
+      local +Z in the world; irradiance ``intensity 2^exposure color`` with
+      ``inputs:normalize`` or ``angle = 0``, else that radiance times the
+      disc's solid angle ``2 pi (1 - cos(angle / 2))``).
     * shadow catchers: meshes with ``DepthLightShadowCatcherAPI``
       (``depthlight:albedo``, ACEScg).
     * objects: every visible, renderable gprim under ``/World/Objects``
@@ -133,6 +139,28 @@ class Emitter:
 
 
 @dataclass
+class Dome:
+    """A dome light: its lat-long radiance ``(H, W, 3)`` linear Rec.709 (intensity, exposure and
+    colour applied) and ``rotation`` (3x3, column vectors: dome-local direction to world)."""
+
+    path: str
+    radiance_rec709: np.ndarray
+    rotation: np.ndarray
+    texture_path: str
+
+
+@dataclass
+class DistantLight:
+    """A distant light: unit ``direction`` toward it (world), ``irradiance_rec709`` on a surface
+    facing it, ``angle_deg`` its angular diameter."""
+
+    path: str
+    direction: np.ndarray
+    irradiance_rec709: np.ndarray
+    angle_deg: float
+
+
+@dataclass
 class ShotScene:
     camera: Camera
     resolution: tuple
@@ -142,6 +170,8 @@ class ShotScene:
     objects: list
     catchers: list
     notes: list = field(default_factory=list)
+    dome: Dome | None = None
+    distant_lights: list = field(default_factory=list)
 
     def object_bounds(self) -> np.ndarray | None:
         """World-space (2, 3) bounds of every object, or None."""
@@ -544,6 +574,58 @@ def describe_emitter(stage, notes: list) -> Emitter | None:
     return Emitter(str(prim.GetPath()), mesh, radiance, path)
 
 
+def _light_scale(light) -> float:
+    """``intensity * 2^exposure`` of a UsdLux light."""
+    intensity = light.GetIntensityAttr().Get()
+    exposure = light.GetExposureAttr().Get()
+    return float(1.0 if intensity is None else intensity) * 2.0 ** float(exposure or 0.0)
+
+
+def _light_colour_rec709(light) -> np.ndarray:
+    attr = light.GetColorAttr()
+    value = attr.Get() if attr else None
+    return _colour_to_rec709((1.0, 1.0, 1.0) if value is None else value, _space_of(attr))
+
+
+def describe_lights(stage, notes: list) -> tuple:
+    """``(Dome or None, [DistantLight])`` of the active UsdLux lights (module docstring)."""
+    from pxr import Usd, UsdGeom, UsdLux
+
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    dome, distant = None, []
+    for prim in stage.Traverse():
+        if prim.IsA(UsdLux.DomeLight):
+            if dome is not None:
+                notes.append(f"{prim.GetPath()}: a second DomeLight is not rendered (the first is {dome.path})")
+                continue
+            light = UsdLux.DomeLight(prim)
+            file_attr = light.GetTextureFileAttr()
+            asset = file_attr.Get() if file_attr else None
+            if asset is None or not asset.resolvedPath:
+                notes.append(f"{prim.GetPath()}: DomeLight without a texture found is not rendered")
+                continue
+            path = asset.resolvedPath
+            pixels = image_io.require_finite(image_io.read_image(path, what="dome texture"), path, what="dome texture")
+            rgb = pixels[..., :3] if pixels.shape[-1] >= 3 else np.repeat(pixels[..., :1], 3, axis=-1)
+            space = _space_of(file_attr).lower()
+            if space in ("lin_ap1_scene", "acescg"):
+                rgb = colour.acescg_to_rec709(rgb)
+            elif space in ("srgb", "srgb_rec709_scene", "srgb_texture"):
+                rgb = colour.srgb_decode(rgb)
+            radiance = rgb * (_light_scale(light) * _light_colour_rec709(light))[None, None, :]
+            rotation = _matrix(cache.GetLocalToWorldTransform(prim))[:3, :3].T
+            dome = Dome(str(prim.GetPath()), np.ascontiguousarray(radiance, np.float32), rotation, path)
+        elif prim.IsA(UsdLux.DistantLight):
+            light = UsdLux.DistantLight(prim)
+            toward = _matrix(cache.GetLocalToWorldTransform(prim))[2, :3]
+            angle = float(light.GetAngleAttr().Get() or 0.0)
+            irradiance = _light_scale(light) * _light_colour_rec709(light)
+            if not light.GetNormalizeAttr().Get() and angle > 0:
+                irradiance = irradiance * 2.0 * np.pi * (1.0 - np.cos(np.radians(angle) / 2.0))
+            distant.append(DistantLight(str(prim.GetPath()), toward / np.linalg.norm(toward), irradiance, angle))
+    return dome, distant
+
+
 def describe_catchers(stage) -> list:
     from pxr import Usd, UsdGeom
 
@@ -588,9 +670,10 @@ def describe_shot(stage, *, resolution=None, spp=None, max_depth=None, frame=Non
     emitter = describe_emitter(stage, notes)
     if emitter is not None:
         face_camera(emitter.mesh, camera.to_world_usd[3, :3])
+    dome, distant = describe_lights(stage, notes)
     return ShotScene(camera=camera, resolution=res, spp=int(spp or s_spp), max_depth=int(max_depth or s_depth),
                      emitter=emitter, objects=describe_objects(stage, notes, frame),
-                     catchers=describe_catchers(stage), notes=notes)
+                     catchers=describe_catchers(stage), notes=notes, dome=dome, distant_lights=distant)
 
 
 def face_camera(mesh: MeshData, camera_m: np.ndarray) -> int:
