@@ -70,7 +70,7 @@ def test_authored_dome_light_uses_the_default_orientation():
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     mesh = emitter.build_mesh(depth.layout_depth(np.full(64, 3.0), 32, 1.2, 2.7, 100.0), 1.2, 1000)
-    emitter.author_emitter(stage, mesh, "textures/pano_hdr.exr", dome=True)
+    emitter.author_emitter(stage, mesh, "textures/pano_emission.exr", dome=True)
     prim = stage.GetPrimAtPath("/World/DepthLight/Dome")
     assert prim.GetTypeName() == "DomeLight"
     dome = UsdLux.DomeLight(prim)

@@ -16,7 +16,7 @@ def test_package_holds_every_layer_and_texture_and_opens(shot_copy, capsys):
     # the files the shot folder's composition needs, found by USD itself on the folder
     _layers, assets, _ = UsdUtils.ComputeAllDependencies(str(shot_copy / "shot.usda"))
     textures = {str(a).rsplit("/", 1)[-1] for a in assets}
-    assert {"pano_hdr.exr", "classroom.jpg"} <= textures
+    assert {"pano_emission.exr", "classroom.jpg"} <= textures
     with zipfile.ZipFile(usdz) as archive:
         names = archive.namelist()
         # usdz: stored, not compressed (the format reads files in place)
@@ -37,7 +37,7 @@ def test_package_holds_every_layer_and_texture_and_opens(shot_copy, capsys):
     texture = UsdShade.Shader(material.ComputeSurfaceSource()[0].GetInput("emissiveColor")
                               .GetConnectedSources()[0][0].source.GetPrim())
     resolved = texture.GetInput("file").Get().resolvedPath
-    assert resolved.startswith(str(usdz)) and resolved.endswith("pano_hdr.exr]")  # inside the package
+    assert resolved.startswith(str(usdz)) and resolved.endswith("pano_emission.exr]")  # inside the package
     assert stage.GetPrimAtPath("/World/Objects/bunny/Geom").IsA(UsdGeom.Mesh)
 
 
@@ -62,10 +62,10 @@ def test_existing_package_is_kept_unless_forced(shot_copy, capsys):
 
 
 def test_package_of_a_shot_with_a_missing_texture_is_refused(shot_copy, capsys):
-    (shot_copy / "textures" / "pano_hdr.exr").unlink()
+    (shot_copy / "textures" / "pano_emission.exr").unlink()
     assert main(["package", str(shot_copy)]) == 1
     err = capsys.readouterr().err
-    assert "pano_hdr.exr" in err and len(err.strip().splitlines()) == 1
+    assert "pano_emission.exr" in err and len(err.strip().splitlines()) == 1
     assert not (shot_copy / "shot.usdz").exists()
 
 

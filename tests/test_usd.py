@@ -32,7 +32,7 @@ def test_shot_metadata_and_layer_order(sample_shot):
 def test_all_dependencies_resolve_and_are_relative(sample_shot):
     layers, assets, unresolved = UsdUtils.ComputeAllDependencies(str(sample_shot / "shot.usda"))
     assert unresolved == []
-    assert any(str(a).endswith("pano_hdr.exr") for a in assets)
+    assert any(str(a).endswith("pano_emission.exr") for a in assets)
     # every asset path authored in the shot's own layers is relative (@./...@ or @../...@)
     import re
 
@@ -62,7 +62,7 @@ def test_emitter_material_follows_design(sample_shot):
     texture = UsdShade.Shader(source.GetPrim())
     assert texture.GetIdAttr().Get() == "UsdUVTexture"
     file_input = texture.GetInput("file")
-    assert file_input.Get().path == "../textures/pano_hdr.exr"
+    assert file_input.Get().path == "../textures/pano_emission.exr"
     assert file_input.GetAttr().GetColorSpace() == "lin_ap1_scene"
     # unauthored (fallback "auto"): Blender 5.0 then imports the EXR as ACEScg from its chromaticities;
     # authored "raw" it reads Non-Color, authored "auto" sRGB (measured, docs/usd.md)

@@ -178,6 +178,11 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--depth-file", help="depth EXR for --depth-method file (lat-long, metres)")
     p.add_argument("--light-method", help="light fit: fit (default for an estimated HDR: the light intensities are "
                                           "fitted so the reconstructed room re-renders the photo) or none")
+    p.add_argument("--emitter-method", help="emitter mesh: uniform (default: a lat-long grid at the preset's face "
+                                            "budget) or adaptive (a quadtree within a tenth of it)")
+    p.add_argument("--emitter-representation", choices=["mesh", "hybrid"],
+                   help="emitter: mesh (default: the whole panorama as the mesh) or hybrid (the far field as a "
+                        "dome, the sun as a distant light, the near field as the mesh)")
     p.add_argument("--panorama-model", help="ONNX inpainting model for --panorama-method onnx (docs/models.md)")
     p.add_argument("--panorama-command", metavar="'PROGRAM ARGS'",
                    help="outpainter for --panorama-method command, with {input} {mask} {output} {fov} "
@@ -270,6 +275,8 @@ def _collect_options(args) -> dict:
         value = getattr(args, attribute, None)
         if value is not None:
             options.setdefault(stage, {})[key] = str(Path(value).expanduser().resolve()) if is_path else value
+    if getattr(args, "emitter_representation", None):
+        options.setdefault("emitter", {})["representation"] = args.emitter_representation
     if getattr(args, "light_gain", None) is not None:
         options.setdefault("hdr", {})["light_gain"] = args.light_gain
     if getattr(args, "ceiling_height", None) is not None:
@@ -285,7 +292,8 @@ def _cmd_run(args) -> int:
     from depthlight_usd.pipeline import ObjectSpec, run_shot
 
     methods = {k: v for k, v in (("panorama", args.panorama_method), ("hdr", args.hdr_method),
-                                  ("depth", args.depth_method), ("light", args.light_method)) if v}
+                                  ("depth", args.depth_method), ("light", args.light_method),
+                                  ("emitter", args.emitter_method)) if v}
     if args.depth_file and "depth" not in methods:
         methods["depth"] = "file"
     for stage, flag in (("panorama", "panorama_model"), ("hdr", "hdr_model"), ("depth", "depth_model")):
@@ -489,7 +497,12 @@ def _cmd_bench(args) -> int:
         from depthlight_usd.bench.sequence import bench_sequence
 
         bench_sequence(args.work, log=LOGGER.info)
-    if args.stages or not (args.render or args.lights or args.onnx or args.sequence):
+    if args.adaptive:
+        from depthlight_usd.bench.adaptive import bench_adaptive
+
+        bench_adaptive(args.bench_out, presets=presets, plot=str(Path(args.bench_out) / "error_vs_time.png"))
+    if args.stages or not (args.render or args.lights or args.onnx or args.sequence
+                               or args.adaptive):
         from depthlight_usd.bench.stages import bench_stages
 
         bench_stages(args.input, presets=presets, repeats=args.repeats, fov_deg=args.fov_deg,
@@ -684,6 +697,12 @@ def _add_bench_parser(sub) -> argparse.ArgumentParser:
                    help="plate sequences: seen fraction and diffuse lighting error vs frames fused (1, 4, 12, 48) "
                         "on procedural rooms, and frames/minute of render + comp at draft, serial vs 2 Dask workers")
     b.add_argument("--work", default="bench/sequence", help="--sequence: the folder for its plates and shots")
+    b.add_argument("--adaptive", action="store_true",
+                   help="the uniform emitter mesh against the adaptive one with the hybrid representation (dome, "
+                        "sun) per preset on the scenes suite's worlds, true panorama and depth: object / shadow RMSE, "
+                        "render seconds at equal spp, faces, layer bytes, with a plot (about 10 min on 2 cores)")
+    b.add_argument("--out", dest="bench_out", default="bench/adaptive",
+                   help="--adaptive: folder for the worlds' shots and results.json (default bench/adaptive)")
     b.add_argument("--shot", help="shot for --lights")
     b.add_argument("--spp", type=int, default=16, help="--lights: samples per pixel compared (default 16)")
     b.add_argument("--width", dest="width_px", type=int, default=960, help="render width for --render (default 960)")

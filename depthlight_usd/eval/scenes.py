@@ -174,6 +174,50 @@ def room_shapes(r: Room) -> dict:
     return shapes
 
 
+#: the sunlit courtyard (:func:`courtyard_shapes`): sun direction (azimuth from +Z toward +X, elevation), its
+#: angular diameter and radiance (Rec.709), the sky's radiance, the low wall to the camera's left that shades a
+#: strip of ground in view
+COURTYARD = {"sun_azimuth_deg": 60.0, "sun_elevation_deg": 35.0, "sun_diameter_deg": 1.0,
+             "sun_radiance": (7.0e4, 6.6e4, 5.9e4), "sky_radiance": (0.35, 0.5, 0.8), "sun_distance_m": 990.0,
+             "wall_x_m": 3.0, "wall_height_m": 1.2, "camera_height_m": 1.5}
+
+
+def courtyard_sun(c: dict = COURTYARD) -> tuple:
+    """``(unit direction toward the sun, its solid angle in sr, its radiance)`` of the courtyard."""
+    az, el = np.radians(c["sun_azimuth_deg"]), np.radians(c["sun_elevation_deg"])
+    toward = np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)])
+    omega = 2 * np.pi * (1 - np.cos(np.radians(c["sun_diameter_deg"]) / 2))
+    return toward, omega, np.asarray(c["sun_radiance"], dtype=np.float64)
+
+
+def courtyard_shapes(c: dict = COURTYARD) -> dict:
+    """An open courtyard in sunlight: a ground plane 200 m wide (grey-brown), a low wall on the
+    camera's left (+X) whose shadow falls on the ground in view, a wall across the back of the
+    view 9 m ahead, a uniform sky (``constant`` emitter) and the sun, an emissive sphere of the
+    sun's angular diameter ``sun_distance_m`` away (so the camera's panorama sees it)."""
+    import mitsuba as mi
+
+    from depthlight_usd.render.variant import choose_variant
+
+    choose_variant(log=lambda *_: None)
+    toward, _omega, radiance = courtyard_sun(c)
+    distance = c["sun_distance_m"]
+    radius = distance * np.tan(np.radians(c["sun_diameter_deg"]) / 2)
+    h, x = c["wall_height_m"], c["wall_x_m"]
+    centre = np.array([0.0, c["camera_height_m"], 0.0]) + toward * distance
+    return {
+        "ground": _rect([0, 0, 0], [100, 0, 0], [0, 0, 100], [0, 1, 0], _diffuse((0.32, 0.28, 0.24),
+                                                                               wall_texture(5))),
+        "wall_left": _rect([x, h / 2, 4.0], [0, 0, 6.0], [0, h / 2, 0], [-1, 0, 0], _diffuse((0.55, 0.5, 0.45))),
+        "wall_back": _rect([0, 1.5, 9.0], [5.0, 0, 0], [0, 1.5, 0], [0, 0, -1], _diffuse((0.6, 0.55, 0.5),
+                                                                                       wall_texture(6))),
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [float(v) for v in c["sky_radiance"]]}},
+        "sun": {"type": "sphere", "center": [float(v) for v in centre], "radius": float(radius),
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+                "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [float(v) for v in radiance]}}},
+    }
+
+
 @dataclass
 class Frame:
     """Where the project's camera frame lies in a scene's world:

@@ -62,6 +62,19 @@ def procedural(seed: int, fov_deg: float) -> World:
                  object_positions(r, fov_deg), seed, unseen_light=r.unseen_light)
 
 
+def courtyard(fov_deg: float) -> World:
+    """The sunlit courtyard (:func:`~depthlight_usd.eval.scenes.courtyard_shapes`): objects on the
+    sunlit ground, ``near`` the wall's shadow and ``far`` from it."""
+    from depthlight_usd.eval import scenes
+
+    c = scenes.COURTYARD
+    tan = np.tan(np.radians(fov_deg) / 2)
+    z = 2.8
+    positions = {"near": (0.45 * z * tan, 0.0, z), "far": (-0.45 * z * tan, 0.0, z)}
+    return World("courtyard-sunlit", scenes.courtyard_shapes(c), scenes.Frame.level(c["camera_height_m"]), fov_deg,
+                 positions, seed=0, unseen_light=False)
+
+
 def from_xml(path) -> World:
     import mitsuba as mi
 

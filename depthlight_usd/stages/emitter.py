@@ -18,7 +18,8 @@ Representation (option ``representation``)
     and a ``UsdLux.DomeLight`` at ``/World/DepthLight/FarField`` of the same
     texture is seen through the opening: the mesh occludes the dome
     everywhere else, so nothing is counted twice. The emission texture is
-    ``textures/pano_emission.exr`` (``pano_hdr.exr`` less the sun). The
+    ``textures/pano_emission.exr``: ``pano_hdr.exr`` less the sun, or (no
+    sun taken out) ``pano_hdr.exr`` itself, hard-linked. The
     analysis (shares of the sphere, the far depth, the sun) is the record's
     ``result``.
 Methods
@@ -388,6 +389,23 @@ def represent(depth_m, radiance_acescg, camera_height_m: float, face_budget: int
     return mesh, radiance, found, result
 
 
+def _write_emission(ctx, emission_acescg) -> None:
+    """``textures/pano_emission.exr``: the texture with the sun taken out, or (None: nothing was
+    taken out) ``textures/pano_hdr.exr`` itself, as a hard link (a copy where links are refused)."""
+    import os
+    import shutil
+
+    target = ctx.path(layout.PANO_EMISSION)
+    if emission_acescg is not None:
+        ctx.write_exr(layout.PANO_EMISSION, emission_acescg, force_float=True)
+        return
+    target.unlink(missing_ok=True)
+    try:
+        os.link(ctx.path(layout.PANO_HDR), target)
+    except OSError:
+        shutil.copyfile(ctx.path(layout.PANO_HDR), target)
+
+
 def _compute(ctx):
     options = ctx.params.stage_options("emitter")
     depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
@@ -400,7 +418,7 @@ def _compute(ctx):
         objects_at_m=[o.at_m for o in ctx.params.objects],
         parallax_deg=float(options.get("parallax_deg", analysis.PARALLAX_DEG)), sun=bool(options.get("sun", True)),
         **method_options)
-    ctx.write_exr(layout.PANO_EMISSION, emission, force_float=True)
+    _write_emission(ctx, emission if sun is not None else None)
     stage = ctx.new_layer(layout.EMITTER_LAYER)
     geometry = add_crate_sublayer(stage, ctx.path(layout.EMITTER_GEOMETRY))
     author_emitter(stage, mesh, relative_asset(ctx.path(layout.PANO_EMISSION), ctx.path(layout.EMITTER_LAYER)),

@@ -4,7 +4,9 @@ glances at to catch a bad estimate without opening a DCC.
 Panels: the plate; the LDR panorama with the seen region outlined; the HDR
 panorama at two exposures (0 EV and -6 EV, so light sources show their
 shape); depth as a colour map (log scale, metres); normals of the
-triangulated depth (the emitter's shape, RGB = 0.5 XYZ + 0.5).
+triangulated depth (the emitter's shape, RGB = 0.5 XYZ + 0.5). Its title
+is the emitter's representation (near field, far field, sun: the emitter
+record's ``result``).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from depthlight_usd.framework.stage import StageSpec
 HDR_EXPOSURES_EV = (0.0, -6.0)
 
 
-def render_sheet(plate_rgb, pano_ldr, mask, radiance, depth_m, normals) -> np.ndarray:
+def render_sheet(plate_rgb, pano_ldr, mask, radiance, depth_m, normals, title: str = "") -> np.ndarray:
     """The contact sheet as an sRGB-encoded ``(H, W, 3)`` array."""
     import matplotlib
 
@@ -45,6 +47,8 @@ def render_sheet(plate_rgb, pano_ldr, mask, radiance, depth_m, normals) -> np.nd
     for ax in axes.flat:
         ax.set_xticks([])
         ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.canvas.draw()
     sheet = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].astype(np.float32) / 255.0
@@ -61,11 +65,14 @@ def load_plate_display(path) -> np.ndarray:
 
 
 def _inputs(params, shot_dir):
-    return [params.plate_relpath, layout.PANO_LDR, layout.PANO_MASK, layout.PANO_HDR, layout.DEPTH]
+    return [params.plate_relpath, layout.PANO_LDR, layout.PANO_MASK, layout.PANO_HDR, layout.DEPTH,
+            layout.EMITTER_LAYER]
 
 
 def _compute(ctx):
+    from depthlight_usd.core.records import read_layer_record
     from depthlight_usd.core.sampling import point_cloud
+    from depthlight_usd.emission.analysis import summary_line
 
     depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
     _, normals = point_cloud(depth, ctx.params.camera_height_m)
@@ -79,6 +86,8 @@ def _compute(ctx):
         image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3],
         depth,
         normals,
+        title=summary_line(result) if (result := (read_layer_record(ctx.path(layout.EMITTER_LAYER)) or {}).get("result"))
+        else "",
     )
     ctx.write_png(layout.CONTACT_SHEET, sheet)
     return []
@@ -86,7 +95,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="preview",
-    version=1,
+    version=2,
     outputs=(layout.CONTACT_SHEET,),
     inputs=_inputs,
     parameters=lambda params, preset: {"camera_height_m": params.camera_height_m},

@@ -1,0 +1,195 @@
+"""``depthlight bench --adaptive``: the uniform emitter mesh against the
+adaptive one with the hybrid representation, per preset, on the scenes
+suite's worlds (procedural rooms, the sunlit courtyard).
+
+For each world the truth is rendered once (the plate, the true panorama
+and depth at the camera, the view with a diffuse sphere at the world's
+``near`` position, :mod:`depthlight_usd.eval.scenes`). Every configuration
+then runs the pipeline on the plate with the **true** panorama and depth
+(``--hdr-method file``, ``--depth-method file``: what differs is the
+emitter's representation, not the estimates) at each preset, renders at
+one width and one spp for all (so seconds and noise compare), and
+composites. Per configuration and preset: object RMSE (pixels the sphere
+covers fully) and shadow RMSE (the truth's shadow region near the object)
+of the composite against the truth, the shadow direction error, the
+render stage's seconds, the emitter's faces, and the emitter's layer bytes
+(``layers/emitter.usda`` + ``layers/emitter_geometry.usdc``); for a world
+with a sun, the distant light's irradiance against the true sun's. A PNG
+plots object RMSE against render seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from depthlight_usd.core import layout
+
+#: configuration name -> (emitter method, representation)
+CONFIGS = {"uniform": ("uniform", "mesh"), "adaptive-hybrid": ("adaptive", "hybrid")}
+SETTINGS = {"width_px": 160, "spp": 64, "truth_spp": 256, "pano_px": 1024, "pano_spp": 64, "fov_deg": 80.0,
+            "seeds": (1, 2), "courtyard": True}
+
+
+def _world_truth(world, settings, case: Path) -> dict:
+    from depthlight_usd.core import image_io
+    from depthlight_usd.eval import scenes
+
+    case.mkdir(parents=True, exist_ok=True)
+    width = settings["width_px"]
+    resolution = (width, int(round(width * world.aspect)))
+    plate_hdr = scenes.render_view(world.shapes, world.frame, world.fov_deg, resolution, settings["truth_spp"],
+                                   seed=world.seed)
+    exposure = scenes.phone_exposure(plate_hdr)
+    image_io.write_png(case / "plate.png", scenes.phone_ldr(plate_hdr, exposure))
+    pano, distance = scenes.render_panorama(world.shapes, world.frame, settings["pano_px"], settings["pano_spp"],
+                                            seed=world.seed)
+    image_io.write_exr(case / "true_pano.exr", exposure * pano, force_float=True)
+    image_io.write_exr(case / "true_depth.exr", distance, channels=["Z"], force_float=True)
+    return {"plate_hdr": plate_hdr, "exposure": exposure, "resolution": resolution}
+
+
+def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
+    from depthlight_usd.core.records import read_layer_record
+    from depthlight_usd.pipeline import run_shot
+
+    method, representation = CONFIGS[name]
+    shot = case / f"{name}_{preset}"
+    start = time.perf_counter()
+    result = run_shot(case / "plate.png", out=shot, camera_height_m=world.frame.camera_height_m, fov_deg=world.fov_deg,
+                      quality=preset, objects=[obj_spec], methods={"hdr": "file", "depth": "file", "emitter": method},
+                      options={"hdr": {"path": str(case / "true_pano.exr")}, "emitter": {"representation": representation},
+                               "render": {"width_px": settings["width_px"], "spp": settings["spp"]}},
+                      depth_file=case / "true_depth.exr", render=True, comp=True, force=True, log=lambda *_: None)
+    seconds = {s["stage"]: s["seconds"] for s in result["stages"]}
+    record = read_layer_record(shot / layout.EMITTER_LAYER)
+    layer_bytes = sum((shot / rel).stat().st_size for rel in (layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY))
+    return {"shot": shot, "render_s": seconds["render"], "emitter_s": seconds["emitter"],
+            "total_s": time.perf_counter() - start, "faces": record["result"]["faces"], "layer_bytes": layer_bytes,
+            "analysis": record["result"]}
+
+
+def bench_adaptive(out, *, presets=("draft", "preview", "final"), settings=None, plot=None, printer=print) -> dict:
+    """Run the comparison (module docstring); writes ``results.json`` into ``out`` and returns the rows."""
+    from depthlight_usd.comp.composite import read_aovs
+    from depthlight_usd.eval import metrics, scenes
+    from depthlight_usd.eval import worlds as world_kinds
+    from depthlight_usd.eval.suite import SHADOW_RATIO, _comp_rec709, near_object
+    from depthlight_usd.pipeline import ObjectSpec
+    from depthlight_usd.render.passes import project_points
+    from depthlight_usd.usd.scene import describe_shot, open_shot
+    from depthlight_usd.eval.suite import scene_frame_objects
+
+    settings = {**SETTINGS, **(settings or {})}
+    out = Path(out)
+    worlds = [world_kinds.procedural(seed, settings["fov_deg"]) for seed in settings["seeds"]]
+    if settings["courtyard"]:
+        worlds.append(world_kinds.courtyard(settings["fov_deg"]))
+    obj_file, obj_scale = scenes.evaluation_objects(out / "objects")["diffuse-sphere"]
+    rows = []
+    for world in worlds:
+        case = out / world.name
+        start = time.perf_counter()
+        truth = _world_truth(world, settings, case)
+        at = world.positions["near"]
+        obj_spec = ObjectSpec(str(obj_file), at, obj_scale)
+        runs = {(name, preset): _run(world, case, name, preset, obj_spec, settings)
+                for preset in presets for name in CONFIGS}
+        reference = runs[("uniform", presets[0])]["shot"]
+        described = describe_shot(open_shot(reference))
+        with_objects = scenes.render_view({**world.shapes, **scene_frame_objects(described, world.frame)}, world.frame,
+                                          world.fov_deg, truth["resolution"], settings["truth_spp"], seed=world.seed)
+        true_comp = np.clip(truth["exposure"] * with_objects, 0.0, 1.0)
+        mask = read_aovs(reference / "render" / "aovs.exr")["mask"][..., 0]
+        object_px = mask >= 0.999
+        ratio = with_objects.mean(axis=-1) / np.maximum(truth["plate_hdr"].mean(axis=-1), 1e-9)
+        near = near_object(object_px)
+        shadow_px = (ratio < SHADOW_RATIO) & (mask <= 0) & near
+        contact = project_points(described.camera, np.array([[at[0], 0.0, at[2]]]), truth["resolution"])[0][0]
+        true_shadow = np.where(shadow_px, ratio, 1.0)
+        sun_truth = None
+        if world.name.startswith("courtyard"):
+            toward, omega, radiance = scenes.courtyard_sun()
+            sun_truth = {"direction": toward, "irradiance_luminance": float(
+                truth["exposure"] * omega * (radiance @ np.array([0.2126, 0.7152, 0.0722])))}
+        for (name, preset), run in runs.items():
+            comp = _comp_rec709(run["shot"])
+            aovs = read_aovs(run["shot"] / "render" / "aovs.exr")
+            est = aovs["shadow"].mean(axis=-1)
+            est_shadow = np.where((aovs["mask"][..., 0] <= 0) & near & (est < SHADOW_RATIO), est, 1.0)
+            row = {"world": world.name, "config": name, "preset": preset,
+                   "objects_rmse": float(np.sqrt(np.mean((comp - true_comp)[object_px] ** 2))),
+                   "shadow_rmse": float(np.sqrt(np.mean((comp - true_comp)[shadow_px] ** 2))) if shadow_px.any()
+                   else float("nan"),
+                   "shadow_direction_deg": metrics.shadow_direction_error_deg(est_shadow, true_shadow, contact),
+                   **{k: run[k] for k in ("render_s", "emitter_s", "total_s", "faces", "layer_bytes")},
+                   "far_share": run["analysis"]["far_share"]}
+            sun = run["analysis"].get("sun")
+            if sun_truth is not None and sun is not None:
+                from depthlight_usd.core.colour import luminance_acescg
+
+                row["sun_direction_error_deg"] = float(np.degrees(np.arccos(np.clip(
+                    np.dot(sun["direction"], sun_truth["direction"]), -1.0, 1.0))))
+                row["sun_energy_ratio"] = float(luminance_acescg(np.asarray(sun["irradiance_acescg"]))
+                                                / sun_truth["irradiance_luminance"])
+            rows.append(row)
+        printer(f"{world.name}: {time.perf_counter() - start:.0f} s")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps({"settings": settings, "rows": rows}, indent=2, default=float))
+    _print_table(rows, presets, settings, printer)
+    if plot:
+        _plot(rows, presets, plot)
+        printer(f"plot: {plot}")
+    return {"rows": rows, "settings": settings}
+
+
+def _mean(rows, key):
+    values = np.array([r.get(key, np.nan) for r in rows], dtype=float)
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if values.size else float("nan")
+
+
+def _print_table(rows, presets, settings, printer) -> None:
+    printer(f"emitter representation, {settings['width_px']} px wide, {settings['spp']} spp for every render, "
+            f"true panorama and depth; means over {len({r['world'] for r in rows})} worlds")
+    printer(f"{'preset':<8}{'config':<17}{'obj RMSE':>10}{'shd RMSE':>10}{'shd deg':>9}{'render s':>10}"
+            f"{'faces':>9}{'layer KB':>10}")
+    for preset in presets:
+        for name in CONFIGS:
+            sub = [r for r in rows if r["preset"] == preset and r["config"] == name]
+            printer(f"{preset:<8}{name:<17}{_mean(sub, 'objects_rmse'):>10.4f}{_mean(sub, 'shadow_rmse'):>10.4f}"
+                    f"{_mean(sub, 'shadow_direction_deg'):>9.1f}{_mean(sub, 'render_s'):>10.2f}"
+                    f"{_mean(sub, 'faces'):>9.0f}{_mean(sub, 'layer_bytes') / 1024:>10.1f}")
+    printer("per world:")
+    for r in rows:
+        extra = (f", sun {r['sun_direction_error_deg']:.2f} deg off, energy x{r['sun_energy_ratio']:.2f}"
+                 if "sun_energy_ratio" in r else "")
+        printer(f"  {r['world']:<18}{r['preset']:<8}{r['config']:<17} obj {r['objects_rmse']:.4f} shd "
+                f"{r['shadow_rmse']:.4f} dir {r['shadow_direction_deg']:.1f} deg, render {r['render_s']:.2f} s, "
+                f"{r['faces']} faces, far {100 * r['far_share']:.0f} %{extra}")
+
+
+def _plot(rows, presets, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
+    for name in CONFIGS:
+        xs = [_mean([r for r in rows if r["config"] == name and r["preset"] == p], "render_s") for p in presets]
+        ys = [_mean([r for r in rows if r["config"] == name and r["preset"] == p], "objects_rmse") for p in presets]
+        ax.plot(xs, ys, "o-", label=name)
+        for p, x, y in zip(presets, xs, ys):
+            ax.annotate(p, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_xlabel("render seconds (same spp)")
+    ax.set_ylabel("object RMSE against the truth")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
