@@ -16,11 +16,15 @@ Quadtree
     (``max_cell_deg``, 22.5 degrees: 8 x 16 root blocks) down to one fine
     cell. A block is split when either error exceeds its tolerance:
 
-    * geometry: the largest distance of the fine vertices inside it from
-      the plane of its corners, ``n = (P11 - P00) x (P10 - P01)``,
-      ``delta = |n.p - mean_k n.P_k|``, as an angle seen from the nearest
-      focus point ``o`` (the camera, the objects):
-      ``e_geo = max delta / |p - o|`` (radians) against
+    * geometry and texture placement: a fine vertex at fraction (x, y)
+      of the block keeps its texture coordinate (st is linear in the grid)
+      but moves to the point with those barycentric coordinates on the
+      block's two triangles, ``q = a + x (b - a) + y (d - a)`` (x + y <= 1,
+      else from c); ``delta = |q - p|`` holds both the surface's departure
+      from the triangles and the texture's slide along them (a planar
+      floor seen at grazing angles is flat, but its texels move), taken as
+      an angle seen from the nearest focus point ``o`` (the camera, the
+      objects): ``e_geo = max delta / |p - o|`` (radians) against
       ``geometry_tolerance_deg``;
     * radiance: the power its contrast could misplace when the texture is
       stretched over fewer faces, ``e_rad = (Y_max - Y_min) Omega_block /
@@ -97,7 +101,8 @@ def cell_luminance(radiance_acescg: np.ndarray, rows: int) -> np.ndarray:
 
 
 def level_errors(grid: np.ndarray, lum_cells: np.ndarray, focus_m: np.ndarray, levels: int) -> list:
-    """Per level k (block size ``2^k``), ``(e_geo, e_rad)`` arrays of shape ``(rows / 2^k, cols / 2^k)``."""
+    """Per level k (block size ``2^k``), ``(e_geo, e_rad)`` arrays of shape ``(rows / 2^k, cols / 2^k)``
+    (module docstring)."""
     rows, cols = grid.shape[0] - 1, grid.shape[1] - 1
     inner = grid[:-1, :-1]
     dist = np.min(np.linalg.norm(inner[:, :, None, :] - focus_m[None, None], axis=-1), axis=-1)
@@ -107,14 +112,16 @@ def level_errors(grid: np.ndarray, lum_cells: np.ndarray, focus_m: np.ndarray, l
     for k in range(levels + 1):
         s = 2 ** k
         nj, ni = rows // s, cols // s
-        p00, p01 = grid[0:-1:s, 0:-1:s], grid[0:-1:s, s::s]
-        p10, p11 = grid[s::s, 0:-1:s], grid[s::s, s::s]
-        normal = np.cross(p11 - p00, p10 - p01)
-        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-30)
-        offset = sum((normal * p).sum(axis=-1) for p in (p00, p01, p10, p11)) / 4.0
+        a, b = grid[0:-1:s, 0:-1:s], grid[0:-1:s, s::s]         # corners (j0, i0), (j0, i0 + s)
+        d, c = grid[s::s, 0:-1:s], grid[s::s, s::s]             # (j0 + s, i0), (j0 + s, i0 + s)
+        # axes (block row, row in block: y, block column, column in block: x, xyz)
+        x = (np.arange(s) / s).reshape(1, 1, 1, s, 1)
+        y = (np.arange(s) / s).reshape(1, s, 1, 1, 1)
+        a, b, c, d = (q[:, None, :, None, :] for q in (a, b, c, d))
+        linear = np.where(x + y <= 1.0, a + x * (b - a) + y * (d - a), c + (1.0 - x) * (d - c) + (1.0 - y) * (b - c))
         pts = inner.reshape(nj, s, ni, s, 3)
-        dev = np.abs(np.einsum("aibjc,abc->aibj", pts, normal) - offset[:, None, :, None])
-        e_geo = (dev / np.maximum(dist.reshape(nj, s, ni, s), 1e-6)).max(axis=(1, 3))
+        moved = np.linalg.norm(linear - pts, axis=-1)
+        e_geo = (moved / np.maximum(dist.reshape(nj, s, ni, s), 1e-6)).max(axis=(1, 3))
         block_lum = lum_cells.reshape(nj, s, ni, s)
         e_rad = (block_lum.max(axis=(1, 3)) - block_lum.min(axis=(1, 3))) * omega.reshape(nj, s, ni, s).sum(
             axis=(1, 3)) / total
