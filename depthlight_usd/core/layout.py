@@ -73,7 +73,7 @@ OBJECTS_PATH = "/World/Objects"
 DEPTHLIGHT_PATH = "/World/DepthLight"
 EMITTER_PATH = "/World/DepthLight/Emitter"
 LOOKS_PATH = "/World/DepthLight/Looks"
-#: the emitter's material: emits pano_hdr.exr through the bound mesh's primvars:st (the catchers' plate look too)
+#: the emitter's material: emits pano_emission.exr through the bound mesh's primvars:st (the catchers' plate look too)
 EMITTER_MATERIAL_PATH = f"{LOOKS_PATH}/EmitterMaterial"
 #: the far field at infinity (UsdLux.DomeLight) and the sun (UsdLux.DistantLight) of the hybrid emitter
 FAR_FIELD_PATH = "/World/DepthLight/FarField"

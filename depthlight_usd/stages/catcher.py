@@ -41,7 +41,7 @@ What other renderers read. The schema (``schemas/schema.usda``) is the
 source of truth: ``depthlight:albedo`` in ACEScg. Each catcher carries a
 variant set ``catcherLook`` choosing its bound material: ``plate`` (the
 default) binds the emitter's own material (``layout.EMITTER_MATERIAL_PATH``,
-in ``layers/emitter.usda``): black, emitting ``textures/pano_hdr.exr``
+in ``layers/emitter.usda``): black, emitting ``textures/pano_emission.exr``
 through the bound mesh's st, here the catcher's, so a plain import
 (Blender, Karma, any UsdPreviewSurface reader) renders the catcher as what
 the camera sees there, the way the Mitsuba delegate does in the objects

@@ -4,7 +4,7 @@ in the ``hybrid`` representation, a dome and a sun at infinity).
 Writes ``layers/emitter.usda`` with ``/World/DepthLight/Emitter`` (a
 ``UsdGeom.Mesh``) bound to ``/World/DepthLight/Looks/EmitterMaterial``: a
 ``UsdPreviewSurface`` with black diffuse, no specular, and ``emissiveColor``
-from a ``UsdUVTexture`` of ``textures/pano_hdr.exr`` (ACEScg) read through
+from a ``UsdUVTexture`` of ``textures/pano_emission.exr`` (ACEScg) read through
 ``primvars:st``. Every face radiates the light the photo saw in its
 direction, from where it is.
 

@@ -9,7 +9,7 @@ What is read
       and the camera it targets (``/World/Camera`` if none).
     * the emitter: the mesh with ``customData["depthlight:role"] = "emitter"``
       (``/World/DepthLight/Emitter``), its ``UsdPreviewSurface`` ``emissiveColor``
-      texture (``UsdUVTexture`` of ``pano_hdr.exr``, ACEScg).
+      texture (``UsdUVTexture`` of ``pano_emission.exr``, ACEScg).
     * lights at infinity: the first active ``UsdLux.DomeLight`` (its latlong
       ``inputs:texture:file`` x ``intensity`` x ``2^exposure`` x ``color``, its
       rotation) and every active ``UsdLux.DistantLight`` (direction: its
