@@ -362,6 +362,8 @@ def test_resume_skips_what_is_done(serial, tmp_path):
     redone = [r for r in result["shots"]["shot"]["frames"]]
     assert [(r["frame"], r["rendered"], r["composited"]) for r in redone] == [(FIRST + 2, False, True)]
     assert _exr_files(out) == _exr_files(serial)
+    forced = render_sequence(out, (FIRST + 1, FIRST + 1), render=RENDER, force=True, log=lambda *_: None)
+    assert forced["frames_rendered"] == 1 and _exr_files(out) == _exr_files(serial)
 
 
 def test_dask_matches_serial_byte_for_byte(shot, serial, tmp_path):

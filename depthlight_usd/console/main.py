@@ -399,7 +399,7 @@ def _render_frames(args, shot: Path) -> int:
     client = _farm_client(args)
     try:
         result = render_sequence(shot, frames, render=_render_options(args), comp=comp, client=client,
-                                 chunk=args.chunk, lock=not args.no_shot_lock, log=LOGGER.info)
+                                 chunk=args.chunk, lock=not args.no_shot_lock, force=args.force, log=LOGGER.info)
     finally:
         if client is not None:
             client.close()
@@ -565,7 +565,8 @@ def _add_render_parser(sub) -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("shot", help="shot.usda or the shot folder")
     _add_render_flags(r, quality=True)
-    r.add_argument("--force", action="store_true", help="render even when nothing changed")
+    r.add_argument("--force", action="store_true", help="render even when nothing changed (with --frames: every "
+                                                        "frame asked for)")
     r.add_argument("--frames", nargs="?", const="all", metavar="A-B",
                    help="a plate sequence: render and composite these frames (default all) into "
                         "render/aovs.####.exr and comp/comp.####.exr, skipping frames already done")

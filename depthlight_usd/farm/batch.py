@@ -62,6 +62,8 @@ class ShotJob:
     #: hold the shot's lock while its frames run (False: an OpenCue frame layer, ordered after the estimation
     #: by the job's dependency, whose chunks write disjoint frames)
     lock: bool = True
+    #: render and composite the frames even when their records match (``depthlight render --frames --force``)
+    force: bool = False
 
     @property
     def n_frames(self) -> int:
@@ -203,7 +205,8 @@ def run_batch(batch: Batch, *, client=None, chunk: int = DEFAULT_CHUNK, log=logs
                 if job.frames:
                     plan = _plan(job, batch, locks, progress, chunk)
                     for part in plan["chunks"]:
-                        done = frame_tasks.run_frames(job.out, part, batch.render, batch.comp, plan["inputs"])
+                        done = frame_tasks.run_frames(job.out, part, batch.render, batch.comp, plan["inputs"],
+                                                      force=job.force)
                         _record(report[job.name], done, progress, job.name)
                     _finish(job, plan, locks)
         else:
@@ -229,7 +232,7 @@ def _plan(job: ShotJob, batch: Batch, locks: list, progress: _Progress, chunk: i
                                     f"{params.sequence['first']}-{params.sequence['last']} ({job.out})")
     wanted = [f for f in params.frames if first <= f <= last]
     inputs = frame_tasks.render_inputs(job.out, params)
-    todo = [f for f in wanted if not frame_tasks.frame_done(job.out, params, f, inputs)]
+    todo = wanted if job.force else [f for f in wanted if not frame_tasks.frame_done(job.out, params, f, inputs)]
     skipped = len(wanted) - len(todo)
     if skipped:
         progress.add(skipped, 0, f"{job.name}: {skipped} frames already done")
@@ -264,8 +267,8 @@ def _run_dask(batch: Batch, client, chunk: int, locks: list, progress: _Progress
         left[job.name] = len(plans[job.name]["chunks"])
         for part in plans[job.name]["chunks"]:
             future = client.submit(frame_tasks.run_frames, str(job.out), part, batch.render, batch.comp,
-                                   plans[job.name]["inputs"], key=f"frames-{job.name}-{part[0]}-{part[-1]}-{token}",
-                                   pure=False)
+                                   plans[job.name]["inputs"], force=job.force,
+                                   key=f"frames-{job.name}-{part[0]}-{part[-1]}-{token}", pure=False)
             kinds[future.key] = ("frames", job.name)
             pending.add(future)
         if left[job.name] == 0:
@@ -295,14 +298,14 @@ def _run_dask(batch: Batch, client, chunk: int, locks: list, progress: _Progress
 
 
 def render_sequence(shot_dir, frames=None, *, render: dict | None = None, comp: dict | None = None, client=None,
-                    chunk: int = DEFAULT_CHUNK, lock: bool = True, log=logs.info) -> dict:
+                    chunk: int = DEFAULT_CHUNK, lock: bool = True, force: bool = False, log=logs.info) -> dict:
     """``depthlight render SHOT --frames A-B``: the frames ``frames``
     (``(first, last)``, default the shot's whole range) of an existing
-    sequence shot, rendered and composited (no estimation); as
-    :func:`run_batch`."""
+    sequence shot, rendered and composited (no estimation; ``force``: even
+    those done); as :func:`run_batch`."""
     shot_dir = Path(shot_dir)
     if frames is None:
         seq = frame_tasks.frame_params(shot_dir).sequence
         frames = (seq["first"], seq["last"])
-    job = ShotJob(shot_dir.name, "", shot_dir, frames=tuple(frames), estimate=False, lock=lock)
+    job = ShotJob(shot_dir.name, "", shot_dir, frames=tuple(frames), estimate=False, lock=lock, force=force)
     return run_batch(Batch([job], dict(render or {}), dict(comp or {})), client=client, chunk=chunk, log=log)

@@ -99,16 +99,16 @@ def frame_done(shot_dir, params, frame: int, inputs: dict) -> bool:
                     comp_record(shot_dir, params, frame))
 
 
-def run_frames(shot_dir, frames, render_options: dict, comp_options: dict, inputs: dict,
+def run_frames(shot_dir, frames, render_options: dict, comp_options: dict, inputs: dict, force: bool = False,
                log=logs.LOGGER.debug) -> list:
-    """Render and composite ``frames`` (skipping what is done): one dict per
-    frame ``{frame, rendered, composited, seconds, pid}``. The task a farm
-    worker runs."""
+    """Render and composite ``frames`` (skipping what is done, unless
+    ``force``): one dict per frame ``{frame, rendered, composited, seconds,
+    pid}``. The task a farm worker runs."""
     params = frame_params(shot_dir, render_options, comp_options)
     out = []
     for frame in frames:
         start = time.perf_counter()
-        did_render = not rendered(shot_dir, params, frame, inputs)
+        did_render = force or not rendered(shot_dir, params, frame, inputs)
         if did_render:
             render_frame(shot_dir, params, frame, render_record(params, frame, inputs), log)
         record = comp_record(shot_dir, params, frame)
