@@ -85,7 +85,11 @@ def plate_sequence(pattern, frames, camera_track, *, step: int = 1, fps: float =
     the field of view and tilt being the track's at the reference frame
     (``fov_deg`` where the track has no lens). One line for a bad range, a
     missing frame, a track that is short or malformed (docs/sequences.md)."""
-    from depthlight_usd.sequence.frames import is_pattern, parse_frame_range, plate_aspect, sequence_files
+    from depthlight_usd.sequence.frames import (
+        parse_frame_range,
+        plate_aspect,
+        sequence_files,
+    )
     from depthlight_usd.sequence.tracks import pitch_roll_deg, shot_track
 
     if not is_pattern(pattern):

@@ -23,7 +23,11 @@ from scipy.ndimage import maximum_filter
 from scipy.spatial.transform import Rotation
 
 import depthlight_usd
-from depthlight_usd.bench.sequence import pan_headings_deg, write_csv_track, write_pan_plate
+from depthlight_usd.bench.sequence import (
+    pan_headings_deg,
+    write_csv_track,
+    write_pan_plate,
+)
 from depthlight_usd.console.main import build_parser, main
 from depthlight_usd.core import conventions, layout
 from depthlight_usd.errors import InvalidParameterError

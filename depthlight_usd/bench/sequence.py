@@ -3,13 +3,17 @@
 1. **Fusion**: a procedural room (:func:`depthlight_usd.eval.scenes.room`)
    rendered as a true HDR panorama; a camera pans across it over 48 frames
    (known poses, a locked exposure, phone-like 8-bit frames); the panorama
-   stage fuses 1, 4, 12 and 48 of them (every 48th, 12th, 4th, every frame),
-   the hdr stage makes the HDR, and a diffuse probe sphere lit by it is
-   compared with the one lit by the truth (scale-invariant RMSE, the hdri
-   suite's protocol: :mod:`depthlight_usd.eval.hdri`). Printed: the seen
-   fraction of the sphere (solid-angle weighted) and that error per count,
-   and the floor no fill can go below: the hdr stage on the true LDR
-   panorama, every texel seen (``360``).
+   stage fuses 1, 4, 12 and 48 of them (every 48th, 12th, 4th, every frame).
+   A diffuse probe sphere lit by the estimate is compared with the one lit
+   by the truth (scale-invariant RMSE, the hdri suite's protocol:
+   :mod:`depthlight_usd.eval.hdri`) for two estimates: the hdr stage on the
+   filled panorama (the hdri suite's pipeline: panorama and hdr stages),
+   and the whole shot's emission texture ``pano_hdr.exr`` after the light
+   fit (``depthlight run`` of the sequence at ``draft``, every stage).
+   Printed: the seen fraction of the sphere (solid-angle weighted) and both
+   errors per count, and what every texel seen gives (``360``: the true LDR
+   panorama through the hdr stage, and as a ``pano-ldr`` shot): the floor
+   no fusion can go below.
 2. **Farm**: frames per minute at ``draft`` of the same shot's frames
    rendered and composited serially and on a ``LocalCluster`` of 2 workers,
    and whether the two runs wrote byte-identical EXRs.
@@ -28,6 +32,8 @@ from depthlight_usd.core import conventions, image_io, logs
 
 FIRST_FRAME = 1001
 FRAME_COUNTS = (1, 4, 12, 48)
+#: the camera's height above the room's floor (metres) the shots are built with
+CAMERA_HEIGHT_M = 1.5
 
 
 def pan_headings_deg(n_frames: int, pan_deg: float, pano_width_px: int) -> list:
@@ -89,29 +95,42 @@ def room_truth(seed: int, pano_width_px: int, spp: int) -> np.ndarray:
 
 def fusion_table(work, *, seed: int = 0, n_frames: int = 48, pan_deg: float = 345.0, fov_deg: float = 60.0,
                  pano_width_px: int = 256, photo_px=(160, 120), probe_px: int = 48, probe_spp: int = 36,
-                 counts=FRAME_COUNTS, log=logs.info) -> list:
-    """Rows ``{frames, seen, diffuse_si_rmse}`` (module docstring, part 1),
-    the last one the all-seen floor (``frames`` = "360")."""
-    from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg, srgb_decode
+                 counts=FRAME_COUNTS, log=logs.info) -> tuple:
+    """Rows ``{frames, seen, hdr_si_rmse, shot_si_rmse}`` (module docstring,
+    part 1), the last one with every texel seen (``frames`` = "360"); and
+    the plate's pattern and track."""
+    from depthlight_usd.core.colour import (
+        acescg_to_rec709,
+        rec709_to_acescg,
+        srgb_decode,
+    )
     from depthlight_usd.eval import metrics
     from depthlight_usd.eval.probes import panorama_crop, probe_spheres
     from depthlight_usd.eval.scenes import phone_exposure, phone_ldr
-    from depthlight_usd.pipeline import ShotParams
+    from depthlight_usd.pipeline import ShotParams, run_shot
     from depthlight_usd.stages.hdr import METHODS as HDR_METHODS
-    from depthlight_usd.stages.panorama import fill_classical, fused_sequence, photo_acescg
+    from depthlight_usd.stages.panorama import (
+        fill_classical,
+        fused_sequence,
+        photo_acescg,
+    )
 
     work = Path(work)
     truth = room_truth(seed, pano_width_px, spp=16)
     headings = pan_headings_deg(n_frames, pan_deg, pano_width_px)
     exposure = phone_exposure(panorama_crop(truth, fov_deg, headings[0], *photo_px))
     pattern = write_pan_plate(work / "plate", truth, headings, fov_deg, photo_px, exposure)
-    track = write_csv_track(work / "track.csv", headings, fov_deg, 1.5)
+    track = write_csv_track(work / "track.csv", headings, fov_deg, CAMERA_HEIGHT_M)
     true_probes, disc = probe_spheres(exposure * truth, probe_px, probe_spp)
 
-    def diffuse_error(ldr_acescg) -> float:
-        hdr = np.maximum(acescg_to_rec709(HDR_METHODS.get(None).function(ldr_acescg)), 0.0)
+    def diffuse_error(hdr_acescg) -> float:
+        hdr = image_io.resize_area(np.maximum(acescg_to_rec709(hdr_acescg), 0.0).astype(np.float32),
+                                   pano_width_px, pano_width_px // 2)
         probes, _ = probe_spheres(hdr, probe_px, probe_spp)
         return float(metrics.si_rmse(probes["diffuse"], true_probes["diffuse"], disc))
+
+    def shot_error(out: Path) -> float:
+        return diffuse_error(image_io.read_image(out / "textures" / "pano_hdr.exr")[..., :3])
 
     rows = []
     for count in counts:
@@ -119,16 +138,29 @@ def fusion_table(work, *, seed: int = 0, n_frames: int = 48, pan_deg: float = 34
         sequence = {"pattern": pattern, "first": FIRST_FRAME, "last": FIRST_FRAME + n_frames - 1,
                     "reference": FIRST_FRAME, "track": str(track), "step": step, "fps": 24.0}
         reference = str(Path(pattern).with_name(f"plate.{FIRST_FRAME:04d}.png"))
-        params = ShotParams(input_path=reference, camera_height_m=1.5, fov_deg=fov_deg, input_kind="photo",
-                            sequence=sequence)
+        params = ShotParams(input_path=reference, camera_height_m=CAMERA_HEIGHT_M, fov_deg=fov_deg,
+                            input_kind="photo", sequence=sequence)
         seen_pano, mask, used = fused_sequence(params, pano_width_px)
-        error = diffuse_error(fill_classical(photo_acescg(reference), seen_pano, mask, fov_deg, 0.0, pano_width_px))
-        rows.append({"frames": len(used), "seen": seen_fraction(mask), "diffuse_si_rmse": error})
+        ldr = fill_classical(photo_acescg(reference), seen_pano, mask, fov_deg, 0.0, pano_width_px)
+        out = work / f"shot_{len(used)}"
+        run_shot(pattern, out=out, camera_height_m=CAMERA_HEIGHT_M, quality="draft",
+                 frames=f"{FIRST_FRAME}-{FIRST_FRAME + n_frames - 1}", camera_track=str(track), frame_step=step,
+                 force=True, log=lambda *_: None)
+        rows.append({"frames": len(used), "seen": seen_fraction(mask),
+                     "hdr_si_rmse": diffuse_error(HDR_METHODS.get(None).function(ldr)), "shot_si_rmse": shot_error(out)})
         log(f"[sequence] room {seed}, {len(used):>2} frames: seen {100 * rows[-1]['seen']:.1f} % of the sphere, "
-            f"diffuse si-RMSE {error:.4f}")
-    true_ldr = rec709_to_acescg(srgb_decode(phone_ldr(exposure * truth, 1.0))).astype(np.float32)
-    rows.append({"frames": "360", "seen": 1.0, "diffuse_si_rmse": diffuse_error(true_ldr)})
-    log(f"[sequence] room {seed}, all seen: diffuse si-RMSE {rows[-1]['diffuse_si_rmse']:.4f} (the hdr stage's floor)")
+            f"diffuse si-RMSE hdr stage {rows[-1]['hdr_si_rmse']:.4f}, shot {rows[-1]['shot_si_rmse']:.4f}")
+    true_srgb = phone_ldr(exposure * truth, 1.0)  # the whole room as the frames record it
+    true_ldr = rec709_to_acescg(srgb_decode(true_srgb)).astype(np.float32)
+    pano_file = work / "true_ldr.png"
+    image_io.write_png(pano_file, true_srgb)
+    out = work / "shot_360"
+    run_shot(pano_file, out=out, camera_height_m=CAMERA_HEIGHT_M, fov_deg=fov_deg, input_kind="pano-ldr",
+             quality="draft", force=True, log=lambda *_: None)
+    rows.append({"frames": "360", "seen": 1.0, "hdr_si_rmse": diffuse_error(HDR_METHODS.get(None).function(true_ldr)),
+                 "shot_si_rmse": shot_error(out)})
+    log(f"[sequence] room {seed}, all seen: diffuse si-RMSE hdr stage {rows[-1]['hdr_si_rmse']:.4f}, shot "
+        f"{rows[-1]['shot_si_rmse']:.4f} (the floor)")
     return rows, pattern, str(track)
 
 
@@ -179,12 +211,15 @@ def bench_sequence(work, *, seeds=(0, 9, 10), log=logs.info) -> dict:
     for seed in seeds:
         tables[seed], pattern, track = fusion_table(work / f"room{seed}", seed=seed, log=log)
     farm = farm_rate(pattern, track, work / "farm", log=log)
-    lines = ["| room | frames used | seen (sphere) | diffuse si-RMSE | / 1 frame |", "|---|---|---|---|---|"]
+    header = ("| room | frames used | seen (sphere) | hdr stage: diffuse si-RMSE | / 1 frame | shot (light fit): "
+              "diffuse si-RMSE | / 1 frame |")
+    lines = [header, "|---|---|---|---|---|---|---|"]
     for seed, rows in tables.items():
-        single = rows[0]["diffuse_si_rmse"]
+        hdr_1, shot_1 = rows[0]["hdr_si_rmse"], rows[0]["shot_si_rmse"]
         for row in rows:
-            lines.append(f"| {seed} | {row['frames']} | {100 * row['seen']:.1f} % | {row['diffuse_si_rmse']:.4f} | "
-                         f"{row['diffuse_si_rmse'] / single:.2f} |")
+            lines.append(f"| {seed} | {row['frames']} | {100 * row['seen']:.1f} % | {row['hdr_si_rmse']:.4f} | "
+                         f"{row['hdr_si_rmse'] / hdr_1:.2f} | {row['shot_si_rmse']:.4f} | "
+                         f"{row['shot_si_rmse'] / shot_1:.2f} |")
     lines += ["", "| frames | serial frames/min | 2 workers frames/min | byte-identical |", "|---|---|---|---|",
               f"| {farm['frames']} | {farm['serial_fpm']:.2f} | {farm['dask_fpm']:.2f} | {farm['identical']} |"]
     print("\n".join(lines))

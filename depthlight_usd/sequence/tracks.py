@@ -85,7 +85,7 @@ class Track:
         m[3, :3] = self.position_m[i]
         return m
 
-    def subset(self, frames) -> "Track":
+    def subset(self, frames) -> Track:
         idx = [self.index(f) for f in frames]
         return Track(self.path, self.frames[idx], self.rotation[idx], self.position_m[idx],
                      None if self.fov_x_deg is None else self.fov_x_deg[idx])
@@ -211,7 +211,7 @@ def read_usd(path) -> Track:
     if not times:
         raise InputFileError(f"camera {camera.GetPath()} in {path} has no time samples on its transform "
                              f"(export the track with one sample per frame)")
-    first, last = int(math.ceil(times[0])), int(math.floor(times[-1]))
+    first, last = math.ceil(times[0]), math.floor(times[-1])
     frames = np.arange(first, last + 1)
     mpu = UsdGeom.GetStageMetersPerUnit(stage)
     usd_camera = UsdGeom.Camera(camera)
@@ -261,7 +261,7 @@ def read_track(path, plate_aspect: float = 1.5) -> Track:
 
 def require_frames(track: Track, frames) -> None:
     """One line when the track lacks any of ``frames``, naming them and the fix."""
-    have = set(int(f) for f in track.frames)
+    have = {int(f) for f in track.frames}
     missing = [f for f in frames if f not in have]
     if missing:
         span = f"{missing[0]}" if len(missing) == 1 else f"{missing[0]}..{missing[-1]} ({len(missing)} frames)"

@@ -29,7 +29,11 @@ import numpy as np
 
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.framework.stage import StageSpec
-from depthlight_usd.usd.authoring import lens_units_from_mm, relative_asset, set_frame_range
+from depthlight_usd.usd.authoring import (
+    lens_units_from_mm,
+    relative_asset,
+    set_frame_range,
+)
 
 HORIZONTAL_APERTURE_MM = 36.0
 PANO_PLATE_SIZE_PX = (1536, 1024)
