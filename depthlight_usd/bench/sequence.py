@@ -8,8 +8,8 @@
    by the truth (scale-invariant RMSE, the hdri suite's protocol:
    :mod:`depthlight_usd.eval.hdri`) for two estimates: the hdr stage on the
    filled panorama (the hdri suite's pipeline: panorama and hdr stages),
-   and the whole shot's emission texture ``pano_hdr.exr`` after the light
-   fit (``depthlight run`` of the sequence at ``draft``, every stage).
+   and the shot's light-fitted HDR panorama ``pano_hdr.exr`` (``depthlight
+   run`` of the sequence at ``draft``, every stage).
    Printed: the seen fraction of the sphere (solid-angle weighted) and both
    errors per count, and what every texel seen gives (``360``: the true LDR
    panorama through the hdr stage, and as a ``pano-ldr`` shot): the floor
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depthlight_usd.core import conventions, image_io, logs
+from depthlight_usd.core import conventions, image_io, layout, logs
 
 FIRST_FRAME = 1001
 FRAME_COUNTS = (1, 4, 12, 48)
@@ -130,7 +130,7 @@ def fusion_table(work, *, seed: int = 0, n_frames: int = 48, pan_deg: float = 34
         return float(metrics.si_rmse(probes["diffuse"], true_probes["diffuse"], disc))
 
     def shot_error(out: Path) -> float:
-        return diffuse_error(image_io.read_image(out / "textures" / "pano_hdr.exr")[..., :3])
+        return diffuse_error(image_io.read_image(out / layout.PANO_HDR)[..., :3])
 
     rows = []
     for count in counts:
