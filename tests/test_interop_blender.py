@@ -4,7 +4,8 @@ Cycles renders its objects pass, against the Mitsuba delegate.
 The shot is built here: the bundled classroom photo at draft quality with
 the bunny (UsdPreviewSurface grey 0.8, roughness 0.6: a glossy dielectric),
 a diffuse sphere (Lambertian grey 0.5) and a glossy metal sphere (metallic
-1, roughness 0.3, a gold-like ``diffuseColor``) on the table, on a placed
+1, roughness 0.3, a gold-like ``diffuseColor``) and a brushed half-metal
+(metallic 0.5, roughness 0.6) on the table, on a placed
 catcher, imported by Blender as it stands: the catcher's default look is
 the plate it stands for (docs/usd.md), nothing is rebuilt in Blender. Blender's own Python runs ``tests/bpy_interop_script.py`` in a
 subprocess (``.venv-bpy``, made by ``make bpy-venv``, or the interpreter
@@ -42,8 +43,9 @@ BALL_RADIUS_M = 0.07
 #: the glossy sphere's UsdPreviewSurface: a metal (F0 = diffuseColor), GGX alpha = 0.09; its colour says it
 #: is linear Rec.709, what Blender takes every colour value to be (unauthored, the delegate reads ACEScg)
 GLOSSY = {"colour": (0.9, 0.65, 0.3), "roughness": 0.3, "metallic": 1.0, "colour_space": "lin_rec709_scene"}
-#: a sphere half metal, half dielectric (metallic is continuous), low roughness: a blue-grey satin
-SATIN = {"colour": (0.3, 0.45, 0.7), "roughness": 0.2, "metallic": 0.5, "colour_space": "lin_rec709_scene"}
+#: a sphere half metal, half dielectric (metallic is continuous), rough: a brushed blue-grey, where a
+#: single-scattering GGX metal would lose a fifth of its light (Cycles' multiscatter GGX keeps it)
+BRUSHED = {"colour": (0.3, 0.45, 0.7), "roughness": 0.6, "metallic": 0.5, "colour_space": "lin_rec709_scene"}
 #: render size and samples of both renderers: 480 x 320 (draft width), 64 spp over >= 150 fully covered
 #: pixels per object: Mitsuba's means with two seeds differ by 0.2 % (bunny) and 1 % (sphere), so the
 #: noise is a tenth of the bound below
@@ -83,14 +85,14 @@ def interop(tmp_path_factory):
     folder = tmp_path_factory.mktemp("interop")
     ball = sphere_asset(folder / "ball.usda", radius_m=BALL_RADIUS_M, colour=(0.5, 0.5, 0.5))
     glossy = sphere_asset(folder / "glossy.usda", radius_m=BALL_RADIUS_M, diffuse=False, **GLOSSY)
-    satin = sphere_asset(folder / "satin.usda", radius_m=BALL_RADIUS_M, diffuse=False, **SATIN)
+    brushed = sphere_asset(folder / "brushed.usda", radius_m=BALL_RADIUS_M, diffuse=False, **BRUSHED)
     out = folder / "shot"
     depthlight_usd.run_shot(SAMPLES / "classroom.jpg", out=out, camera_height_m=CAMERA_HEIGHT_M, fov_deg=FOV_DEG,
                             quality="draft", log=lambda *_: None,
                             objects=[depthlight_usd.ObjectSpec(str(SAMPLES / "bunny.ply"), (0.4, 0.76, 2.2), 1.5),
                                      depthlight_usd.ObjectSpec(str(ball), (0.02, 0.76, 2.1), 1.0),
                                      depthlight_usd.ObjectSpec(str(glossy), (-0.3, 0.76, 2.15), 1.0),
-                                     depthlight_usd.ObjectSpec(str(satin), (0.7, 0.76, 2.0), 1.0)])
+                                     depthlight_usd.ObjectSpec(str(brushed), (0.7, 0.76, 2.0), 1.0)])
     choose_variant(log=lambda *_: None)
     shot = describe_shot(open_shot(out), resolution=RESOLUTION)
     mitsuba = render_passes(shot, spp=SPP, seed=0, log=lambda *_: None)

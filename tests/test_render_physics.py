@@ -560,3 +560,17 @@ def test_coloured_specular_workflow_conserves_energy_per_channel_in_a_furnace(tm
     rgb = result.aovs["objects"][..., :3][sphere_pixels(result)]
     # 2 % as in the white glossy furnace test above
     assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02), rgb.mean(axis=0)
+
+
+@pytest.mark.parametrize("metallic", [1.0, 0.5])
+def test_rough_white_metal_conserves_energy_in_a_furnace(tmp_path, metallic):
+    """A white metal at roughness 0.6 reflects all it gets, as Cycles' multiscatter GGX does:
+    single scattering alone reads 20 % dark (0.80 L), the compensation puts it back; half metal,
+    half coat over a white base likewise."""
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), resolution=(32, 32), fov_deg=40.0, max_depth=4,
+                     spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6, "roughness": 0.6, "metallic": metallic,
+                               "diffuse": False}])
+    result = render(shot, spp=128)
+    rgb = result.aovs["objects"][..., :3][sphere_pixels(result)]
+    # 2 % as in the white glossy furnace test above
+    assert np.allclose(rgb.mean(axis=0), L_GREY, rtol=0.02), rgb.mean(axis=0)

@@ -174,6 +174,29 @@ def _coat_over_diffuse(base, eta_rgb, alpha: float) -> dict:
                        "specular_reflectance": _factor_texture(np.full(3, 1.0 / w))}}
 
 
+def _metal(base, alpha: float) -> dict:
+    r"""GGX reflection of F0 = ``base`` per channel, with the light single scattering loses put back.
+
+    The Fresnel curve is a dielectric's of ``eta = (1 + sqrt F0) / (1 - sqrt F0)`` (``roughconductor``,
+    k = 0), rising to 1 at grazing like Principled's metallic (Schlick) curve. A single-scattering
+    microfacet lobe loses the light that bounces between microfacets before it leaves (12 % of a white
+    metal's at roughness 0.5, 20 % at 0.6); Cycles' Principled, as Blender's importer makes it, uses
+    multiscatter GGX, which keeps it. The lobe is scaled as in Turquin's compensation,
+
+    .. math:: f = f_{ss} \left(1 + F_0 \frac{1 - \bar E}{\bar E}\right),
+
+    with :math:`\bar E` the cosine-weighted albedo of the lobe at F = 1
+    (:func:`dielectric_specular_albedo` at the largest index), so a white metal reflects all the light
+    it gets (E. Turquin, "Practical multiple scattering compensation for microfacet models", ILM
+    technical report, 2019; Kulla and Conty, "Revisiting physically based shading at Imageworks",
+    SIGGRAPH course, 2017). The mean albedo stands for the per-direction one, as in
+    :func:`_coat_over_diffuse`.
+    """
+    white = dielectric_specular_albedo(round(alpha, 4), round(float(_f0_to_eta(MAX_CONDUCTOR_F0)), 4))
+    return {"type": "roughconductor", "distribution": "ggx", "alpha": alpha, "eta": _factor_texture(_f0_to_eta(base)),
+            "k": 0.0, "specular_reflectance": _factor_texture(1.0 + np.asarray(base) * (1.0 / white - 1.0))}
+
+
 def bsdf_dict(material) -> dict:
     """The Mitsuba BSDF of a :class:`~depthlight_usd.usd.scene.Material`.
 
@@ -199,7 +222,8 @@ def bsdf_dict(material) -> dict:
         linear in them makes that this mix): ``f_dielectric`` the coat of
         ``eta = ior`` (F0 = 0.04 at 1.5) over ``base``; ``f_metal`` GGX
         reflection of F0 = ``base`` per channel rising to 1 at grazing, like
-        Principled's metallic F82 curve (the specification keeps F90 = base).
+        Principled's metallic F82 curve (the specification keeps F90 = base),
+        the light lost to single scattering put back (:func:`_metal`).
     ``opacity`` < 1
         ``mask`` of that opacity around the whole (Principled's Alpha).
     """
@@ -210,8 +234,7 @@ def bsdf_dict(material) -> dict:
     elif material.specular_f0 is not None:
         inner = _coat_over_diffuse(base, _f0_to_eta(np.asarray(material.specular_f0, dtype=np.float64)), alpha)
     else:
-        metal = {"type": "roughconductor", "distribution": "ggx", "alpha": alpha, "eta": _factor_texture(_f0_to_eta(base)),
-                 "k": 0.0}
+        metal = _metal(base, alpha)
         dielectric = _coat_over_diffuse(base, float(material.ior), alpha)
         m = float(material.metallic)
         inner = dielectric if m <= 0.0 else metal if m >= 1.0 else {
