@@ -421,10 +421,12 @@ def test_killed_worker_frames_are_rerun_whole(shot, serial, tmp_path):
     assert not list((out / "render").glob(".*")) and not list((out / "comp").glob(".*"))
 
 
-def test_frames_of_no_shot_is_one_line(tmp_path, capsys):
-    assert main(["render", str(tmp_path / "nothing"), "--frames", "1001-1002"]) == 1
+@pytest.mark.parametrize("extra, said", [([], "is not a DepthLight shot"), (["--chunk", "0"], "--chunk must be at least 1"),
+                                         (["--workers", "-1"], "--workers must be at least 1")])
+def test_frames_of_no_shot_is_one_line(tmp_path, capsys, extra, said):
+    assert main(["render", str(tmp_path / "nothing"), "--frames", "1001-1002", *extra]) == 1
     err = capsys.readouterr().err
-    assert "is not a DepthLight shot" in err and err.count("\n") == 1
+    assert said in err and err.count("\n") == 1
 
 
 def test_a_moving_camera_is_noted(plate, tmp_path):

@@ -382,8 +382,12 @@ def _frame_range(text: str) -> tuple:
 
 def _farm_client(args):
     """None (serial) or a Dask client of ``--scheduler`` / a LocalCluster of ``--workers``."""
+    from depthlight_usd.errors import InvalidParameterError
+
     from depthlight_usd.farm.batch import dask_client
 
+    if args.chunk < 1:
+        raise InvalidParameterError(f"--chunk must be at least 1 frame per task, got {args.chunk}")
     if args.scheduler or args.workers:
         return dask_client(args.scheduler, args.workers or 2)
     return None
