@@ -126,7 +126,6 @@ def test_frame_ranges_and_patterns():
     assert seqframes.frame_path("/p/plate.####.exr", 1001) == Path("/p/plate.1001.exr")
     assert seqframes.frame_path("/p/plate.%04d.exr", 7) == Path("/p/plate.0007.exr")
     assert seqframes.frame_path("/p/plate.##.exr", 1001) == Path("/p/plate.1001.exr")  # never truncated
-    assert seqframes.nuke_pattern("/p/plate.%04d.exr") == "/p/plate.####.exr"
     assert not seqframes.is_pattern("/p/plate.1001.exr")
 
 

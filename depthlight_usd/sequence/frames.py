@@ -73,13 +73,6 @@ def frame_path(pattern, frame: int) -> Path:
     return pattern.with_name(name)
 
 
-def nuke_pattern(pattern) -> str:
-    """``pattern`` with its frame number as Nuke's ``####`` (a ``%04d`` becomes ``####``)."""
-    pattern = Path(str(pattern))
-    name = _PRINTF.sub(lambda m: "#" * max(1, int(m.group(1) or 1)), pattern.name, count=1)
-    return str(pattern.with_name(name))
-
-
 def sequence_files(pattern, frame_range: FrameRange) -> list:
     """Every frame's file, checked: a missing one is one line naming it.
 
