@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from depthlight_usd.core import logs
+from depthlight_usd.core.commit import recover
 from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.core.progress import format_seconds
 from depthlight_usd.errors import InputFileError, InvalidParameterError
@@ -219,13 +220,17 @@ def run_batch(batch: Batch, *, client=None, chunk: int = DEFAULT_CHUNK, log=logs
 
 
 def _plan(job: ShotJob, batch: Batch, locks: list, progress: _Progress, chunk: int) -> dict:
-    """Take the shot's lock, find the frames left and cut them in chunks."""
+    """Take the shot's lock (an interrupted commit of a dead run finished or
+    rolled back first, as every writer does), find the frames left and cut
+    them in chunks."""
+    params = frame_tasks.frame_params(job.out, batch.render, batch.comp)  # a sequence shot at all, before its lock
     lock = None
     if job.lock:
         lock = ShotLock(job.out, wait=True, log=progress.log)
         lock.__enter__()
         locks.append(lock)
-    params = frame_tasks.frame_params(job.out, batch.render, batch.comp)
+        recover(job.out, progress.log)
+        params = frame_tasks.frame_params(job.out, batch.render, batch.comp)
     first, last = job.frames
     if first < params.sequence["first"] or last > params.sequence["last"]:
         raise InvalidParameterError(f"--frames {first}-{last} is outside the shot's frames "
