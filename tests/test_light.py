@@ -120,7 +120,7 @@ def test_fit_recovers_the_window_and_the_floor_albedo(room_one):
     true_w = float((truth[window].mean(-1) * np.broadcast_to(_solid(), window.shape)[window]).sum())
     fit_w = float((fit.radiance_acescg[window].mean(-1) * np.broadcast_to(_solid(), window.shape)[window]).sum())
     est_w = float((estimate[window].mean(-1) * np.broadcast_to(_solid(), window.shape)[window]).sum())
-    print("window power: true", true_w, "itm", est_w, "fit", fit_w, fit.record["albedo"])
+    print("window power: true", true_w, "itm", est_w, "fit", fit_w, fit.record["albedo"], fit.notes)
     assert est_w < 0.5 * true_w, "the clipped plate does not know the window (else this test proves nothing)"
     assert fit_w == pytest.approx(true_w, rel=0.15)
     floor_true = float(np.mean(rec709_to_acescg(r.colours["floor"])))

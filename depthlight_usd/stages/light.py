@@ -75,6 +75,13 @@ SURFACE_CLASSES = ("floor", "wall", "ceiling")
 #: 1.0-1.2x); unseen lights a learned fill predicted: as predicted; missing
 #: light: none unless the data ask for it
 PRIORS = {"seen": (1.0, 2.0), "copy": (0.0, 0.15), "unseen": (1.0, 1.0), "missing": (0.0, 0.2)}
+#: how far the fit is trusted, from how well the fitted room re-renders the photo (median relative
+#: residual of the receivers), in units of the fit's expected data error ``solve.DATA_SIGMA`` (10 %):
+#: fully at or below the first, not at all at or above the second, linearly between (:func:`fit_trust`)
+TRUST_RESIDUAL_SIGMAS = (1.0, 2.0)
+#: kinds whose scale the trust blends toward the estimate's 1: the estimate's own lights (a copy or a
+#: missing light is a hypothesis at prior 0 either way; distrusting the fit does not bring a copy back)
+TRUSTED_KINDS = ("seen", "unseen")
 
 
 class LightFit:
@@ -202,6 +209,27 @@ def _albedo_by_class(albedo, region, region_names):
     return np.clip(out, *UNSEEN_ALBEDO)
 
 
+def fit_trust(residual_rel: float) -> float:
+    """Weight ``w`` in [0, 1] of the fitted scales against the estimate's:
+    ``s = 1 + w (s_fit - 1)`` for the estimate's own lights (``TRUSTED_KINDS``).
+
+    ``w = clip((hi - r) / (hi - lo), 0, 1)``, ``r`` the fit's median relative
+    residual, ``(lo, hi) = TRUST_RESIDUAL_SIGMAS x DATA_SIGMA`` (10 %, 20 %).
+    The fit is only as right as the room's geometry: where the geometry
+    explains the photo, the fitted room re-renders it to about the texture
+    and gloss noise (4-12 % on the eval rooms 1-10 and modern-hall, whose
+    energy the fit brings from 1.6-3.9x to 0.9-1.1x the truth); where it does
+    not (the box prior of a furnished hall, a cellar, a studio), 20-50 % is
+    left (7 of the hdr suite's 10 real panoramas) and the scales that reduce
+    it fit the geometry's error: they moved the energy to 0.2-0.8x the truth
+    on panoramas the estimate had within 0.8-1.25x. A residual far above the
+    noise level is the classical sign of a misspecified model (Huber 1981,
+    "Robust Statistics", ch. 1); the levels are the fit's own data sigma.
+    """
+    lo, hi = (k * solve.DATA_SIGMA for k in TRUST_RESIDUAL_SIGMAS)
+    return float(np.clip((hi - residual_rel) / (hi - lo), 0.0, 1.0))
+
+
 def _fit_with_missing_last(observed, region, n_regions, e0, bases):
     """The fit with the missing-light bases held at 0 first; only when that
     leaves the seen surfaces brighter than the seen lights explain (the
@@ -326,9 +354,12 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         e0 = (transport @ bg_full.astype(np.float32)).astype(np.float64)
         result, missing_used = _fit_with_missing_last(observed, region, len(region_names), e0, bases)
         albedo_unseen = _albedo_by_class(result.albedo, region, region_names)
-    unseen_small = bg_full - seen_bg + sum(s * r for s, r in zip(result.scales, responses))
+    trust = fit_trust(result.residual_rel)
+    scales = np.array([1.0 + trust * (s - 1.0) if b.kind in TRUSTED_KINDS else s
+                       for b, s in zip(bases, result.scales)])
+    unseen_small = bg_full - seen_bg + sum(s * r for s, r in zip(scales, responses))
     refined = recorded.copy()
-    for scale, (_n, kind, _src, mask, level) in zip(result.scales, sources):
+    for scale, (_n, kind, _src, mask, level) in zip(scales, sources):
         if level is not None:
             refined[mask] += scale * level
         else:
@@ -338,9 +369,10 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     energy_before, energy_after = sphere_mean_radiance(pano_hdr_acescg), sphere_mean_radiance(refined)
     record.update(
         skipped=False,
-        bases=[{"name": b.name, "kind": b.kind, "scale": round(float(s), 4), "stderr": round(float(e), 4),
-                "set_by": by, "prior": [b.prior_mean, b.prior_sigma]}
-               for b, s, e, by in zip(bases, result.scales, result.stderr, result.set_by)],
+        bases=[{"name": b.name, "kind": b.kind, "scale": round(float(s), 4), "scale_fitted": round(float(f), 4),
+                "stderr": round(float(e), 4), "set_by": by, "prior": [b.prior_mean, b.prior_sigma]}
+               for b, s, f, e, by in zip(bases, scales, result.scales, result.stderr, result.set_by)],
+        trust=round(trust, 3),
         albedo={name: [round(float(x), 3) for x in result.albedo[i]] for i, name in enumerate(region_names)},
         albedo_unseen={name: [round(float(x), 3) for x in albedo_unseen[i]] for i, name in enumerate(SURFACE_CLASSES)},
         missing_light_let_in=missing_used,
@@ -350,14 +382,18 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         status=result.status, seconds=round(time.perf_counter() - start, 3))
     data_set = [f"{b['name']} x{b['scale']:.2f}" for b in record["bases"] if b["set_by"] == "data"]
     at_bound = float(np.mean(result.albedo >= solve.RHO_MAX - 1e-6))
-    missing_power = float(sum(s for b, s in zip(bases, result.scales) if b.kind == "missing"))
+    missing_power = float(sum(s for b, s in zip(bases, scales) if b.kind == "missing"))
     if at_bound >= 0.5:
         notes.append(f"the seen surfaces are brighter than the seen lights explain (albedo at its {solve.RHO_MAX} bound "
                      f"on {100 * at_bound:.0f} % of regions): light the photo does not see; "
                      f"{100 * missing_power:.0f} % of the estimate's power was added where it does not look")
     notes.append(f"light fit: {len(receivers)} receivers, residual {100 * result.residual_rel_before:.0f} % -> "
-                 f"{100 * result.residual_rel:.0f} %, energy x{record['energy_ratio']:.2f}; set by the data: "
-                 f"{', '.join(data_set) or 'none'}")
+                 f"{100 * result.residual_rel:.0f} %, trusted {100 * trust:.0f} %, energy x{record['energy_ratio']:.2f}; "
+                 f"set by the data: {', '.join(data_set) or 'none'}")
+    if trust < 1.0:
+        notes.append(f"the fitted room re-renders the photo only to {100 * result.residual_rel:.0f} %: its geometry does "
+                     f"not explain the photo well, so the estimate's own light intensities are kept "
+                     f"{100 * (1 - trust):.0f} % (a depth file or model helps)")
     panel = _panel_arrays(grid, region, result, e0, bases, receivers, ldr_fit, seen_fit)
     return LightFit(refined, record, notes, panel)
 
