@@ -36,14 +36,20 @@ def test_black_photo_gives_the_default_box():
 WIDTH, HEIGHT, CAMERA_M = 256, 128, 1.2
 
 
-def _room_photo(wall_m: float, wall_radiance: float):
-    """A synthetic panorama of a round room (walls ``wall_m`` away, ceiling
-    2.7 m): ``(true depth, LDR with a 0.05 floor under walls of
-    wall_radiance, directions, seen mask of a 90 degree view toward +Z)``."""
+def _room_photo(wall_m: float, wall_radiance: float, ceiling_m: float = 2.7, ceiling_radiance: float | None = None,
+                square: bool = False):
+    """A synthetic panorama of a round room (or a ``square`` one: walls ``wall_m`` away, ceiling
+    ``ceiling_m``): ``(true depth, LDR with a 0.05 floor under walls of
+    wall_radiance and a ceiling of ceiling_radiance (default the walls'),
+    directions, seen mask of a 90 degree view toward +Z)``."""
     dirs = conventions.panorama_directions(WIDTH, HEIGHT)
-    true = depth.layout_depth(np.full(WIDTH, wall_m), HEIGHT, CAMERA_M, 2.7, 100.0)
+    lon = np.pi * (1.0 - 2.0 * (np.arange(WIDTH) + 0.5) / WIDTH)
+    walls = depth.box_wall_distance(lon, np.full(4, wall_m)) if square else np.full(WIDTH, wall_m)
+    true = depth.layout_depth(walls, HEIGHT, CAMERA_M, ceiling_m, 100.0)
     pts = conventions.camera_position_m(CAMERA_M) + dirs * true[..., None]
     ldr = np.where((pts[..., 1] < 1e-3)[..., None], 0.05, wall_radiance).astype(np.float32) * np.ones(3, np.float32)
+    if ceiling_radiance is not None:
+        ldr[pts[..., 1] > ceiling_m - 1e-3] = ceiling_radiance
     mask = np.zeros((HEIGHT, WIDTH), np.float32)
     mask[:, 96:160] = 1
     return true, ldr, dirs, mask
@@ -71,6 +77,59 @@ def test_a_window_reaching_below_the_horizon_is_no_floor_line():
     # before the fix they were 4.5x too far)
     rel = np.abs(est[window] - true[window]) / true[window]
     assert np.median(rel) < 0.1, np.median(rel)
+
+
+def test_the_ceiling_height_comes_from_the_wall_ceiling_line():
+    # a 3.3 m ceiling (brighter than the walls) over walls 3 m away: the old fixed 2.7 m put it 0.6 m low
+    true, ldr, dirs, mask = _room_photo(3.0, 0.3, ceiling_m=3.3, ceiling_radiance=0.6)
+    est = depth.room_prior(ldr, mask, CAMERA_M)
+    # the zenith ray meets the ceiling: c = h + depth there. The line is found to a fraction of a row
+    # (1.4 deg at 128 rows: 3 % of c - h at the line's 34 deg elevation)
+    assert CAMERA_M + float(np.median(est[0])) == pytest.approx(3.3, rel=0.03)
+    given = depth.room_prior(ldr, mask, CAMERA_M, ceiling_height_m=2.7)
+    assert CAMERA_M + float(np.median(given[0])) == pytest.approx(2.7, rel=1e-4)
+
+
+def test_a_photo_without_a_ceiling_line_keeps_the_default_ceiling():
+    true, ldr, dirs, mask = _room_photo(3.0, 0.3)  # the ceiling as bright as the walls: no line to see
+    est = depth.room_prior(ldr, mask, CAMERA_M)
+    assert CAMERA_M + float(np.median(est[0])) == pytest.approx(depth.DEFAULT_CEILING_M, rel=1e-4)
+
+
+def test_the_floor_line_is_located_to_a_fraction_of_a_row():
+    # walls 2-5 m away, the photo area-sampled (8 sub-rows a row), so the line falls anywhere inside a row:
+    # whole rows leave up to 4.0 % distance error at 128 rows; the parabola through the gradient peak 1.9 %
+    mask = np.zeros((HEIGHT, WIDTH), np.float32)
+    mask[:, 96:160] = 1
+    dirs = conventions.panorama_directions(WIDTH, HEIGHT)
+    walls = (mask > 0) & (np.abs(dirs[..., 1]) < 0.05)
+    fine_dirs = conventions.panorama_directions(WIDTH, HEIGHT * 8)
+    errors = []
+    for wall_m in np.linspace(2.0, 5.0, 13):
+        fine_depth = depth.layout_depth(np.full(WIDTH, wall_m), HEIGHT * 8, CAMERA_M, 2.7, 100.0)
+        on_floor = (fine_dirs * fine_depth[..., None])[..., 1] + CAMERA_M < 1e-3
+        fine = np.where(on_floor[..., None], 0.05, 0.5).astype(np.float32) * np.ones(3, np.float32)
+        est = depth.room_prior(image_io.resize_area(fine, WIDTH, HEIGHT), mask, CAMERA_M)
+        true = depth.layout_depth(np.full(WIDTH, wall_m), HEIGHT, CAMERA_M, 2.7, 100.0)
+        errors.append(abs(float(np.median(est[walls] / true[walls])) - 1.0))
+    assert max(errors) < 0.025, np.round(errors, 4)
+
+
+def test_furniture_in_front_of_a_wall_does_not_pull_the_wall_in():
+    # a 0.75 m high block 1.8 m away in front of the 3 m wall of a square room, over a sixth of the view:
+    # its foot is the strongest edge of its columns, a floor line 1.8 m away; the wall above stays where it is
+    true, ldr, dirs, mask = _room_photo(3.0, 0.6, square=True)
+    without = depth.room_prior(ldr, mask, CAMERA_M)
+    lon = np.degrees(np.arctan2(dirs[..., 0], dirs[..., 2]))
+    lat = np.arcsin(dirs[..., 1])
+    block = (np.abs(lon) < 8) & (lat < np.arctan2(0.75 - CAMERA_M, 1.8)) & (lat > np.arctan2(-CAMERA_M, 1.8))
+    ldr[block] = 0.25
+    ldr[(np.abs(lon) < 8) & (lat <= np.arctan2(-CAMERA_M, 1.8))] = 0.05
+    est = depth.room_prior(ldr, mask, CAMERA_M)
+    above = (np.abs(lon) < 8) & (lat > np.radians(5)) & (lat < np.radians(20))
+    # within 5 % of the truth, as without the block (following every detected line put it 40 % closer)
+    assert np.median(without[above] / true[above]) == pytest.approx(1.0, abs=0.05)
+    assert np.median(est[above] / true[above]) == pytest.approx(1.0, abs=0.05)
 
 
 def test_file_method_reads_resizes_and_refuses_bad_values(tmp_path):

@@ -122,9 +122,33 @@ def test_fit_recovers_the_window_and_the_floor_albedo(room_one):
     est_w = float((estimate[window].mean(-1) * np.broadcast_to(_solid(), window.shape)[window]).sum())
     print("window power: true", true_w, "itm", est_w, "fit", fit_w, fit.record["albedo"], fit.notes)
     assert est_w < 0.5 * true_w, "the clipped plate does not know the window (else this test proves nothing)"
+    assert fit.record["trust"] == 1.0  # the true geometry re-renders the photo to the noise level
     assert fit_w == pytest.approx(true_w, rel=0.15)
     floor_true = float(np.mean(rec709_to_acescg(r.colours["floor"])))
     assert float(np.mean(fit.record["albedo"]["floor"])) == pytest.approx(floor_true, rel=0.10)
+
+
+def test_the_fit_trust_falls_with_the_residual():
+    # full trust within the data sigma (10 %), none beyond twice it, linear between
+    assert [light.fit_trust(r) for r in (0.0, 0.1, 0.15, 0.2, 0.5)] == pytest.approx([1.0, 1.0, 0.5, 0.0, 0.0])
+
+
+def test_a_geometry_that_does_not_explain_the_photo_keeps_the_estimates_lights(room_one):
+    """Room 1's photo over a wrong room (a sphere of 1.5 m): the fitted room
+    re-renders the photo far worse than the true one does, and the seen
+    lights' scales are drawn back toward the estimate's by the trust."""
+    r, ldr, truth, dist = room_one
+    seen = np.ones(ldr.shape[:2], np.float32)
+    estimate = inverse_tone_map(ldr)
+    fit = light.fit_lights(ldr, estimate, seen, np.full_like(dist, 1.5), r.camera_height_m, fill_copies=False)
+    record = fit.record
+    assert record["residual_rel_median"] > 0.15  # the true room: 5 %
+    assert record["trust"] == pytest.approx(light.fit_trust(record["residual_rel_median"]))
+    assert record["trust"] < 0.5
+    for basis in record["bases"]:
+        if basis["kind"] == "seen":
+            assert basis["scale"] == pytest.approx(1.0 + record["trust"] * (basis["scale_fitted"] - 1.0), abs=1e-3)
+    assert any("does not explain the photo" in n for n in fit.notes)
 
 
 def test_a_mirrored_copy_is_not_counted_twice(room_one):
