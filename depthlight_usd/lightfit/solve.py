@@ -104,7 +104,14 @@ def best_albedo(observed, region, n_regions, irradiance) -> np.ndarray:
 
 def fit(observed: np.ndarray, region: np.ndarray, n_regions: int, e0: np.ndarray, bases: list,
         max_iterations: int = 200) -> FitResult:
-    """Solve the light fit (module docstring).
+    """Solve the light fit (module docstring), with BLAS on one thread.
+
+    The trust-region solver takes an SVD of the ``(3R + K + 3N) x (K + 3N)``
+    Jacobian each iteration, a few thousand rows by a few dozen columns:
+    OpenBLAS spreads that over its threads, whose synchronisation costs more
+    than the work (9 ms on one thread against 70-100 ms on two, on this
+    2-core machine with other work running), so the fit pins BLAS to one
+    thread (threadpoolctl) while it runs.
 
     Parameters
     ----------
@@ -116,6 +123,13 @@ def fit(observed: np.ndarray, region: np.ndarray, n_regions: int, e0: np.ndarray
         Irradiance from the fixed, observed part of the room.
     bases : list of Basis
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fit(observed, region, n_regions, e0, bases, max_iterations)
+
+
+def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
     from scipy.optimize import least_squares
 
     k = len(bases)
