@@ -83,14 +83,15 @@ def finish(points, faces, st_values, st_idx, centre_m, max_incidence_deg, grid, 
     ``faces`` (F, 3) int32, ``normals`` (F, 3) unit, toward the camera,
     ``st`` (F, 3, 2) face-varying (USD: t = 1 - v), ``st_values`` /
     ``st_indices`` (the indexed form), ``culled``, ``filled``, ``grid``, and
-    ``extra``."""
+    ``extra``; points and st values no face uses are dropped."""
     out = cull_and_fill(points, faces, st_idx, centre_m, max_incidence_deg)
     used, local = np.unique(out["faces"], return_inverse=True)
     faces = local.reshape(-1, 3)
     points = out["points"][used]
     normal = face_normals(points, faces)
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    st_idx = out["st_idx"]
+    used_st, st_local = np.unique(out["st_idx"], return_inverse=True)  # only the st values the faces use
+    st_values, st_idx = st_values[used_st], st_local.reshape(-1, 3)
     return {"points": points.astype(np.float32), "faces": faces.astype(np.int32),
             "normals": normal.astype(np.float32), "st": st_values[st_idx].astype(np.float32),
             "st_values": st_values.astype(np.float32), "st_indices": st_idx.astype(np.int32),

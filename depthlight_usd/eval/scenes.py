@@ -335,6 +335,7 @@ def sphere_usd(path, *, radius_m: float = 0.25, roughness: float = 1.0, diffuse:
     sphere = UsdGeom.Sphere.Define(stage, "/probe/Geom")
     sphere.CreateRadiusAttr(float(radius_m))
     sphere.CreateExtentAttr([Gf.Vec3f(-radius_m), Gf.Vec3f(radius_m)])
+    UsdGeom.Scope.Define(stage, "/probe/Looks")  # typed: an untyped parent is a validator failure
     material = UsdShade.Material.Define(stage, "/probe/Looks/Surface")
     shader = UsdShade.Shader.Define(stage, "/probe/Looks/Surface/PreviewSurface")
     shader.CreateIdAttr("UsdPreviewSurface")
