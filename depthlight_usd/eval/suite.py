@@ -1,6 +1,7 @@
 """``depthlight eval --suite scenes``: composites against ground truth.
 
-For each procedural room (:mod:`depthlight_usd.eval.scenes`, one per seed)
+For each procedural room (:mod:`depthlight_usd.eval.scenes`, one per seed;
+``--size full`` adds the sunlit courtyard, :func:`~depthlight_usd.eval.worlds.courtyard`)
 and each object position on its floor (``near`` the window, ``far`` from it,
 on the other side of the view), the truth is rendered with Mitsuba: the
 plate (a phone's LDR of the camera's view) and the same view with the
@@ -48,10 +49,11 @@ from depthlight_usd.core.progress import Progress
 METHODS = ("depthlight", "hdri-infinite", "depthlight-oracle", "hdri-infinite-oracle", "mirror")
 SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; photo field of view
     "small": {"width_px": 160, "spp": 64, "render_spp": 64, "seeds": (1, 2), "quality": "draft", "fov_deg": 80.0,
-              "pano_px": 512, "pano_spp": 32, "presets": ("draft", "preview"), "objects": ("diffuse-sphere",)},
+              "pano_px": 512, "pano_spp": 32, "presets": ("draft", "preview"), "objects": ("diffuse-sphere",),
+              "courtyard": False},
     "full": {"width_px": 480, "spp": 256, "render_spp": 256, "seeds": (1, 2, 3, 4, 5, 6), "quality": "preview",
              "fov_deg": 80.0, "pano_px": 1024, "pano_spp": 128, "presets": ("draft", "preview", "final"),
-             "objects": ("diffuse-sphere", "glossy-sphere", "bunny")},
+             "objects": ("diffuse-sphere", "glossy-sphere", "bunny"), "courtyard": True},
 }
 SHADOW_RATIO = 0.97
 
@@ -349,6 +351,8 @@ def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=N
     work = out / "cases"
     worlds = [world_kinds.procedural(seed, settings["fov_deg"]) for seed in (settings["seeds"] if seeds is None
                                                                              else seeds)]
+    if settings["courtyard"] and seeds is None:
+        worlds.append(world_kinds.courtyard(settings["fov_deg"]))
     worlds += [world_kinds.from_xml(path) for path in xml_scenes]
     if not worlds:
         raise InvalidParameterError("nothing to evaluate: give room seeds or --scene FILE")

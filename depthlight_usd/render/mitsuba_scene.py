@@ -412,14 +412,85 @@ LIGHT_REPRESENTATIONS = ("mesh", "mesh-only", "envmap")
 FAR_FIELD_SAMPLING_WEIGHT = 0.15
 
 
+#: distance from the camera of the far field's shell (the hybrid emitter's dome as geometry): 10 km is at
+#: infinity for objects metres away (0.02 degrees of parallax 3 m from the camera)
+FAR_SHELL_M = 1.0e4
+#: lat-long cells (rows; twice as many columns) of the far field's shell
+FAR_SHELL_ROWS = 256
+
+
+def far_shell(shot: ShotScene, rows: int = FAR_SHELL_ROWS):
+    """The dome as emissive geometry where the emitter mesh leaves the texture's uv free, when the
+    dome is the emitter's own texture at infinity (DepthLight's hybrid far field): ``(points, faces,
+    uv)`` of a lat-long shell :data:`FAR_SHELL_M` from the camera, one quad per free cell, or None.
+
+    Why: Mitsuba's ``envmap`` samples its whole texture by luminance, the parts the mesh hides too
+    (a sunlit ground under a sky), and takes one environment per scene: on the sunlit courtyard
+    (preview, 160 px, 64 spp) the dome as an envmap made the objects' noise 1.8x the all-mesh
+    shot's (RMS 0.020 against 0.011, means within 0.3 %). As part of the emitter mesh the far
+    field is sampled like the rest of it (:mod:`~depthlight_usd.render.lights`). A cell is free
+    when no mesh triangle's uv bounding box touches it (conservative, so the shell and the mesh
+    never share a uv, which area-light sampling needs one-to-one), and none is kept around a
+    distant light's direction (the shell would shadow it); what falls between them is the far
+    field behind the holes (:func:`infinite_lights`)."""
+    dome, emitter = shot.dome, shot.emitter
+    if (dome is None or emitter is None or dome.radiance_rec709.shape != emitter.radiance_rec709.shape
+            or not np.allclose(dome.rotation, np.eye(3))
+            or not np.array_equal(dome.radiance_rec709, emitter.radiance_rec709)):
+        return None
+    cols = 2 * rows
+    tri_uv = np.asarray(emitter.mesh.uv, np.float64)[emitter.mesh.faces]
+    lo = np.floor(tri_uv.min(axis=1) * (cols, rows)).astype(int)
+    hi = np.ceil(tri_uv.max(axis=1) * (cols, rows)).astype(int)
+    lo = np.clip(lo, 0, (cols, rows))
+    hi = np.clip(np.maximum(hi, lo + 1), 0, (cols, rows))
+    count = np.zeros((rows + 1, cols + 1))
+    for (dc, dr), sign in (((lo[:, 0], lo[:, 1]), 1), ((hi[:, 0], lo[:, 1]), -1), ((lo[:, 0], hi[:, 1]), -1),
+                           ((hi[:, 0], hi[:, 1]), 1)):
+        np.add.at(count, (dr, dc), sign)
+    free = np.cumsum(np.cumsum(count, axis=0), axis=1)[:rows, :cols] <= 0.5
+    # the shell would shadow the distant lights (at infinity, behind it): it is open around each, over its
+    # angular radius and two cells more
+    u, v = conventions.pixel_centres_uv(cols, rows)
+    dirs = conventions.uv_to_direction(u, v)
+    for light in shot.distant_lights:
+        radius = np.radians(light.angle_deg / 2.0 + 2.0 * 180.0 / rows)
+        free &= dirs @ light.direction < np.cos(radius)
+    jj, ii = np.nonzero(free)
+    if len(jj) == 0:
+        return None
+    corners = np.stack([np.stack([ii, jj], 1), np.stack([ii, jj + 1], 1), np.stack([ii + 1, jj], 1),
+                        np.stack([ii + 1, jj + 1], 1)], 1) / np.array([cols, rows], np.float64)  # a, d, b, c
+    tri = np.concatenate([corners[:, [0, 1, 2]], corners[:, [2, 1, 3]]])                    # (a, d, b), (b, d, c)
+    centre = shot.camera.to_world_usd[3, :3]
+    points = centre + FAR_SHELL_M * conventions.uv_to_direction(tri[..., 0], tri[..., 1])
+    normal = np.cross(points[:, 1] - points[:, 0], points[:, 2] - points[:, 0])
+    keep = np.linalg.norm(normal, axis=1) > 1e-6 * FAR_SHELL_M ** 2 / rows ** 2       # the poles' zero-area halves
+    points, tri, normal = points[keep], tri[keep], normal[keep]
+    away = (normal * (centre - points.mean(axis=1))).sum(axis=1) < 0                    # emit toward the camera
+    points[away], tri[away] = points[away][:, [0, 2, 1]], tri[away][:, [0, 2, 1]]
+    return points.reshape(-1, 3), np.arange(3 * len(points)).reshape(-1, 3), tri.reshape(-1, 2)
+
+
+def _emitter_arrays(shot: ShotScene, representation: str) -> tuple:
+    """The emitter mesh's ``(points, faces, uv)``, with the far field's shell (:func:`far_shell`)
+    for ``representation="mesh"``."""
+    mesh: MeshData = shot.emitter.mesh
+    shell = far_shell(shot) if representation == "mesh" else None
+    if shell is None:
+        return mesh.points, mesh.faces, mesh.uv
+    points, faces, uv = shell
+    return (np.concatenate([mesh.points, points]), np.concatenate([mesh.faces, faces + len(mesh.points)]),
+            np.concatenate([mesh.uv, uv]))
+
+
 def occluder_shapes(shot: ShotScene, representation: str = "mesh") -> dict:
     """The emitter mesh as a black occluder with its uv (the room's geometry
     without its light; also the uv parameterization light sampling needs).
     None for ``envmap``: there is no room geometry."""
     if shot.emitter is None or representation == "envmap":
         return {}
-    mesh: MeshData = shot.emitter.mesh
-    return {"emitter_occluder": make_mesh("emitter_occluder", mesh.points, mesh.faces, mesh.uv)}
+    return {"emitter_occluder": make_mesh("emitter_occluder", *_emitter_arrays(shot, representation))}
 
 
 def emitter_shapes(shot: ShotScene, occluders: dict, sampling: str | None = None, *,
@@ -427,11 +498,12 @@ def emitter_shapes(shot: ShotScene, occluders: dict, sampling: str | None = None
     """The emitter mesh with its area light (radiance texture sampled as
     ``sampling`` says, see :mod:`depthlight_usd.render.lights`, which reads the
     geometry of ``occluders``, from :func:`occluder_shapes`), and the lights
-    at infinity (:func:`infinite_lights`). ``representation="mesh"`` adds a
-    panorama at infinity, which only rays leaving through the mesh's holes
-    and openings reach; ``"mesh-only"`` leaves them black; ``"envmap"``: the
-    HDR panorama as an infinitely distant ``envmap`` instead (nothing
-    occludes: there is no room geometry)."""
+    at infinity (:func:`infinite_lights`, :func:`far_shell`).
+    ``representation="mesh"`` adds a panorama at infinity, which only rays
+    leaving through the mesh's holes and openings reach; ``"mesh-only"``
+    leaves them black; ``"envmap"``: the HDR panorama as an infinitely
+    distant ``envmap`` instead (nothing occludes: there is no room
+    geometry)."""
     import mitsuba as mi
 
     shapes = distant_light_shapes(shot)
@@ -441,11 +513,10 @@ def emitter_shapes(shot: ShotScene, occluders: dict, sampling: str | None = None
         return shapes
     if representation == "envmap":
         return {**shapes, "environment": _envmap(shot.emitter.radiance_rec709)}
-    mesh: MeshData = shot.emitter.mesh
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "clamp"})
     radiance = lights.radiance_texture(bitmap, shot, occluders["emitter_occluder"], sampling)
     emitter = mi.load_dict({"type": "area", "radiance": radiance})
-    shapes["emitter"] = make_mesh("emitter", mesh.points, mesh.faces, mesh.uv, emitter=emitter)
+    shapes["emitter"] = make_mesh("emitter", *_emitter_arrays(shot, representation), emitter=emitter)
     if representation == "mesh":
         shapes.update(infinite_lights(shot))
     return shapes
@@ -503,7 +574,8 @@ def open_directions(shot: ShotScene, rows: int = OPENING_GRID_ROWS) -> np.ndarra
 def infinite_lights(shot: ShotScene) -> dict:
     """The light behind the emitter mesh, reached only by rays that leave through it.
 
-    Without a dome: the emitter's panorama at infinity with
+    Without a dome, or with DepthLight's own (the emitter's texture, drawn as the far
+    field's shell, :func:`far_shell`): the emitter's panorama at infinity with
     :data:`FAR_FIELD_SAMPLING_WEIGHT` of the light samples (the holes at
     depth edges). With a ``UsdLux.DomeLight`` (the hybrid representation's
     far field): the dome, with a share of the light samples set by the
@@ -512,7 +584,7 @@ def infinite_lights(shot: ShotScene) -> dict:
     :data:`FAR_FIELD_WEIGHT_BOUNDS` (Mitsuba takes one environment emitter
     per scene, so the dome is not split: its samples toward directions the
     mesh covers are occluded, noise but no bias)."""
-    if shot.dome is None:
+    if shot.dome is None or far_shell(shot) is not None:
         return {"far_field": _envmap(shot.emitter.radiance_rec709, sampling_weight=FAR_FIELD_SAMPLING_WEIGHT)}
     radiance = np.asarray(shot.dome.radiance_rec709, np.float64)
     height, width = radiance.shape[:2]
