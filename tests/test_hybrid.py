@@ -161,3 +161,38 @@ def test_far_depth_is_the_parallax_bound():
     seen /= np.linalg.norm(seen, axis=-1, keepdims=True)
     worst = np.degrees(np.arccos(np.clip((seen * dirs[None]).sum(-1), -1, 1))).max()
     assert worst <= 0.5 + 1e-9 and r / far == pytest.approx(np.sin(np.radians(0.5)))
+
+
+def test_the_far_shell_fills_the_opening_without_sharing_uv_and_leaves_the_sun_open(tmp_path):
+    from depthlight_usd.render import mitsuba_scene
+    from depthlight_usd.usd.scene import describe_shot, open_shot
+
+    depth_m, radiance, window = _room_with_window()
+    shot_path, _mesh, result = _shot_of(tmp_path / "hybrid", depth_m, radiance, "hybrid")
+    shot = describe_shot(open_shot(shot_path))
+    points, faces, uv = mitsuba_scene.far_shell(shot)
+    centre = conventions.camera_position_m(1.2)
+    from test_emitter import _solid_angle_sr
+
+    rays = points[faces] - centre
+    shell_share = _solid_angle_sr(rays[:, 0], rays[:, 1], rays[:, 2]).sum() / (4 * np.pi)
+    # the shell lies in the window's directions and fills most of the opening (a conservative band of
+    # cells along the mesh's border is left to the panorama at infinity)
+    u, v = conventions.direction_to_uv(rays.mean(axis=1))
+    assert window[(v * window.shape[0]).astype(int), (u * window.shape[1]).astype(int)].all()
+    assert 0.5 * result["far_share"] < shell_share <= result["far_share"]
+    # no uv is the shell's and the mesh's: every shell triangle's uv lies outside every mesh triangle's uv box
+    mesh_uv = shot.emitter.mesh.uv[shot.emitter.mesh.faces]
+    lo, hi = mesh_uv.min(axis=1), mesh_uv.max(axis=1)
+    centres = uv.reshape(-1, 3, 2).mean(axis=1)
+    inside = ((centres[:, None] > lo[None]) & (centres[:, None] < hi[None])).all(axis=-1)
+    assert not inside.any()
+    # a distant light in the window's directions opens the shell around it
+    toward = rays.mean(axis=(0, 1)) / np.linalg.norm(rays.mean(axis=(0, 1)))
+    from depthlight_usd.usd.scene import DistantLight
+
+    shot.distant_lights = [DistantLight("/sun", toward, np.ones(3), 0.53)]
+    points, faces, _uv = mitsuba_scene.far_shell(shot)
+    dirs = points[faces].mean(axis=1) - centre
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    assert np.degrees(np.arccos(np.clip(dirs @ toward, -1, 1))).min() > 0.53 / 2 + 180.0 / mitsuba_scene.FAR_SHELL_ROWS

@@ -415,8 +415,9 @@ FAR_FIELD_SAMPLING_WEIGHT = 0.15
 #: distance from the camera of the far field's shell (the hybrid emitter's dome as geometry): 10 km is at
 #: infinity for objects metres away (0.02 degrees of parallax 3 m from the camera)
 FAR_SHELL_M = 1.0e4
-#: lat-long cells (rows; twice as many columns) of the far field's shell
-FAR_SHELL_ROWS = 256
+#: lat-long cells (rows; twice as many columns) of the far field's shell: 1.4 degrees, at most 33k triangles for a
+#: hemisphere (256 rows made the shell 4x the adaptive mesh and its render slower than the uniform one)
+FAR_SHELL_ROWS = 128
 
 
 def far_shell(shot: ShotScene, rows: int = FAR_SHELL_ROWS):
