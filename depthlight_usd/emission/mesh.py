@@ -60,13 +60,18 @@ def _fill_holes(points, culled_faces, centre, first_index):
     """The culled triangles pushed back along their rays to their farthest
     vertex: ``(faces (K, 3) indices into points + new points, new points
     (N, 3))``; the vertex already at that depth is reused, the others are new
-    points (one per (vertex, depth) pair), numbered from ``first_index``."""
+    points (one per (vertex, depth) pair), numbered from ``first_index``; a vertex within 1e-6 of
+    the farthest depth is taken as at it."""
     if len(culled_faces) == 0:
         return np.zeros((0, 3), np.int64), np.zeros((0, 3), points.dtype)
     rays = points[culled_faces] - centre
     depth = np.linalg.norm(rays, axis=2)
-    far = depth.max(axis=1, keepdims=True)
-    pushed = depth < far  # the farthest vertex keeps its own index
+    # the far depth quantised to 1e-6 relative (1 mm at 1 km): two culled triangles that share a vertex and
+    # reach the same surface share its pushed copy instead of making two a float32 rounding apart
+    far = np.exp(np.round(np.log(depth.max(axis=1, keepdims=True)), 6))
+    # the farthest vertex keeps its own index, and so does one within float32 rounding of it (a sky's
+    # vertices at 1000 m sampled as 999.9999 m): a pushed copy there would be a co-located point
+    pushed = depth < far * (1.0 - 1e-6)
     keys = np.stack([culled_faces[pushed], np.broadcast_to(far, depth.shape)[pushed]], axis=1)
     unique, inverse = np.unique(keys, axis=0, return_inverse=True)
     vertex = unique[:, 0].astype(np.int64)
