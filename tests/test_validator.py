@@ -60,3 +60,35 @@ def test_the_validator_would_see_a_failure(shot_copy, tmp_path):
     layer.write_text(layer.read_text().replace('def Scope "Looks"', 'def "Looks"', 1))
     issues = _validate(shot_copy / "shot.usda", tmp_path)
     assert ("FAILURE", "TypeChecker") in {i[:2] for i in issues}
+
+
+def test_hybrid_emitter_with_far_field_and_sun_passes(tmp_path):
+    # the hybrid representation's lights (a DomeLight of the texture, a DistantLight with its transform,
+    # normalize, angle and colour space) and an adaptive mesh opened at the far field: no failure and only
+    # the documented warnings (tests/test_hybrid.py builds the same room)
+    import numpy as np
+    from pxr import Usd
+
+    from depthlight_usd.stages import emitter
+    from test_hybrid import _room_with_window, _sky_with_sun
+
+    depth_m, radiance, window = _room_with_window(512)
+    sky, _toward, _disc = _sky_with_sun(512, sun_az_deg=36.0, sun_el_deg=30.0)  # inside the window
+    radiance = np.where(window[..., None], sky, radiance).astype(np.float32)
+    mesh, emission, sun, result = emitter.represent(depth_m, radiance, 1.2, 20_000, method="adaptive",
+                                                    representation="hybrid", objects_at_m=[(0.0, 0.0, 1.5)])
+    assert sun is not None and result["far_share"] > 0
+    from render_helpers import make_shot
+
+    shot = make_shot(tmp_path / "hybrid", radiance_acescg=emission, depth_m=depth_m)
+    stage = Usd.Stage.Open(str(shot))
+    stage.RemovePrim("/World/DepthLight")
+    from depthlight_usd.usd.authoring import add_crate_sublayer
+
+    geometry = add_crate_sublayer(stage, tmp_path / "hybrid" / "emitter_geometry.usdc")  # as the stage writes it
+    emitter.author_emitter(stage, mesh, "./pano_hdr.exr", geometry_layer=geometry, far_field=True, sun=sun)
+    geometry.Save()
+    stage.GetRootLayer().Save()
+    issues = _validate(shot, tmp_path)
+    assert [i for i in issues if i[0] != "WARNING"] == []
+    assert {rule for _severity, rule, _message in issues} <= _accepted_warnings(), issues
