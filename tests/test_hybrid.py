@@ -196,3 +196,14 @@ def test_the_far_shell_fills_the_opening_without_sharing_uv_and_leaves_the_sun_o
     dirs = points[faces].mean(axis=1) - centre
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     assert np.degrees(np.arccos(np.clip(dirs @ toward, -1, 1))).min() > 0.53 / 2 + 180.0 / mitsuba_scene.FAR_SHELL_ROWS
+
+
+def test_the_summary_line_says_near_far_and_sun():
+    radiance, _toward, _disc = _sky_with_sun(512)
+    depth_m = np.full(radiance.shape[:2], 5000.0, np.float32)
+    depth_m[radiance.shape[0] // 2:] = 3.0  # ground nearby, sky far away
+    _mesh, _emission, sun, result = emitter.represent(depth_m, radiance, 1.2, 4000, representation="hybrid")
+    line = analysis.summary_line(result)
+    assert sun is not None and 0.4 < result["far_share"] < 0.55
+    assert line.startswith("near field: ") and "as a dome" in line and "sun: distant light" in line
+    assert f"az {sun['azimuth_deg']:.1f} / el {sun['elevation_deg']:.1f}" in line

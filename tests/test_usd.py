@@ -297,3 +297,22 @@ def test_catcher_arrays_live_in_a_crate_layer(sample_shot):
         for name in ("points", "faceVertexIndices", "normals", "primvars:st", "primvars:st:indices"):
             layers = [spec.layer for spec in prim.GetAttribute(name).GetPropertyStack()]
             assert [Path(layer.realPath).name for layer in layers] == ["catcher_geometry.usdc"], name
+
+
+def test_emitter_records_its_representation_and_emits_the_hdr_as_it_is(sample_shot):
+    # the default representation (all mesh): nothing taken out, so the emission texture is pano_hdr.exr
+    # itself (a hard link, no second copy of the pixels), and the record's result says what was modelled
+    import os
+
+    from depthlight_usd.core.records import read_layer_record
+    from depthlight_usd.emission.analysis import summary_line
+
+    assert os.path.samefile(sample_shot / "textures" / "pano_emission.exr", sample_shot / "textures" / "pano_hdr.exr")
+    result = read_layer_record(sample_shot / "layers" / "emitter.usda")["result"]
+    assert result["representation"] == "mesh" and result["method"] == "uniform" and result["sun"] is None
+    assert result["far_share"] == 0 and result["near_share"] == pytest.approx(1.0, abs=1e-6)
+    stage = Usd.Stage.Open(str(sample_shot / "shot.usda"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/DepthLight/Emitter"))
+    assert result["faces"] == len(mesh.GetFaceVertexCountsAttr().Get())
+    assert not stage.GetPrimAtPath("/World/DepthLight/FarField") and not stage.GetPrimAtPath("/World/DepthLight/Sun")
+    assert summary_line(result).startswith("all mesh: ")
