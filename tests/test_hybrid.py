@@ -207,3 +207,10 @@ def test_the_summary_line_says_near_far_and_sun():
     assert sun is not None and 0.4 < result["far_share"] < 0.55
     assert line.startswith("near field: ") and "as a dome" in line and "sun: distant light" in line
     assert f"az {sun['azimuth_deg']:.1f} / el {sun['elevation_deg']:.1f}" in line
+
+
+def test_a_small_bright_light_nearby_is_a_lamp_not_the_sun():
+    radiance, _toward, _disc = _sky_with_sun(512)
+    assert analysis.find_sun(radiance, np.full(radiance.shape[:2], 500.0)) is not None
+    # the same cluster 2.5 m away (a lamp on the ceiling) stays in the mesh
+    assert analysis.find_sun(radiance, np.full((64, 128), 2.5)) is None

@@ -21,8 +21,11 @@ The sun
     luminance at least :data:`SUN_MIN_RATIO` times the upper hemisphere's
     median, connected (8-neighbours, joined across u = 0/1); the most
     powerful cluster is the sun when its solid angle is at most that of a
-    disc of :data:`SUN_MAX_DIAMETER_DEG`, its centroid above the horizon and
-    its power at least :data:`SUN_MIN_SHARE` of the panorama's. Its texels
+    disc of :data:`SUN_MAX_DIAMETER_DEG`, its centroid above the horizon, its
+    power at least :data:`SUN_MIN_SHARE` of the panorama's and its median
+    depth at least :data:`SUN_MIN_DEPTH_M` (a small bright lamp on the
+    ceiling passes every other test; a depth that puts a sun seen through a
+    window on the wall, as the room prior does, hides it too). Its texels
     (dilated by one, the halo) are replaced by the median of the sky around
     them (a ring two texels wide) where they exceed it; what was removed,
     ``dL_t = max(L_t - L_fill, 0)``, becomes a ``UsdLux.DistantLight``
@@ -55,6 +58,8 @@ OBJECT_REACH_M = 1.0
 SUN_MIN_RATIO = 50.0
 SUN_MAX_DIAMETER_DEG = 6.0
 SUN_MIN_SHARE = 0.05
+#: a cluster nearer than this (its median depth) is a lamp, not the sun
+SUN_MIN_DEPTH_M = 20.0
 
 
 def focus_points_m(camera_height_m: float, objects_at_m=(), reach_m: float = OBJECT_REACH_M) -> np.ndarray:
@@ -80,9 +85,11 @@ def parallax_deg(depth_m, camera_height_m: float, focus_m: np.ndarray):
     return np.degrees(np.arcsin(np.minimum(1.0, r_max / np.maximum(np.asarray(depth_m, np.float64), 1e-9))))
 
 
-def find_sun(radiance_acescg: np.ndarray, *, min_ratio: float = SUN_MIN_RATIO,
-             max_diameter_deg: float = SUN_MAX_DIAMETER_DEG, min_share: float = SUN_MIN_SHARE) -> dict | None:
-    """The sun cluster (module docstring), or None: ``mask`` (H, W) of the texels it takes,
+def find_sun(radiance_acescg: np.ndarray, depth_m: np.ndarray | None = None, *, min_ratio: float = SUN_MIN_RATIO,
+             max_diameter_deg: float = SUN_MAX_DIAMETER_DEG, min_share: float = SUN_MIN_SHARE,
+             min_depth_m: float = SUN_MIN_DEPTH_M) -> dict | None:
+    """The sun cluster (module docstring), or None; ``depth_m`` (any lat-long size) for the depth
+    test, skipped when None. Returns ``mask`` (H, W) of the texels it takes,
     ``fill_acescg`` (3,), ``direction`` (3,) unit world vector toward it, ``irradiance_acescg`` (3,)
     on a plane facing it (W m^-2 in the panorama's units), ``angle_deg``, ``share`` of the
     panorama's power, ``azimuth_deg`` (``atan2(x, z)``: 0 along +Z, 90 along +X) and ``elevation_deg``."""
@@ -110,6 +117,14 @@ def find_sun(radiance_acescg: np.ndarray, *, min_ratio: float = SUN_MIN_RATIO,
     max_sr = 2.0 * np.pi * (1.0 - np.cos(np.radians(max_diameter_deg) / 2.0))
     if core_sr > max_sr or power[best - 1] < min_share * total:
         return None
+    if depth_m is not None:
+        from depthlight_usd.core import image_io
+
+        depth = np.asarray(depth_m, np.float32)
+        if depth.shape != (height, width):
+            depth = image_io.resize_area(depth[:, :, None], width, height)[:, :, 0]
+        if float(np.median(depth[core])) < min_depth_m:
+            return None
     mask = _dilate_wrapped(core, 1)
     ring = _dilate_wrapped(mask, 2) & ~mask
     fill = np.median(radiance[ring], axis=0) if ring.any() else np.zeros(3)

@@ -374,7 +374,7 @@ def represent(depth_m, radiance_acescg, camera_height_m: float, face_budget: int
     far_m, found = np.inf, None
     if representation == "hybrid":
         far_m = analysis.far_depth_m(camera_height_m, focus, parallax_deg)
-        found = analysis.find_sun(radiance) if sun else None
+        found = analysis.find_sun(radiance, depth_m) if sun else None
         if found is not None:
             radiance = analysis.remove_sun(radiance, found)
     mesh = chosen.function(depth_m, camera_height_m, face_budget, radiance, focus, far_m, **method_options)
