@@ -23,6 +23,10 @@ import numpy as np
 
 from depthlight_usd.errors import InputFileError
 
+#: the eval spheres' radius (``scenes.sphere_usd``) and the gap kept between an object and the table
+EVAL_OBJECT_RADIUS_M = 0.25
+OBJECT_CLEARANCE_M = EVAL_OBJECT_RADIUS_M + 0.1
+
 
 @dataclass
 class World:
@@ -40,17 +44,56 @@ class World:
 def object_positions(r, fov_deg: float) -> dict:
     """Floor positions in view: ``near`` the window's side, ``far`` on the
     other, and ``shadowed``: on the camera's side of the table, in the shadow
-    it casts from the window and the lamp beyond it, when that spot is in view."""
+    it casts from the window and the lamp beyond it, when that spot is in view.
+
+    ``near`` and ``far`` sit 2.8 m ahead, or nearer along the same camera ray
+    (so at the same place in the image) where the table would hold or hide
+    them: an object inside the table or behind it is no test of lighting (the
+    truth renders the table over it; the composite cannot know the table).
+    Rooms 1, 5, 6, 7 and 8 put a sphere there at 2.8 m."""
     tan = np.tan(np.radians(fov_deg) / 2)
-    z = 2.8
-    x = 0.45 * z * tan
     side = r.window["side"]
-    positions = {"near": (side * x, 0.0, z), "far": (-side * x, 0.0, z)}
     table = r.table
+    camera = np.array([0.0, r.camera_height_m, 0.0])
+    lo = np.array([table["x_m"] - table["half_size_m"][0], 0.0, table["z_m"] - table["half_size_m"][2]])
+    hi = np.array([table["x_m"] + table["half_size_m"][0], 2.0 * table["half_size_m"][1],
+                   table["z_m"] + table["half_size_m"][2]])
+
+    def clear(x, z):
+        footprint = np.hypot(max(lo[0] - x, 0.0, x - hi[0]), max(lo[2] - z, 0.0, z - hi[2]))
+        if footprint < OBJECT_CLEARANCE_M:
+            return False
+        sights = [np.array([x + dx, y, z]) for dx in (-EVAL_OBJECT_RADIUS_M, 0.0, EVAL_OBJECT_RADIUS_M)
+                  for y in (EVAL_OBJECT_RADIUS_M, 2.0 * EVAL_OBJECT_RADIUS_M)]
+        return not any(_segment_meets_box(camera, p, lo, hi) for p in sights)
+
+    positions = {}
+    for name, sign in (("near", side), ("far", -side)):
+        for z in np.arange(2.8, 1.55, -0.1):
+            if clear(sign * 0.45 * z * tan, z):
+                break
+        positions[name] = (float(sign * 0.45 * z * tan), 0.0, float(round(z, 2)))
     sz = table["z_m"] - table["half_size_m"][2] - 0.35
     if sz > 2.3 and abs(table["x_m"]) < 0.7 * sz * tan:
         positions["shadowed"] = (float(table["x_m"]), 0.0, float(sz))
     return positions
+
+
+def _segment_meets_box(a, b, lo, hi) -> bool:
+    """Whether the segment ``a -> b`` passes through the axis-aligned box
+    ``[lo, hi]`` (the slab method: Kay and Kajiya 1986)."""
+    d = b - a
+    t_near, t_far = 0.0, 1.0
+    for k in range(3):
+        if abs(d[k]) < 1e-12:
+            if not lo[k] <= a[k] <= hi[k]:
+                return False
+            continue
+        t0, t1 = sorted(((lo[k] - a[k]) / d[k], (hi[k] - a[k]) / d[k]))
+        t_near, t_far = max(t_near, t0), min(t_far, t1)
+        if t_near > t_far:
+            return False
+    return True
 
 
 def procedural(seed: int, fov_deg: float) -> World:
