@@ -688,10 +688,11 @@ def test_a_nan_exr_names_the_users_file(tmp_path, capsys):
 
 
 def test_a_missing_texture_names_the_shots_file(shot, capsys):
-    (shot / layout.PANO_HDR).unlink()
+    # the texture the emitter's material emits (the render reads it, not pano_hdr.exr)
+    (shot / layout.PANO_EMISSION).unlink()
     code, _, err = _run_main(["render", str(shot)], capsys)
     assert code == 1
-    _one_line(err, str(shot / layout.PANO_HDR), "is missing")
+    _one_line(err, str(shot / layout.PANO_EMISSION), "is missing")
 
 
 def test_an_obj_with_a_nan_vertex_names_the_line(photo_file, tmp_path, capsys):

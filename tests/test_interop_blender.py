@@ -46,11 +46,12 @@ GLOSSY = {"colour": (0.9, 0.65, 0.3), "roughness": 0.3, "metallic": 1.0, "colour
 #: a sphere half metal, half dielectric (metallic is continuous), rough: a brushed blue-grey, where a
 #: single-scattering GGX metal would lose a fifth of its light (Cycles' multiscatter GGX keeps it)
 BRUSHED = {"colour": (0.3, 0.45, 0.7), "roughness": 0.6, "metallic": 0.5, "colour_space": "lin_rec709_scene"}
-#: render size and samples of both renderers: 480 x 320 (draft width), 64 spp over >= 150 fully covered
-#: pixels per object: Mitsuba's means with two seeds differ by 0.2 % (bunny) and 1 % (sphere), so the
-#: noise is a tenth of the bound below
+#: render size and samples of both renderers: 480 x 320 (draft width), 256 spp over >= 150 fully covered
+#: pixels per object. The glossy metal's highlight of the sample's light-fitted lamp is the noisiest term:
+#: at 64 spp its left/right ratio read 1.765 in Mitsuba against 1.500 in Cycles (and its mean 0.92x), at
+#: 256 spp 1.656 against 1.555 (mean 0.98-0.99x); the diffuse ball and the bunny moved by 1-3 %
 RESOLUTION = (480, 320)
-SPP = 64
+SPP = 256
 #: the issue's bound for a real renderer against ours, per object and channel
 AGREEMENT_REL = 0.10
 #: Blender colour spaces by the primaries of the pixels they mean (EXR ``chromaticities``, red x first)
