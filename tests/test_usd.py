@@ -128,8 +128,11 @@ def test_rerun_skips_unchanged_stages_and_redoes_changed_ones(shot_copy):
 
 
 def test_one_stage_alone_records_the_change(shot_copy):
-    result = depthlight_usd.run_stage("depth", shot_copy, options={"ceiling_height_m": 3.5}, log=lambda *_: None)
+    lines = []
+    result = depthlight_usd.run_stage("depth", shot_copy, options={"ceiling_height_m": 3.5},
+                                      log=lambda *a: lines.append(" ".join(map(str, a))))
     assert result["stages"][0]["stage"] == "depth" and not result["stages"][0]["skipped"]
+    assert any("ceiling 3.50 m above the floor" in line for line in lines), lines  # the default method says it
     assert "emitter" in result["stale"]
     from depthlight_usd.pipeline import load_params
 

@@ -285,7 +285,7 @@ def _compute(ctx):
                             **params.stage_options("depth"))
     ctx.write_exr(layout.DEPTH, depth, channels=["Z"], force_float=True)
     lines = [f"depth {float(depth.min()):.2f} .. {float(depth.max()):.2f} m"]
-    if params.method("depth") == "room-prior":  # the zenith ray meets the ceiling: c = h + depth there
+    if (params.method("depth") or METHODS.default) == "room-prior":  # the zenith ray meets the ceiling: c = h + depth
         lines.append(f"ceiling {params.camera_height_m + float(np.median(depth[0])):.2f} m above the floor")
     return lines
 
