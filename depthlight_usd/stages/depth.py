@@ -74,6 +74,9 @@ MIN_CEILING_COLUMNS = 16
 #: the highest ceiling above the camera the estimate may give (metres): a hall, not a sky
 MAX_CEILING_ABOVE_M = 10.0
 DEFAULT_CEILING_M = 2.7
+#: latitudes (degrees) searched for the floor/wall and the wall/ceiling lines
+FLOOR_SEARCH_LAT_DEG = (-75.0, -3.0)
+CEILING_SEARCH_LAT_DEG = (3.0, 75.0)
 
 
 def _strongest_edges(lum: np.ndarray, valid: np.ndarray, edge_contrast: float):
@@ -109,7 +112,7 @@ def _strongest_edges(lum: np.ndarray, valid: np.ndarray, edge_contrast: float):
 
 def _edge_inputs(pano_ldr: np.ndarray, mask: np.ndarray):
     """Luminance (display-encoded, lightly blurred), the row pairs both seen
-    and away from clipped lights, and each row edge's latitude (radians)."""
+    and away from clipped lights, and each row edge's latitude (degrees)."""
     height = mask.shape[0]
     lum = srgb_encode(acescg_to_rec709(pano_ldr)).mean(axis=-1)
     lum = ndimage.gaussian_filter(lum, sigma=EDGE_SIGMA_PX, mode=("nearest", "wrap"))
@@ -120,23 +123,13 @@ def _edge_inputs(pano_ldr: np.ndarray, mask: np.ndarray):
     return lum, valid, lat_edge_deg
 
 
-def detect_floor_boundary(pano_ldr: np.ndarray, mask: np.ndarray, *, edge_contrast: float = 3.0,
-                          search_lat_deg=(-75.0, -3.0)):
-    """Per column: latitude (radians) of the floor/wall boundary and a
-    confidence in [0, 1] (0 where nothing reliable was seen)."""
-    return _detect_boundary(pano_ldr, mask, edge_contrast, search_lat_deg)
-
-
-def detect_ceiling_boundary(pano_ldr: np.ndarray, mask: np.ndarray, *, edge_contrast: float = 3.0,
-                            search_lat_deg=(3.0, 75.0)):
-    """Per column: latitude (radians) of the wall/ceiling boundary and a
-    confidence in [0, 1], as :func:`detect_floor_boundary` above the horizon."""
-    return _detect_boundary(pano_ldr, mask, edge_contrast, search_lat_deg)
-
-
-def _detect_boundary(pano_ldr, mask, edge_contrast, search_lat_deg):
-    height = mask.shape[0]
-    lum, valid, lat_edge_deg = _edge_inputs(pano_ldr, mask)
+def _detect_boundary(edges, edge_contrast, search_lat_deg):
+    """Per column: latitude (radians) of the boundary line within
+    ``search_lat_deg`` (the floor/wall or the wall/ceiling line) and a
+    confidence in [0, 1] (0 where nothing reliable was seen), from
+    :func:`_edge_inputs`'s ``edges``."""
+    lum, valid, lat_edge_deg = edges
+    height = lum.shape[0]
     band = (lat_edge_deg > search_lat_deg[0]) & (lat_edge_deg < search_lat_deg[1])
     position, confidence = _strongest_edges(lum, valid & band[:, None], edge_contrast)
     return np.pi * (0.5 - position / height), confidence
@@ -210,7 +203,8 @@ def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | Non
             raise InvalidParameterError(f"depth option {name} must be a positive number of metres, got {value}")
     height, width = mask.shape
     h = float(camera_height_m)
-    lat_b, conf = detect_floor_boundary(pano_ldr, mask, edge_contrast=edge_contrast)
+    edges = _edge_inputs(pano_ldr, mask)  # one blur and light mask for the floor and the ceiling lines
+    lat_b, conf = _detect_boundary(edges, edge_contrast, FLOOR_SEARCH_LAT_DEG)
     lon = np.pi * (1.0 - 2.0 * (np.arange(width) + 0.5) / width)
     r_det = np.clip(h / np.tan(np.maximum(-lat_b, 1e-3)), MIN_WALL_M, max_wall_m)
     good = conf > 0
@@ -232,7 +226,7 @@ def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | Non
         r = r_box
     r = np.clip(r, MIN_WALL_M, far_m)
     if ceiling_height_m is None:
-        lat_c, conf_c = detect_ceiling_boundary(pano_ldr, mask, edge_contrast=edge_contrast)
+        lat_c, conf_c = _detect_boundary(edges, edge_contrast, CEILING_SEARCH_LAT_DEG)
         ceiling_height_m = estimate_ceiling_m(lat_c, np.where(good, conf_c, 0.0), r, h) or DEFAULT_CEILING_M
     ceiling = ceiling_height_m if ceiling_height_m > h else None
     return layout_depth(r, height, h, ceiling, far_m)
