@@ -52,3 +52,52 @@ def test_every_object_is_seen_whole_and_clear_of_the_table(seed):
         t = np.where(np.array(hit.is_valid()), np.array(hit.t), np.inf)
         # a position where the table was was moved toward the camera (rooms 1, 2, 5-8), so every point is seen
         assert (t >= dist - 1e-3).all(), (name, centre, int((t < dist - 1e-3).sum()))
+
+
+def _hall_xml(path):
+    """A floor at y = 0 under a camera 1.6 m up looking along -Z, and a platform 0.6 m high on the
+    image's right (world +X: the camera looks along -Z, so its right is +X; the project's +X is the
+    image's left)."""
+    path.write_text("""<scene version="3.0.0">
+    <sensor type="perspective"><float name="fov" value="70"/>
+        <transform name="to_world"><lookat origin="0, 1.6, 0" target="0, 1.6, -1" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/></film>
+    </sensor>
+    <emitter type="constant"/>
+    <shape type="rectangle"><transform name="to_world"><scale value="20"/><rotate x="1" angle="-90"/></transform>
+        <bsdf type="diffuse"/></shape>
+    <shape type="cube"><transform name="to_world"><scale x="2.85" y="0.3" z="5"/><translate x="3.15" y="0.3" z="-7"/>
+        </transform><bsdf type="diffuse"/></shape>
+</scene>""")
+    return path
+
+
+def test_xml_positions_stand_on_their_floor_and_the_camera_on_its_own(tmp_path):
+    """The camera's height is over the floor below it, not the median of the floors the objects land
+    on (one of them a platform); each position keeps its own floor's height."""
+    world = worlds.from_xml(_hall_xml(tmp_path / "hall.xml"))
+    assert world.frame.camera_height_m == pytest.approx(1.6, abs=1e-3)
+    assert world.positions["left"][1] == pytest.approx(0.0, abs=1e-3)
+    assert world.positions["right"][1] == pytest.approx(0.6, abs=1e-3)
+
+
+def test_a_sphere_behind_a_screen_or_against_a_wall_is_not_a_position():
+    """A floor spot the camera sees under a hanging screen hides a sphere resting there; a spot at a
+    wall's foot puts the sphere into the wall: neither is a position. The open floor is."""
+    import mitsuba as mi
+
+    from depthlight_usd.render.variant import choose_variant
+
+    choose_variant(log=lambda *_: None)
+
+    def cube(centre, half):
+        return {"type": "cube", "to_world": mi.ScalarTransform4f().translate(centre).scale(half)}
+
+    scene = mi.load_dict({"type": "scene",
+                          "screen": cube([0.0, 1.56, -4.0], [1.0, 1.44, 0.02]),   # from 0.12 m up to 3 m, 4 m ahead
+                          "wall": cube([0.0, 1.5, -9.0], [5.0, 1.5, 0.05])})      # a wall 8.95 m ahead
+    camera = np.array([0.0, 1.6, 0.0])
+    assert worlds._sphere_in_sight(scene, camera, [0.0, 0.0, -3.0])        # in front of the screen
+    assert not worlds._sphere_in_sight(scene, camera, [0.0, 0.0, -4.4])    # just behind it: hidden
+    assert not worlds._sphere_in_sight(scene, camera, [3.0, 0.0, -8.8])    # in the wall (and hidden)
+    assert worlds._sphere_in_sight(scene, camera, [3.0, 0.0, -3.0])        # beside the screen, open floor

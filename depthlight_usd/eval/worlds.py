@@ -10,8 +10,12 @@ An XML scene's camera is its first sensor, levelled: its forward direction
 projected on the horizontal plane (+Y up), its field of view the sensor's.
 Object positions are where camera rays through NDC ``x = +-0.3`` (left and
 right) and the highest ``y`` in ``-0.45 .. -0.95`` that does meet an
-upward-facing surface (the floor) land; the camera's height ``h`` is its
-height above that floor, the plate's aspect the sensor film's.
+upward-facing surface (the floor) land, where a sphere resting there is free
+of the scene's geometry and in the camera's sight (:func:`_sphere_in_sight`);
+the camera's height ``h`` is its height above the floor straight below it
+(or, where there is none, the median of those the positions land on), the
+plate's aspect the sensor film's. A position on a raised floor (the modern
+hall's platform) keeps its height: the object rests there.
 """
 
 from __future__ import annotations
@@ -118,6 +122,51 @@ def courtyard(fov_deg: float) -> World:
                  positions, seed=0, unseen_light=False)
 
 
+def _first_hit(scene, origin, direction, max_m: float = float("inf")):
+    """``(point, normal)`` where the ray from ``origin`` along the unit ``direction`` first meets
+    the Mitsuba scene within ``max_m``, or None."""
+    import mitsuba as mi
+
+    ray = mi.Ray3f(mi.Point3f(*map(float, origin)), mi.Vector3f(*map(float, direction)))
+    if np.isfinite(max_m):
+        ray.maxt = float(max_m)
+    hit = scene.ray_intersect(ray)
+    if not bool(np.array(hit.is_valid()).ravel()[0]):
+        return None
+    return np.array(hit.p, dtype=np.float64).ravel(), np.array(hit.n, dtype=np.float64).ravel()
+
+
+#: the share of the sphere's sight lines (centre, top, left, right) that must reach it from the camera
+SIGHT_SHARE = 0.75
+
+
+def _sphere_in_sight(scene, origin, floor_point) -> bool:
+    """Whether an eval sphere resting at ``floor_point`` (scene coordinates, +Y up) is free of the
+    scene's geometry (no surface within its radius along the six axes from its centre) and seen by
+    the camera at ``origin``: the lines of sight to its centre, its top and its sides at half the
+    radius are unblocked in at least ``SIGHT_SHARE`` of them. A spot the floor ray reaches may still
+    hide the sphere (under a stair, behind a low rail): the modern hall's left position once covered
+    one pixel of the plate, whose error said nothing of the lighting."""
+    radius = EVAL_OBJECT_RADIUS_M
+    centre = np.asarray(floor_point, np.float64) + np.array([0.0, radius, 0.0])
+    for axis in np.vstack([np.eye(3), -np.eye(3)]):
+        if axis[1] < 0:
+            continue  # the floor it rests on
+        if _first_hit(scene, centre, axis, radius) is not None:
+            return False
+    to_centre = centre - origin
+    side = np.cross(to_centre, [0.0, 1.0, 0.0])
+    side /= max(np.linalg.norm(side), 1e-12)
+    targets = [centre, centre + [0.0, 0.5 * radius, 0.0], centre + 0.5 * radius * side, centre - 0.5 * radius * side]
+    seen = 0
+    for target in targets:
+        gap = target - origin
+        length = float(np.linalg.norm(gap))
+        # blocked when the scene meets the line well before the sphere's surface near the target
+        seen += _first_hit(scene, origin, gap / length, length - radius) is None
+    return seen >= SIGHT_SHARE * len(targets)
+
+
 def from_xml(path) -> World:
     import mitsuba as mi
 
@@ -156,14 +205,22 @@ def from_xml(path) -> World:
         for y_ndc in np.linspace(-0.45, -0.95, 11):  # the highest row below the centre that sees floor
             d_ours = np.array([x_ndc * tan, y_ndc * tan * aspect, 1.0])
             d = (d_ours / np.linalg.norm(d_ours)) @ rotation.T
-            hit = scene.ray_intersect(mi.Ray3f(mi.Point3f(*map(float, origin)), mi.Vector3f(*map(float, d))))
-            if bool(np.array(hit.is_valid()).ravel()[0]) and float(np.array(hit.n).ravel()[1]) > 0.8:
-                floor_hits[name] = np.array(hit.p, dtype=np.float64).ravel()
+            hit = _first_hit(scene, origin, d)
+            if hit is not None and hit[1][1] > 0.8 and _sphere_in_sight(scene, origin, hit[0]):
+                floor_hits[name] = hit[0]
                 break
     if not floor_hits:
         raise InputFileError(f"no floor in view of the camera of {path} to put objects on")
-    # the camera's height above the floor it sees (the camera may stand outside the room, as in the Cornell box)
-    height = float(origin[1] - np.median([p[1] for p in floor_hits.values()]))
+    # the camera's height above the floor it stands on; where nothing is below it (it may stand outside
+    # the room, as in the Cornell box), above the floor it sees. Not the floor the objects land on: in the
+    # modern hall the right position is on a platform 0.61 m up, and the median of the two made the
+    # camera 1.34 m high against its true 1.65 m (every estimated distance 0.81x its truth)
+    below = _first_hit(scene, origin, up * -1.0)
+    if below is not None and below[1][1] > 0.8:
+        floor_y = float(below[0][1])
+    else:
+        floor_y = float(np.median([p[1] for p in floor_hits.values()]))
+    height = float(origin[1] - floor_y)
     frame = Frame(origin, rotation, height)
     positions = {}
     for name, p_scene in floor_hits.items():
