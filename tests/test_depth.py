@@ -90,6 +90,15 @@ def test_the_ceiling_height_comes_from_the_wall_ceiling_line():
     assert CAMERA_M + float(np.median(given[0])) == pytest.approx(2.7, rel=1e-4)
 
 
+def test_a_given_ceiling_at_or_below_the_camera_is_refused():
+    # a ceiling under the camera is a typo (metres above the floor, not above the camera); it once
+    # made an open room whose note read "ceiling 101.20 m above the floor"
+    true, ldr, dirs, mask = _room_photo(3.0, 0.3)
+    for bad in (0.5, CAMERA_M):
+        with pytest.raises(InvalidParameterError, match="not above the camera"):
+            depth.room_prior(ldr, mask, CAMERA_M, ceiling_height_m=bad)
+
+
 def test_a_photo_without_a_ceiling_line_keeps_the_default_ceiling():
     true, ldr, dirs, mask = _room_photo(3.0, 0.3)  # the ceiling as bright as the walls: no line to see
     est = depth.room_prior(ldr, mask, CAMERA_M)

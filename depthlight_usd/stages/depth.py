@@ -3,7 +3,8 @@ panorama pixel. Writes ``textures/depth.exr`` (one channel ``Z``, float).
 
 Method ``room-prior`` (default)
     The room is a floor at y = 0 (the camera at height h above it), a
-    ceiling at ``ceiling_height_m`` (none when the camera is at or above it)
+    ceiling at ``ceiling_height_m`` (a given one must be above the camera; the
+    estimate's 2.7 m fallback is dropped when the camera is at or above it)
     and vertical walls whose horizontal distance ``r(phi)`` depends on the
     azimuth. A ray of latitude ``lat`` and azimuth ``phi`` hits::
 
@@ -74,6 +75,8 @@ MIN_CEILING_COLUMNS = 16
 #: the highest ceiling above the camera the estimate may give (metres): a hall, not a sky
 MAX_CEILING_ABOVE_M = 10.0
 DEFAULT_CEILING_M = 2.7
+#: the room prior's farthest distance (metres): what lies beyond (a sky, an open ceiling) is put there
+FAR_M = 100.0
 #: latitudes (degrees) searched for the floor/wall and the wall/ceiling lines
 FLOOR_SEARCH_LAT_DEG = (-75.0, -3.0)
 CEILING_SEARCH_LAT_DEG = (3.0, 75.0)
@@ -196,13 +199,16 @@ def layout_depth(wall_m_per_column: np.ndarray, height_px: int, camera_height_m:
 
 @METHODS.register("room-prior", "floor + ceiling + walls fitted to the floor/wall and wall/ceiling lines, scaled by camera height")
 def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | None = None, wall_distance_m: float = 3.0,
-               far_m: float = 100.0, edge_contrast: float = 3.0, max_wall_m: float = 30.0, depth_file=None):
+               far_m: float = FAR_M, edge_contrast: float = 3.0, max_wall_m: float = 30.0, depth_file=None):
     """See the module docstring. Returns ``(H, W)`` metres."""
     for name, value in (("ceiling_height_m", ceiling_height_m), ("wall_distance_m", wall_distance_m), ("far_m", far_m)):
         if value is not None and not (np.isfinite(value) and value > 0):
             raise InvalidParameterError(f"depth option {name} must be a positive number of metres, got {value}")
     height, width = mask.shape
     h = float(camera_height_m)
+    if ceiling_height_m is not None and ceiling_height_m <= h:
+        raise InvalidParameterError(f"--ceiling-height {ceiling_height_m:g} m is not above the camera ({h:g} m above the "
+                                    "floor): give the ceiling's height above the floor, higher than --camera-height")
     edges = _edge_inputs(pano_ldr, mask)  # one blur and light mask for the floor and the ceiling lines
     lat_b, conf = _detect_boundary(edges, edge_contrast, FLOOR_SEARCH_LAT_DEG)
     lon = np.pi * (1.0 - 2.0 * (np.arange(width) + 0.5) / width)
@@ -280,7 +286,10 @@ def _compute(ctx):
     ctx.write_exr(layout.DEPTH, depth, channels=["Z"], force_float=True)
     lines = [f"depth {float(depth.min()):.2f} .. {float(depth.max()):.2f} m"]
     if (params.method("depth") or METHODS.default) == "room-prior":  # the zenith ray meets the ceiling: c = h + depth
-        lines.append(f"ceiling {params.camera_height_m + float(np.median(depth[0])):.2f} m above the floor")
+        zenith_m = float(np.median(depth[0]))
+        far_m = float(params.stage_options("depth").get("far_m", FAR_M))
+        lines.append(f"no ceiling below the far distance ({far_m:g} m): open above" if zenith_m >= far_m * (1 - 1e-6)
+                     else f"ceiling {params.camera_height_m + zenith_m:.2f} m above the floor")
     return lines
 
 
