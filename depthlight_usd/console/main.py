@@ -192,7 +192,9 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
                    help="what the HDR model takes (default: its metadata, else srgb)")
     p.add_argument("--depth-model", help="ONNX depth model for --depth-method onnx (Depth Anything V2 contract)")
     p.add_argument("--light-gain", type=float, help="hdr: peak gain of a clipped light of 0.01 sr (default 20)")
-    p.add_argument("--ceiling-height", type=float, help="depth: ceiling height above the floor in metres, above --camera-height (default: from the wall/ceiling line in the photo, else 2.7)")
+    p.add_argument("--ceiling-height", type=float,
+                   help="depth: ceiling height above the floor in metres, above --camera-height "
+                        "(default: from the wall/ceiling line in the photo, else 2.7)")
     p.add_argument("--set", dest="options", action="append", type=_option, default=[], metavar="STAGE.KEY=VALUE",
                    help="any method option, e.g. --set emitter.dome=true --set depth.wall_distance_m=4")
     p.add_argument("--force", action="store_true", help="update an existing shot folder (unchanged stages skip)")
