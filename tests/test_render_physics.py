@@ -286,6 +286,13 @@ def test_object_sampling_favours_the_lamp_beside_the_object(tmp_path):
     point = np.array([0.8, 1.0, 1.6]) + 0.4 * normal
     objects = _direct_light_estimates(shot, "objects", point, normal)
     texture = _direct_light_estimates(shot, "texture", point, normal)
+    # a few samples come back NaN from Mitsuba's emitter sampling on some CPUs: on an AMD EPYC 2-27 in
+    # 10^5 (texture) and 0-4 (objects), varying from run to run; none on the Xeon this was written on.
+    # Mitsuba's film drops a non-finite sample, and so does this estimate; more than 1 in 10^3 would be
+    # a sampling bug, not noise
+    for estimates in (objects, texture):
+        assert np.mean(~np.isfinite(estimates)) < 1e-3
+    objects, texture = objects[np.isfinite(objects)], texture[np.isfinite(texture)]
     print("mean, relative std: objects", objects.mean(), objects.std() / objects.mean(),
           "texture", texture.mean(), texture.std() / texture.mean())
     # 1e5 samples: each mean's standard error is < 0.5 %; 2 % allows for both
