@@ -12,10 +12,20 @@ one width and one spp for all (so seconds and noise compare), and
 composites. Per configuration and preset: object RMSE (pixels the sphere
 covers fully) and shadow RMSE (the truth's shadow region near the object)
 of the composite against the truth, the shadow direction error, the
-render stage's seconds, the emitter's faces, and the emitter's layer bytes
+render's seconds, the emitter's faces, and the emitter's layer bytes
 (``layers/emitter.usda`` + ``layers/emitter_geometry.usdc``); for a world
 with a sun, the distant light's irradiance against the true sun's. A PNG
 plots object RMSE against render seconds.
+
+Render seconds
+    The render stage's own seconds hold Mitsuba's kernel compilation and
+    scene setup, which dominate a small render. After the pipeline runs
+    (which compile each configuration's kernels once), every shot of a
+    world is described and rendered again in this process ``repeats``
+    times, the configurations interleaved within each repeat (so a change
+    of machine load falls on all of them alike), and the median is
+    reported, with the speed-up ``uniform / adaptive-hybrid`` per world and
+    preset.
 """
 
 from __future__ import annotations
@@ -30,8 +40,14 @@ from depthlight_usd.core import layout
 
 #: configuration name -> (emitter method, representation)
 CONFIGS = {"uniform": ("uniform", "mesh"), "adaptive-hybrid": ("adaptive", "hybrid")}
-SETTINGS = {"width_px": 160, "spp": 64, "truth_spp": 256, "pano_px": 1024, "pano_spp": 64, "fov_deg": 80.0,
-            "seeds": (1, 2), "courtyard": True}
+#: ``width_px``: the draft preset's render width, where the render itself outweighs Mitsuba's kernel
+#: compilation and scene setup (at 160 px they were most of the render stage's seconds and the speed-up
+#: read 1.06x where 480 px gave 1.44-1.50x in the rooms); ``repeats``: timed renders per shot (module docstring)
+SETTINGS = {"width_px": 480, "spp": 64, "truth_spp": 256, "pano_px": 1024, "pano_spp": 64, "fov_deg": 80.0,
+            "seeds": (1, 2), "courtyard": True, "repeats": 3}
+#: the presets compared by default: ``final`` (400k uniform faces) adds a third of the run and nothing the
+#: targets, stated at preview, need
+DEFAULT_PRESETS = ("draft", "preview")
 
 
 def _world_truth(world, settings, case: Path) -> dict:
@@ -67,12 +83,28 @@ def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     seconds = {s["stage"]: s["seconds"] for s in result["stages"]}
     record = read_layer_record(shot / layout.EMITTER_LAYER)
     layer_bytes = sum((shot / rel).stat().st_size for rel in (layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY))
-    return {"shot": shot, "render_s": seconds["render"], "emitter_s": seconds["emitter"],
+    return {"shot": shot, "preset": preset, "render_stage_s": seconds["render"], "emitter_s": seconds["emitter"],
             "total_s": time.perf_counter() - start, "faces": record["result"]["faces"], "layer_bytes": layer_bytes,
-            "analysis": record["result"]}
+            "analysis": record["result"], "render_repeats_s": []}
 
 
-def bench_adaptive(out, *, presets=("draft", "preview", "final"), settings=None, plot=None, printer=print) -> dict:
+def _time_renders(runs: dict, resolution, settings) -> None:
+    """Describe and render every shot of ``runs`` again ``settings["repeats"]`` times, the shots
+    interleaved within each repeat; appends the seconds to each run's ``render_repeats_s``."""
+    from depthlight_usd.core.presets import get_preset
+    from depthlight_usd.render.passes import render_passes
+    from depthlight_usd.usd.scene import describe_shot, open_shot
+
+    for _ in range(int(settings["repeats"])):
+        for run in runs.values():
+            start = time.perf_counter()
+            shot = describe_shot(open_shot(run["shot"] / layout.SHOT), resolution=resolution, spp=settings["spp"],
+                                 max_depth=get_preset(run["preset"]).max_depth)
+            render_passes(shot, log=lambda *_: None)
+            run["render_repeats_s"].append(time.perf_counter() - start)
+
+
+def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, printer=print) -> dict:
     """Run the comparison (module docstring); writes ``results.json`` into ``out`` and returns the rows."""
     from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.eval import metrics, scenes
@@ -98,6 +130,7 @@ def bench_adaptive(out, *, presets=("draft", "preview", "final"), settings=None,
         obj_spec = ObjectSpec(str(obj_file), at, obj_scale)
         runs = {(name, preset): _run(world, case, name, preset, obj_spec, settings)
                 for preset in presets for name in CONFIGS}
+        _time_renders(runs, truth["resolution"], settings)
         reference = runs[("uniform", presets[0])]["shot"]
         described = describe_shot(open_shot(reference))
         with_objects = scenes.render_view({**world.shapes, **scene_frame_objects(described, world.frame)}, world.frame,
@@ -125,7 +158,9 @@ def bench_adaptive(out, *, presets=("draft", "preview", "final"), settings=None,
                    "shadow_rmse": float(np.sqrt(np.mean((comp - true_comp)[shadow_px] ** 2))) if shadow_px.any()
                    else float("nan"),
                    "shadow_direction_deg": metrics.shadow_direction_error_deg(est_shadow, true_shadow, contact),
-                   **{k: run[k] for k in ("render_s", "emitter_s", "total_s", "faces", "layer_bytes")},
+                   "render_s": float(np.median(run["render_repeats_s"])) if run["render_repeats_s"]
+                   else run["render_stage_s"], "render_repeats_s": run["render_repeats_s"],
+                   **{k: run[k] for k in ("render_stage_s", "emitter_s", "total_s", "faces", "layer_bytes")},
                    "far_share": run["analysis"]["far_share"]}
             sun = run["analysis"].get("sun")
             if sun_truth is not None and sun is not None:
@@ -152,24 +187,50 @@ def _mean(rows, key):
     return float(values.mean()) if values.size else float("nan")
 
 
-def _print_table(rows, presets, settings, printer) -> None:
-    printer(f"emitter representation, {settings['width_px']} px wide, {settings['spp']} spp for every render, "
-            f"true panorama and depth; means over {len({r['world'] for r in rows})} worlds")
-    printer(f"{'preset':<8}{'config':<17}{'obj RMSE':>10}{'shd RMSE':>10}{'shd deg':>9}{'render s':>10}"
-            f"{'faces':>9}{'layer KB':>10}")
+def _relative(value, reference) -> float:
+    """``value / reference - 1`` in percent (nan without a reference)."""
+    return 100.0 * (value / reference - 1.0) if np.isfinite(reference) and reference > 0 else float("nan")
+
+
+def _table_lines(rows, presets, label) -> list:
+    """The table of ``rows`` (one world, or every world through their means) under the title ``label``:
+    per preset and configuration, the errors and their change against the same preset's uniform mesh
+    and against the uniform ``preview`` mesh (the issue's reference), the median render seconds and the
+    speed-up over the same preset's uniform mesh, the faces and their share of the uniform preview's."""
+    def mean(preset, name, key):
+        return _mean([r for r in rows if r["preset"] == preset and r["config"] == name], key)
+
+    ref = "preview" if "preview" in presets else presets[0]
+    lines = [label, f"{'preset':<8}{'config':<17}{'obj RMSE':>9}{'vs uni':>8}{'vs uni-' + ref[:4]:>10}"
+                    f"{'shd RMSE':>9}{'vs uni':>8}{'shd deg':>8}{'render s':>9}{'speed':>7}{'faces':>8}"
+                    f"{'% ' + ref[:4]:>7}{'KB':>7}"]
+    ref_obj, ref_faces = mean(ref, "uniform", "objects_rmse"), mean(ref, "uniform", "faces")
     for preset in presets:
+        uni = {k: mean(preset, "uniform", k) for k in ("objects_rmse", "shadow_rmse", "render_s")}
         for name in CONFIGS:
-            sub = [r for r in rows if r["preset"] == preset and r["config"] == name]
-            printer(f"{preset:<8}{name:<17}{_mean(sub, 'objects_rmse'):>10.4f}{_mean(sub, 'shadow_rmse'):>10.4f}"
-                    f"{_mean(sub, 'shadow_direction_deg'):>9.1f}{_mean(sub, 'render_s'):>10.2f}"
-                    f"{_mean(sub, 'faces'):>9.0f}{_mean(sub, 'layer_bytes') / 1024:>10.1f}")
-    printer("per world:")
-    for r in rows:
-        extra = (f", sun {r['sun_direction_error_deg']:.2f} deg off, energy x{r['sun_energy_ratio']:.2f}"
-                 if "sun_energy_ratio" in r else "")
-        printer(f"  {r['world']:<18}{r['preset']:<8}{r['config']:<17} obj {r['objects_rmse']:.4f} shd "
-                f"{r['shadow_rmse']:.4f} dir {r['shadow_direction_deg']:.1f} deg, render {r['render_s']:.2f} s, "
-                f"{r['faces']} faces, far {100 * r['far_share']:.0f} %{extra}")
+            obj, shd, sec = (mean(preset, name, k) for k in ("objects_rmse", "shadow_rmse", "render_s"))
+            faces = mean(preset, name, "faces")
+            lines.append(f"{preset:<8}{name:<17}{obj:>9.4f}{_relative(obj, uni['objects_rmse']):>+7.1f}%"
+                         f"{_relative(obj, ref_obj):>+9.1f}%{shd:>9.4f}{_relative(shd, uni['shadow_rmse']):>+7.1f}%"
+                         f"{mean(preset, name, 'shadow_direction_deg'):>8.1f}{sec:>9.2f}{uni['render_s'] / sec:>6.2f}x"
+                         f"{faces:>8.0f}{100.0 * faces / ref_faces:>6.1f}%{mean(preset, name, 'layer_bytes') / 1024:>7.0f}")
+    return lines
+
+
+def _print_table(rows, presets, settings, printer) -> None:
+    worlds = list(dict.fromkeys(r["world"] for r in rows))
+    printer(f"emitter representation, {settings['width_px']} px wide, {settings['spp']} spp for every render, "
+            f"true panorama and depth; render s: median of {settings['repeats']} renders in one process, "
+            f"the shots interleaved")
+    for world in worlds:
+        for line in _table_lines([r for r in rows if r["world"] == world], presets, f"{world}:"):
+            printer(line)
+        suns = [r for r in rows if r["world"] == world and "sun_energy_ratio" in r]
+        for r in suns:
+            printer(f"  sun ({r['preset']}, {r['config']}): {r['sun_direction_error_deg']:.2f} deg off, "
+                    f"energy x{r['sun_energy_ratio']:.2f}")
+    for line in _table_lines(rows, presets, f"mean over {len(worlds)} worlds:"):
+        printer(line)
 
 
 def _plot(rows, presets, path) -> None:

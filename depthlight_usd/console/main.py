@@ -502,9 +502,10 @@ def _cmd_bench(args) -> int:
 
         bench_sequence(args.work, log=LOGGER.info)
     if args.adaptive:
-        from depthlight_usd.bench.adaptive import bench_adaptive
+        from depthlight_usd.bench.adaptive import DEFAULT_PRESETS, bench_adaptive
 
-        bench_adaptive(args.bench_out, presets=presets, plot=str(Path(args.bench_out) / "error_vs_time.png"))
+        bench_adaptive(args.bench_out, presets=args.preset or DEFAULT_PRESETS, settings={"repeats": args.repeats},
+                       plot=str(Path(args.bench_out) / "error_vs_time.png"))
     if args.stages or not (args.render or args.lights or args.onnx or args.sequence
                                or args.adaptive):
         from depthlight_usd.bench.stages import bench_stages
@@ -705,7 +706,8 @@ def _add_bench_parser(sub) -> argparse.ArgumentParser:
     b.add_argument("--adaptive", action="store_true",
                    help="the uniform emitter mesh against the adaptive one with the hybrid representation (dome, "
                         "sun) per preset on the scenes suite's worlds, true panorama and depth: object / shadow RMSE, "
-                        "render seconds at equal spp, faces, layer bytes, with a plot (about 10 min on 2 cores)")
+                        "render seconds at equal spp (480 px, median of --repeats renders), faces, layer bytes, "
+                        "with a plot; draft and preview unless --preset says (about 15 min on 2 cores)")
     b.add_argument("--out", dest="bench_out", default="bench/adaptive",
                    help="--adaptive: folder for the worlds' shots and results.json (default bench/adaptive)")
     b.add_argument("--shot", help="shot for --lights")
