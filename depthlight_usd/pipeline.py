@@ -188,7 +188,8 @@ def validate(params: ShotParams) -> ShotParams:
         name = obj.name or _prim_name(opath.stem)
         if any(o.name == name for o in objects):
             name = f"{name}_{i + 1}"
-        objects.append(ObjectSpec(str(opath.resolve()), at, float(obj.scale), float(obj.rotate_y_deg), name))
+        objects.append(ObjectSpec(str(opath.resolve()), at, float(obj.scale), float(obj.rotate_y_deg), name,
+                                  bool(obj.floating)))
     depth_file = None
     if params.depth_file:
         dpath = Path(params.depth_file).expanduser()

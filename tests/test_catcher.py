@@ -78,3 +78,55 @@ def test_catcher_grid_is_as_coarse_as_the_tolerance_allows():
     # counter-clockwise seen from +Y: every normal points up
     tri = fine[0][fine[1]]
     assert (np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 1] > 0).all()
+
+
+def _bounds(base, size_m, floating):
+    base = np.asarray(base, np.float64)
+    half = np.array([size_m / 2, 0.0, size_m / 2])
+    return (base - half, base + half + np.array([0.0, size_m, 0.0]), floating)
+
+
+def test_a_floating_object_gets_no_catcher_of_its_own_but_the_table_below_catches_its_shadow():
+    pts, n = _cloud_with_table()
+    bounds = {"/World/Objects/Held": _bounds((0.0, 0.75, 2.0), 0.2, False),
+              "/World/Objects/Drone": _bounds((0.1, 1.0, 2.1), 0.2, True)}
+    groups, unreached = catcher.plan_catchers(bounds, pts, n, support_gap_m=0.05, min_half_size_m=1.0)
+    assert unreached == []
+    assert [(g["kind"], [o[0].split("/")[-1] for o in g["objects"]]) for g in groups] == [
+        ("surface", ["Held", "Drone"])]                       # one catcher: the table, no placed one at 1.0 m
+    assert groups[0]["height_m"] == pytest.approx(0.75, abs=0.01)
+    # the table's catcher reaches as far as the drone's top is above it (0.45 m), not its own height (0.2 m)
+    assert groups[0]["half_size_m"] >= 0.45
+    # the same object not marked floating is put on a catcher at its base
+    bounds["/World/Objects/Drone"] = bounds["/World/Objects/Drone"][:2] + (False,)
+    kinds = sorted(g["kind"] for g in catcher.plan_catchers(bounds, pts, n, support_gap_m=0.05,
+                                                            min_half_size_m=1.0)[0])
+    assert kinds == ["placed", "surface"]
+
+
+def test_a_floating_object_beyond_its_shadows_reach_has_no_catcher():
+    pts, n = _cloud_with_table()
+    size = 0.1                                   # bounding radius 0.087 m: reach 0.87 m above the floor
+    radius = 0.5 * size * np.sqrt(3.0)
+    reach = catcher.FLOATING_REACH_RADII * radius
+    near = {"/World/Objects/Low": _bounds((1.5, reach - size / 2 - 0.02, 2.0), size, True)}
+    far = {"/World/Objects/High": _bounds((1.5, reach - size / 2 + 0.02, 2.0), size, True)}
+    groups, unreached = catcher.plan_catchers(near, pts, n, support_gap_m=0.05, min_half_size_m=1.0)
+    assert [g["kind"] for g in groups] == ["floor"] and unreached == []
+    groups, unreached = catcher.plan_catchers(far, pts, n, support_gap_m=0.05, min_half_size_m=1.0)
+    assert groups == [] and [u[0] for u in unreached] == ["/World/Objects/High"]
+    assert unreached[0][2] == pytest.approx(reach)
+
+
+def test_the_floating_attribute_is_read_from_the_object_prim(tmp_path):
+    from pxr import Sdf, Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "objects.usda"))
+    for name, floating in (("A", None), ("B", True), ("C", False)):
+        xform = UsdGeom.Xform.Define(stage, f"/World/Objects/{name}")
+        UsdGeom.Cube.Define(stage, f"/World/Objects/{name}/Cube").CreateSizeAttr(0.2)
+        if floating is not None:
+            xform.GetPrim().CreateAttribute(catcher.FLOATING_ATTR, Sdf.ValueTypeNames.Bool, custom=True).Set(floating)
+    stage.GetRootLayer().Save()
+    bounds = catcher.object_bounds(tmp_path / "objects.usda")
+    assert {path.split("/")[-1]: b[2] for path, b in bounds.items()} == {"A": False, "B": True, "C": False}

@@ -68,6 +68,12 @@ def test_negative_numbers_are_option_values():
     assert args.options == [("depth", "x", -3)]
 
 
+def test_floating_marks_the_object_it_follows():
+    args = build_parser().parse_args(["run", "p.jpg", "--out", "o", "--object", "a.ply", "--object", "b.ply",
+                                      "--floating", "--at", "0,1.5,2"])
+    assert args.objects == [{"path": "a.ply"}, {"path": "b.ply", "floating": True, "at_m": (0.0, 1.5, 2.0)}]
+
+
 def test_only_values_of_options_that_take_one_are_joined():
     parser = argparse.ArgumentParser()
     parser.add_argument("input")

@@ -42,6 +42,23 @@ def test_zup_centimetre_asset_is_converted_and_rests_on_its_base(tmp_path, photo
     np.testing.assert_allclose([(lo[0] + hi[0]) / 2, lo[1], (lo[2] + hi[2]) / 2], [0.3, 0.0, 2.0], atol=1e-6)
 
 
+def test_a_floating_object_is_marked_on_its_prim_and_its_shadow_goes_to_the_floor_catcher(tmp_path, photo_file):
+    asset = _zup_cm_cube(tmp_path / "box.usda")
+    out = tmp_path / "shot"
+    depthlight_usd.run_shot(photo_file, out=out, camera_height_m=1.2, quality="draft", log=lambda *_: None,
+                            objects=[depthlight_usd.ObjectSpec(str(asset), (0.3, 0.0, 2.0), 2.0, name="standing"),
+                                     depthlight_usd.ObjectSpec(str(asset), (-0.3, 0.6, 2.0), 2.0, name="flying",
+                                                               floating=True)])
+    stage = Usd.Stage.Open(str(out / "shot.usda"))
+    assert stage.GetPrimAtPath("/World/Objects/flying").GetAttribute("depthlight:floating").Get() is True
+    assert not stage.GetPrimAtPath("/World/Objects/standing").GetAttribute("depthlight:floating")
+    catchers = stage.GetPrimAtPath("/World/DepthLight/ShadowCatchers")
+    meshes = {p.GetName(): p for p in catchers.GetChildren() if p.IsA(UsdGeom.Mesh)}
+    assert list(meshes) == ["Floor"]                  # no placed catcher 0.6 m up under the flying box
+    targets = meshes["Floor"].GetRelationship("depthlight:objects").GetTargets()
+    assert sorted(str(t) for t in targets) == ["/World/Objects/flying", "/World/Objects/standing"]
+
+
 @pytest.mark.skipif(not (SHARED_DATA / "usd" / "Teapot" / "Teapot.usd").exists(), reason="../shared/data absent")
 def test_multi_layer_usd_asset_is_localized(tmp_path, photo_file):
     out = tmp_path / "shot"

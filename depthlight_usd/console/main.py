@@ -128,7 +128,7 @@ def _option(text: str):
 
 
 class _ObjectAction(argparse.Action):
-    """``--object`` starts a new object; ``--at/--scale/--rotate-y`` set the last one."""
+    """``--object`` starts a new object; ``--at/--scale/--rotate-y/--floating`` set the last one."""
 
     def __call__(self, parser, namespace, values, option_string=None):
         objects = getattr(namespace, "objects", None) or []
@@ -137,7 +137,7 @@ class _ObjectAction(argparse.Action):
         elif not objects:
             parser.error(f"{option_string} must follow an --object")
         else:
-            objects[-1][self.dest] = values
+            objects[-1][self.dest] = self.const if self.nargs == 0 else values
         namespace.objects = objects
 
 
@@ -172,6 +172,9 @@ def _add_run_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--scale", dest="scale", action=_ObjectAction, type=float, help="uniform scale of the object")
     p.add_argument("--rotate-y", dest="rotate_y_deg", action=_ObjectAction, type=float, metavar="DEG",
                    help="rotation of the object about +Y in degrees")
+    p.add_argument("--floating", dest="floating", action=_ObjectAction, nargs=0, const=True,
+                   help="the object rests on nothing: no shadow catcher at its base; its shadow falls on the real "
+                        "surface below it when that is within 10 bounding radii of its centre")
     p.add_argument("--panorama-method", help="panorama fill method (see 'depthlight methods')")
     p.add_argument("--hdr-method", help="LDR -> HDR method")
     p.add_argument("--depth-method", help="depth method")
@@ -304,7 +307,7 @@ def _cmd_run(args) -> int:
     objects = []
     for o in getattr(args, "objects", None) or []:
         objects.append(ObjectSpec(path=o["path"], at_m=o.get("at_m", (0.0, 0.0, 2.0)), scale=o.get("scale", 1.0),
-                                  rotate_y_deg=o.get("rotate_y_deg", 0.0)))
+                                  rotate_y_deg=o.get("rotate_y_deg", 0.0), floating=o.get("floating", False)))
     result = run_shot(args.input, out=args.out, camera_height_m=args.camera_height_m, fov_deg=args.fov_deg,
                       tilt_deg=args.tilt_deg, input_kind=args.input_kind, quality=args.quality, objects=objects,
                       methods=methods, options=_collect_options(args), depth_file=args.depth_file,

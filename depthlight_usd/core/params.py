@@ -11,13 +11,16 @@ from depthlight_usd.core import layout
 @dataclass
 class ObjectSpec:
     """A virtual object to insert: its file, where its base rests (metres,
-    world frame), a uniform scale and a rotation about +Y in degrees."""
+    world frame), a uniform scale and a rotation about +Y in degrees;
+    ``floating``: it rests on nothing (no catcher at its base; its shadow
+    falls on the surface below, :mod:`depthlight_usd.stages.catcher`)."""
 
     path: str
     at_m: tuple = (0.0, 0.0, 2.0)
     scale: float = 1.0
     rotate_y_deg: float = 0.0
     name: str = ""
+    floating: bool = False
 
 
 @dataclass

@@ -120,7 +120,8 @@ def load_batch(path) -> Batch:
         if "config" in run:
             run["config"] = _path(base, run["config"])
         run["objects"] = [ObjectSpec(_path(base, o["path"]), tuple(o.get("at", (0.0, 0.0, 2.0))),
-                                     float(o.get("scale", 1.0)), float(o.get("rotate_y", 0.0)))
+                                     float(o.get("scale", 1.0)), float(o.get("rotate_y", 0.0)),
+                                     floating=bool(o.get("floating", False)))
                           for o in entry.get("objects", [])]
         frames = None
         if "frames" in run:

@@ -16,6 +16,18 @@ horizontal quad around them, half-size ``max(min_half_size_m, footprint +
 2 x object height)`` on the floor (long shadows), ``footprint + object
 height`` on surfaces.
 
+Floating objects. An object whose prim says ``bool depthlight:floating =
+true`` (``--floating`` after its ``--object``, ``ObjectSpec(floating=True)``,
+or authored in any DCC) rests on nothing: it gets no catcher at its base.
+Its shadow falls on the real surface below it (the same support search, any
+gap allowed) when that is within :data:`FLOATING_REACH_RADII` of the
+object's bounding radius ``r`` below the object's centre: there a sphere of
+radius ``r`` takes ``(r / h)^2`` of the irradiance of a uniform sky from the
+point under it, 1 % at ``h = 10 r``, the plate's own noise; the object then
+joins that surface's catcher, its height above the surface counted from the
+surface to the object's top (its shadow reaches that much farther). Farther
+up, no catcher catches its shadow, and a note says so.
+
 Albedo. Seen panorama pixels whose ray meets the catcher's quad give the
 plate's outgoing radiance ``L`` (median, linear ACEScg). The irradiance from
 the HDR panorama, taken as distant, is ``E = sum L_hdr(d) max(d_y, 0) dOmega``.
@@ -78,6 +90,12 @@ ALBEDO_RANGE = (0.02, 0.95)
 #: how far, in texels of the emission texture, the st a renderer interpolates inside a catcher triangle
 #: may look from the point's own direction: well under a texel
 ST_TOLERANCE_TEXELS = 0.1
+#: a floating object's shadow is caught by the surface below when its centre is at most this many bounding
+#: radii above it: a sphere of radius r at height h takes (r / h)^2 of a uniform sky's irradiance from the point
+#: under it, 1 % at 10 radii (module docstring)
+FLOATING_REACH_RADII = 10.0
+#: the USD attribute (bool, on the object's prim under /World/Objects) that marks an object as floating
+FLOATING_ATTR = "depthlight:floating"
 #: grid rows per side tried in turn for a catcher; past the last (a catcher holding the panorama's pole,
 #: straight below the camera, where the lat-long map is singular) a note says how far st is off
 GRID_ROWS = (4, 8, 16, 32, 64)
@@ -88,7 +106,8 @@ LOOKS = ("plate", "albedo")
 
 def find_support(points, normals, base_m, footprint_m: float, support_gap_m: float = 0.05):
     """Height and kind (``floor``, ``surface``, ``placed``) of what an object
-    with bottom centre ``base_m`` rests on."""
+    with bottom centre ``base_m`` rests on; ``support_gap_m = inf`` finds the
+    surface below at any distance (never ``placed``)."""
     horizontal = np.hypot(points[..., 0] - base_m[0], points[..., 2] - base_m[2])
     up = normals[..., 1] > np.cos(np.radians(UP_NORMAL_DEG))
     cand = (horizontal <= max(footprint_m, 0.1)) & up & (points[..., 1] <= base_m[1] + SAME_HEIGHT_M)
@@ -129,7 +148,8 @@ def estimate_albedo(height_m, centre_xz, half_size_m, camera_height_m, pano_ldr,
 
 
 def object_bounds(objects_layer):
-    """``{prim path: (min, max)}`` world bounds of every /World/Objects child."""
+    """``{prim path: (min, max, floating)}``: world bounds of every /World/Objects child and its
+    :data:`FLOATING_ATTR` (False when unauthored)."""
     from pxr import Usd, UsdGeom
 
     stage = Usd.Stage.Open(str(objects_layer))
@@ -139,23 +159,35 @@ def object_bounds(objects_layer):
     for prim in root.GetChildren() if root else []:
         box = cache.ComputeWorldBound(prim).ComputeAlignedRange()
         if not box.IsEmpty():
-            out[str(prim.GetPath())] = (np.array(box.GetMin()), np.array(box.GetMax()))
+            attr = prim.GetAttribute(FLOATING_ATTR)
+            out[str(prim.GetPath())] = (np.array(box.GetMin()), np.array(box.GetMax()),
+                                        bool(attr.Get()) if attr and attr.HasAuthoredValue() else False)
     return out
 
 
 def plan_catchers(bounds: dict, points, normals, *, support_gap_m: float, min_half_size_m: float):
-    """Group objects by support; returns a list of catcher dicts."""
-    groups = []
-    for path, (lo, hi) in bounds.items():
+    """Group objects by support (module docstring); returns ``(catcher dicts, floating objects no
+    catcher catches: (prim path, height of its centre above the surface below, metres, reach, metres))``."""
+    groups, unreached = [], []
+    for path, (lo, hi, floating) in bounds.items():
         base = np.array([(lo[0] + hi[0]) / 2, lo[1], (lo[2] + hi[2]) / 2])
         footprint = 0.5 * float(np.hypot(hi[0] - lo[0], hi[2] - lo[2]))
-        height, kind = find_support(points, normals, base, footprint, support_gap_m)
+        height, kind = find_support(points, normals, base, footprint, np.inf if floating else support_gap_m)
+        rise = float(hi[1] - lo[1])
+        if floating:
+            radius_m = 0.5 * float(np.linalg.norm(hi - lo))
+            centre_above_m = 0.5 * float(lo[1] + hi[1]) - height
+            if centre_above_m > FLOATING_REACH_RADII * radius_m:
+                unreached.append((path, centre_above_m, FLOATING_REACH_RADII * radius_m))
+                continue
+            rise = float(hi[1]) - height  # the shadow reaches as far as the object's top is above the surface
+        entry = (path, base, footprint, rise)
         for g in groups:
             if abs(g["height_m"] - height) <= SAME_HEIGHT_M and g["kind"] == kind:
-                g["objects"].append((path, base, footprint, hi[1] - lo[1]))
+                g["objects"].append(entry)
                 break
         else:
-            groups.append({"height_m": height, "kind": kind, "objects": [(path, base, footprint, hi[1] - lo[1])]})
+            groups.append({"height_m": height, "kind": kind, "objects": [entry]})
     for g in groups:
         bases = np.array([o[1] for o in g["objects"]])
         centre = bases[:, [0, 2]].mean(axis=0)
@@ -163,7 +195,7 @@ def plan_catchers(bounds: dict, points, normals, *, support_gap_m: float, min_ha
                     for o in g["objects"])
         g["centre_xz"] = centre
         g["half_size_m"] = float(max(min_half_size_m if g["kind"] == "floor" else 0.0, reach))
-    return groups
+    return groups, unreached
 
 
 def catcher_grid(centre_xz, half_size_m: float, height_m: float, rows: int):
@@ -217,7 +249,7 @@ def _compute(ctx):
     h = ctx.params.camera_height_m
     depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
     points, normals = point_cloud(depth, h)
-    groups = plan_catchers(object_bounds(ctx.path(layout.OBJECTS_LAYER)), points, normals,
+    groups, unreached = plan_catchers(object_bounds(ctx.path(layout.OBJECTS_LAYER)), points, normals,
                            support_gap_m=float(options.get("support_gap_m", 0.05)),
                            min_half_size_m=float(options.get("min_half_size_m", 1.0)))
     ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
@@ -229,7 +261,9 @@ def _compute(ctx):
     UsdGeom.Scope.Define(stage, "/World/DepthLight")
     UsdGeom.Scope.Define(stage, layout.CATCHERS_PATH)
     UsdGeom.Scope.Define(stage, f"{layout.CATCHERS_PATH}/Looks")
-    notes = []
+    notes = [f"{path.split('/')[-1]}: floating {above_m:.2f} m above the surface below it, beyond its shadow's "
+             f"reach ({reach_m:.2f} m, {FLOATING_REACH_RADII:g} bounding radii); no catcher for its shadow"
+             for path, above_m, reach_m in unreached]
     counts = {}
     for g in groups:
         counts[g["kind"]] = counts.get(g["kind"], 0) + 1

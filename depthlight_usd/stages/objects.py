@@ -295,11 +295,12 @@ def _inputs(params, shot_dir):
 
 def _parameters(params, preset):
     return {"objects": [{"name": o.name, "at_m": list(o.at_m), "scale": o.scale, "rotate_y_deg": o.rotate_y_deg,
-                         "file": Path(o.path).name} for o in params.objects]}
+                         "file": Path(o.path).name, **({"floating": True} if o.floating else {})}
+                        for o in params.objects]}
 
 
 def _compute(ctx):
-    from pxr import Gf, UsdGeom
+    from pxr import Gf, Sdf, UsdGeom
 
     assets = ctx.path("assets")
     if assets.exists():
@@ -320,7 +321,10 @@ def _compute(ctx):
             xf.AddRotateXOp(opSuffix="zUpToYUp").Set(-90.0)
         xf.AddTranslateOp(opSuffix="pivot").Set(Gf.Vec3d(*(-pivot)))
         xform.GetPrim().SetCustomDataByKey("depthlight:source", obj.path)
-        notes.append(f"{obj.name} at {tuple(round(x, 3) for x in obj.at_m)} m, scale {obj.scale:g}")
+        if obj.floating:  # read by the catcher stage (FLOATING_ATTR there): no catcher at its base
+            xform.GetPrim().CreateAttribute("depthlight:floating", Sdf.ValueTypeNames.Bool, custom=True).Set(True)
+        notes.append(f"{obj.name} at {tuple(round(x, 3) for x in obj.at_m)} m, scale {obj.scale:g}"
+                     + (", floating" if obj.floating else ""))
     ctx.save_stage(stage, layout.OBJECTS_LAYER)
     return notes
 
