@@ -211,6 +211,38 @@ def test_object_touching_the_camera_and_empty_objects(tmp_path):
     assert any("no objects" in n for n in result.notes)
 
 
+def test_without_objects_no_pass_but_depth_runs_even_with_a_catcher(tmp_path):
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(1.0), resolution=(16, 16),
+                     catchers=[{"y": 0.0, "centre_xz": (0.0, 2.0), "half_size": 1.0}])
+    for crop in (True, False):
+        result = render(shot, spp=4, crop=crop)
+        assert set(result.seconds) == {"scene", "depth", "total"}, result.seconds
+        assert result.windows == {"objects": None, "catchers": None}
+        assert (result.aovs["shadow"] == 1.0).all() and (result.aovs["catcher"] == 0.0).all()
+
+
+def test_each_pass_runs_only_where_its_aovs_can_differ_from_their_fill(tmp_path):
+    """The lighting and coverage passes run in the objects' window, the shadow passes in the
+    catchers'; rendered over the full frame, the objects AOV is exactly 0 outside the first and
+    shadow / catcher exactly 1 / 0 outside the second."""
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(1.0), resolution=(64, 64), fov_deg=70.0,
+                     spheres=[{"centre": (0.0, 0.35, 2.0), "radius": 0.15}],
+                     catchers=[{"y": 0.0, "centre_xz": (0.0, 2.0), "half_size": 0.8}])
+    cropped = render(shot, spp=4)
+    (ox0, oy0, ox1, oy1), (cx0, cy0, cx1, cy1) = cropped.windows["objects"], cropped.windows["catchers"]
+    assert (ox1 - ox0) * (oy1 - oy0) < 0.6 * (cx1 - cx0) * (cy1 - cy0)   # the sphere's window is the smaller
+    assert {"lighting", "coverage", "without", "with"} <= set(cropped.seconds)
+    full = render(shot, spp=4, crop=False)
+    assert full.windows == {"objects": (0, 0, 64, 64), "catchers": (0, 0, 64, 64)}
+    outside_objects = np.ones((64, 64), bool)
+    outside_objects[oy0:oy1, ox0:ox1] = False
+    outside_catchers = np.ones((64, 64), bool)
+    outside_catchers[cy0:cy1, cx0:cx1] = False
+    assert full.aovs["objects"][outside_objects].max() == 0.0 and full.aovs["objects"][~outside_objects].max() > 0
+    assert (full.aovs["shadow"][outside_catchers] == 1.0).all() and (full.aovs["catcher"][outside_catchers] == 0).all()
+    assert (full.aovs["shadow"][~outside_catchers] < 0.99).any()          # the sphere's shadow is inside
+
+
 def llvm_available() -> bool:
     return choose_variant(log=lambda *_: None) == "llvm_ad_rgb"
 

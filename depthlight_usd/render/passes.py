@@ -34,10 +34,11 @@ panorama as an infinitely distant ``envmap`` (the regular HDRI approach the
 DepthLight paper compares against): light without position, and no room
 geometry to occlude.
 
-Only what the shot needs is rendered: lighting, coverage and the catcher
-passes run inside the crop window where objects and catchers project
-(:func:`crop_window`); outside it ``objects`` is 0, ``shadow`` 1,
-``catcher`` 0. Depth covers the whole frame.
+Only what the shot needs is rendered: without objects no pass but depth
+runs; lighting and coverage run inside the window where the objects
+project, the catcher passes (only when there are catchers) inside the
+window where the catchers project (:func:`crop_window`); outside them
+``objects`` is 0, ``shadow`` 1, ``catcher`` 0. Depth covers the whole frame.
 """
 
 from __future__ import annotations
@@ -142,6 +143,9 @@ class RenderResult:
 
     aovs: dict
     crop: tuple | None
+    #: the pixel window each group of passes ran in, set by the passes themselves (``objects``: lighting and
+    #: coverage; ``catchers``: the shadow passes), None for a group that did not run
+    windows: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     sampling: str = ""
     sampler: str = ""
@@ -161,16 +165,23 @@ def project_points(camera, points_world, resolution):
     return px, in_front
 
 
-def crop_window(shot: ShotScene, pad_px: int = CROP_PAD_PX):
+def crop_window(shot: ShotScene, pad_px: int = CROP_PAD_PX, parts=("objects", "catchers")):
     """``(x0, y0, x1, y1)`` pixel window holding every object and catcher
     (bounding-box corners projected, padded), the full frame when a corner is
-    behind the camera, or None when nothing is in view."""
+    behind the camera, or None when nothing is in view or there is no object.
+    ``parts`` chooses the boxes: ``("objects",)`` is where the lighting and
+    coverage passes can be non-zero, ``("catchers",)`` where the shadow passes
+    can differ from 1 and 0."""
     width, height = shot.resolution
     corners = []
     bounds = shot.object_bounds()
     if bounds is None:
         return None
-    for box in [bounds] + [np.array([c.points.min(axis=0), c.points.max(axis=0)]) for c in shot.catchers]:
+    boxes = ([bounds] if "objects" in parts else []) + (
+        [np.array([c.points.min(axis=0), c.points.max(axis=0)]) for c in shot.catchers] if "catchers" in parts else [])
+    if not boxes:
+        return None
+    for box in boxes:
         corners += [[box[i][0], box[j][1], box[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
     px, in_front = project_points(shot.camera, np.array(corners, dtype=np.float64), shot.resolution)
     if not in_front.all():
@@ -239,7 +250,7 @@ def _object_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, a
     (first hits on the objects, radiance 1) into ``aovs`` inside ``window``."""
     import mitsuba as mi
 
-    x0, y0, x1, y1 = window
+    x0, y0, x1, y1 = result.windows["objects"] = window
     lit = mitsuba_scene.build_scene(sensor, {**shapes["emitters"], **shapes["surfaces"], **shapes["objects"]})
     integrator = path
     real = {**shapes["occluders"], **shapes["surfaces"]}
@@ -263,7 +274,7 @@ def _catcher_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, 
     ``shadow = with / without`` and ``catcher = with - without``."""
     import mitsuba as mi
 
-    x0, y0, x1, y1 = window
+    x0, y0, x1, y1 = result.windows["catchers"] = window
     room = {**shapes["emitters"], **shapes["catchers"]}
     without_scene = mitsuba_scene.build_scene(sensor, room)
     without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log)
@@ -303,8 +314,13 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
     result = RenderResult(aovs={}, crop=None, variant=mi.variant(), notes=list(shot.notes))
     t0 = time.perf_counter()
     _check_choices(shot, sampling, sampler, representation, result)
-    window = crop_window(shot) if crop else ((0, 0, width, height) if shot.objects else None)
+    full = (0, 0, width, height) if shot.objects else None
+    window = crop_window(shot) if crop else full
     result.crop = window
+    # each pass only where its AOVs can differ from their fill: objects 0, shadow 1, catcher 0
+    object_window = crop_window(shot, parts=("objects",)) if crop else full
+    catcher_window = None if not shot.catchers else crop_window(shot, parts=("catchers",)) if crop else full
+    result.windows = {"objects": None, "catchers": None}
     occluders = mitsuba_scene.occluder_shapes(shot, representation)  # the room's mesh, built once
     shapes = {"objects": mitsuba_scene.object_shapes(shot), "coverage": mitsuba_scene.object_shapes(shot, coverage=True),
               "catchers": mitsuba_scene.catcher_shapes(shot), "surfaces": mitsuba_scene.catcher_surface_shapes(shot, representation),
@@ -318,14 +334,16 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
         "mask": np.zeros((height, width, 1)),
     }
     path = mi.load_dict({"type": "path", "max_depth": max_depth, "hide_emitters": True})
-    if window is not None:
-        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, min(spp, CHUNK_SPP), crop=window,
+    if object_window is not None:
+        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, min(spp, CHUNK_SPP), crop=object_window,
                                            sampler=sampler)
-        _object_passes(shapes, sensor, spp, seed, path, log, aovs, window, result)
-        if shot.catchers:
-            _catcher_passes(shapes, sensor, spp, seed, path, log, aovs, window, result)
-        else:
-            result.notes.append("no shadow catchers: shadow = 1, catcher = 0")
+        _object_passes(shapes, sensor, spp, seed, path, log, aovs, object_window, result)
+    if shot.objects and not shot.catchers:
+        result.notes.append("no shadow catchers: shadow = 1, catcher = 0")
+    if catcher_window is not None:
+        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, min(spp, CHUNK_SPP), crop=catcher_window,
+                                           sampler=sampler)
+        _catcher_passes(shapes, sensor, spp, seed, path, log, aovs, catcher_window, result)
     t = time.perf_counter()
     aovs["depth"] = _depth_pass(shot, shapes, seed)
     result.seconds["depth"] = time.perf_counter() - t

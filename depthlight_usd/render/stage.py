@@ -131,7 +131,8 @@ def _compute(ctx):
     ctx.write_png(layout.OBJECTS_PREVIEW, image_io.display_srgb(result.aovs["objects"][..., :3]))
     ctx.write_png(layout.SHADOW_PREVIEW, colour.srgb_encode(np.clip(result.aovs["shadow"], 0.0, 1.0)))
     w, h = settings["resolution"]
-    crop = "full frame" if result.crop is None or result.crop == (0, 0, w, h) else f"crop {result.crop}"
+    crop = ", ".join(f"{part} passes {'full frame' if window == (0, 0, w, h) else f'crop {window}'}"
+                     for part, window in result.windows.items() if window is not None) or "no object: depth only"
     seconds = ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items() if k != "total")
     return [f"{w}x{h}, {settings['spp']} spp, depth {settings['max_depth']}, {variant}, {result.sampling} light sampling, "
             f"{result.sampler} pixel samples, "
