@@ -85,12 +85,13 @@ def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     layer_bytes = sum((shot / rel).stat().st_size for rel in (layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY))
     return {"shot": shot, "preset": preset, "render_stage_s": seconds["render"], "emitter_s": seconds["emitter"],
             "total_s": time.perf_counter() - start, "faces": record["result"]["faces"], "layer_bytes": layer_bytes,
-            "analysis": record["result"], "render_repeats_s": []}
+            "analysis": record["result"], "render_repeats_s": [], "pass_repeats_s": []}
 
 
 def _time_renders(runs: dict, resolution, settings) -> None:
     """Describe and render every shot of ``runs`` again ``settings["repeats"]`` times, the shots
-    interleaved within each repeat; appends the seconds to each run's ``render_repeats_s``."""
+    interleaved within each repeat; appends the seconds (describe and render) to each run's
+    ``render_repeats_s`` and the passes' own to its ``pass_repeats_s``."""
     from depthlight_usd.core.presets import get_preset
     from depthlight_usd.render.passes import render_passes
     from depthlight_usd.usd.scene import describe_shot, open_shot
@@ -100,8 +101,9 @@ def _time_renders(runs: dict, resolution, settings) -> None:
             start = time.perf_counter()
             shot = describe_shot(open_shot(run["shot"] / layout.SHOT), resolution=resolution, spp=settings["spp"],
                                  max_depth=get_preset(run["preset"]).max_depth)
-            render_passes(shot, log=lambda *_: None)
+            result = render_passes(shot, log=lambda *_: None)
             run["render_repeats_s"].append(time.perf_counter() - start)
+            run["pass_repeats_s"].append(result.seconds)
 
 
 def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, printer=print) -> dict:
@@ -160,6 +162,8 @@ def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, pr
                    "shadow_direction_deg": metrics.shadow_direction_error_deg(est_shadow, true_shadow, contact),
                    "render_s": float(np.median(run["render_repeats_s"])) if run["render_repeats_s"]
                    else run["render_stage_s"], "render_repeats_s": run["render_repeats_s"],
+                   "pass_s": {k: float(np.median([r[k] for r in run["pass_repeats_s"]]))
+                              for k in (run["pass_repeats_s"][0] if run["pass_repeats_s"] else {})},
                    **{k: run[k] for k in ("render_stage_s", "emitter_s", "total_s", "faces", "layer_bytes")},
                    "far_share": run["analysis"]["far_share"]}
             sun = run["analysis"].get("sun")
@@ -225,6 +229,10 @@ def _print_table(rows, presets, settings, printer) -> None:
     for world in worlds:
         for line in _table_lines([r for r in rows if r["world"] == world], presets, f"{world}:"):
             printer(line)
+        for r in rows:
+            if r["world"] == world and r["pass_s"]:
+                printer(f"  passes ({r['preset']}, {r['config']}, median s): "
+                        + ", ".join(f"{k} {v:.2f}" for k, v in r["pass_s"].items() if k != "total"))
         suns = [r for r in rows if r["world"] == world and "sun_energy_ratio" in r]
         for r in suns:
             printer(f"  sun ({r['preset']}, {r['config']}): {r['sun_direction_error_deg']:.2f} deg off, "

@@ -176,9 +176,15 @@ def room_shapes(r: Room) -> dict:
 
 #: the sunlit courtyard (:func:`courtyard_shapes`): sun direction (azimuth from +Z toward +X, elevation), its
 #: angular diameter and radiance (Rec.709), the sky's radiance, the low wall to the camera's left that shades a
-#: strip of ground in view
+#: strip of ground in view. ``sun_distance_m``: the real sun is at infinity for the objects; a sun sphere
+#: ``D`` away lights a point ``r`` nearer to it by ``(D / (D - r))^2 ~ 1 + 2 r / D`` more than the camera's
+#: panorama says, which the emitter can only get right by putting the sun at that finite distance: at 990 m
+#: the courtyard's objects, about 3 m nearer the sun than the camera, got 0.6-0.7 % more sun than at infinity
+#: (measured: the sun alone on the sphere's upper half, as mesh at 990 m against 9.9 km), an error that no
+#: real sun has and that a sun at infinity (the hybrid representation's distant light) was charged with; at
+#: 100 km it is 6e-5, and float32 still places the sphere (873 m radius) to a centimetre
 COURTYARD = {"sun_azimuth_deg": 60.0, "sun_elevation_deg": 35.0, "sun_diameter_deg": 1.0,
-             "sun_radiance": (7.0e4, 6.6e4, 5.9e4), "sky_radiance": (0.35, 0.5, 0.8), "sun_distance_m": 990.0,
+             "sun_radiance": (7.0e4, 6.6e4, 5.9e4), "sky_radiance": (0.35, 0.5, 0.8), "sun_distance_m": 1.0e5,
              "wall_x_m": 3.0, "wall_height_m": 1.2, "camera_height_m": 1.5}
 
 
