@@ -11,7 +11,11 @@ emitter's representation, not the estimates) at each preset, renders at
 one width and one spp for all (so seconds and noise compare), and
 composites. Per configuration and preset: object RMSE (pixels the sphere
 covers fully) and shadow RMSE (the truth's shadow region near the object)
-of the composite against the truth, the shadow direction error, the
+of the composite against the truth, each as one render's RMSE and as the
+bias RMSE, the render's own noise taken out (:func:`_errors`, over the
+pipeline's render and the timed ones, one seed each: at draft on room 1,
+one render's noise was nearly all of its RMSE, and two seeds of one
+configuration differed by 8 %), the shadow direction error, the
 render's seconds, the emitter's faces, and the emitter's layer bytes
 (``layers/emitter.usda`` + ``layers/emitter_geometry.usdc``); for a world
 with a sun, the distant light's irradiance against the true sun's. A PNG
@@ -70,6 +74,7 @@ def _world_truth(world, settings, case: Path) -> dict:
 
 def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     from depthlight_usd.core.records import read_layer_record
+    from depthlight_usd.eval.suite import _comp_rec709
     from depthlight_usd.pipeline import run_shot
 
     method, representation = CONFIGS[name]
@@ -85,25 +90,50 @@ def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     layer_bytes = sum((shot / rel).stat().st_size for rel in (layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY))
     return {"shot": shot, "preset": preset, "render_stage_s": seconds["render"], "emitter_s": seconds["emitter"],
             "total_s": time.perf_counter() - start, "faces": record["result"]["faces"], "layer_bytes": layer_bytes,
-            "analysis": record["result"], "render_repeats_s": [], "pass_repeats_s": []}
+            "analysis": record["result"], "render_repeats_s": [], "pass_repeats_s": [],
+            "comps": [_comp_rec709(shot)]}
 
 
 def _time_renders(runs: dict, resolution, settings) -> None:
-    """Describe and render every shot of ``runs`` again ``settings["repeats"]`` times, the shots
-    interleaved within each repeat; appends the seconds (describe and render) to each run's
-    ``render_repeats_s`` and the passes' own to its ``pass_repeats_s``."""
+    """Describe, render and composite every shot of ``runs`` again ``settings["repeats"]`` times,
+    repeat ``k`` with seed ``k`` (the pipeline's render was seed 0), the shots interleaved within each
+    repeat; appends the seconds (describe and render) to each run's ``render_repeats_s``, the passes'
+    own to its ``pass_repeats_s`` and the composite (display Rec.709, as the suite compares) to its
+    ``comps``."""
+    from depthlight_usd.comp.composite import composite, plate_acescg
+    from depthlight_usd.core.colour import acescg_to_rec709
     from depthlight_usd.core.presets import get_preset
     from depthlight_usd.render.passes import render_passes
     from depthlight_usd.usd.scene import describe_shot, open_shot
 
-    for _ in range(int(settings["repeats"])):
+    for seed in range(1, int(settings["repeats"]) + 1):
         for run in runs.values():
             start = time.perf_counter()
             shot = describe_shot(open_shot(run["shot"] / layout.SHOT), resolution=resolution, spp=settings["spp"],
                                  max_depth=get_preset(run["preset"]).max_depth)
-            result = render_passes(shot, log=lambda *_: None)
+            result = render_passes(shot, seed=seed, log=lambda *_: None)
             run["render_repeats_s"].append(time.perf_counter() - start)
             run["pass_repeats_s"].append(result.seconds)
+            plate = plate_acescg(shot.camera.plate, *resolution)
+            run["comps"].append(np.clip(acescg_to_rec709(composite(result.aovs, plate)), 0.0, 1.0))
+
+
+def _errors(comps: list, truth: np.ndarray, pixels: np.ndarray) -> tuple:
+    """``(RMSE, bias RMSE, noise)`` over ``pixels`` of renders ``comps`` (one per seed) against ``truth``:
+    the mean of each render's RMSE (what one render at this spp gives); the RMSE left when the
+    render's own noise is taken out, ``sqrt(max(mean((m - t)^2) - s^2 / N, 0))`` with ``m`` the mean
+    of the N renders and ``s^2`` their per-pixel sample variance (E|m - t|^2 = bias^2 + s^2 / N + the
+    truth's noise, which every configuration shares); and ``s``, one render's noise (nan for one
+    render)."""
+    if not pixels.any():
+        return float("nan"), float("nan"), float("nan")
+    stack = np.stack([c[pixels] for c in comps])
+    rmse = float(np.mean([np.sqrt(np.mean((c - truth[pixels]) ** 2)) for c in stack]))
+    if len(stack) < 2:
+        return rmse, float("nan"), float("nan")
+    variance = float(stack.var(axis=0, ddof=1).mean())
+    mean_sq = float(np.mean((stack.mean(axis=0) - truth[pixels]) ** 2))
+    return rmse, float(np.sqrt(max(mean_sq - variance / len(stack), 0.0))), float(np.sqrt(variance))
 
 
 def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, printer=print) -> dict:
@@ -111,7 +141,7 @@ def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, pr
     from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.eval import metrics, scenes
     from depthlight_usd.eval import worlds as world_kinds
-    from depthlight_usd.eval.suite import SHADOW_RATIO, _comp_rec709, near_object
+    from depthlight_usd.eval.suite import SHADOW_RATIO, near_object
     from depthlight_usd.pipeline import ObjectSpec
     from depthlight_usd.render.passes import project_points
     from depthlight_usd.usd.scene import describe_shot, open_shot
@@ -151,14 +181,14 @@ def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, pr
             sun_truth = {"direction": toward, "irradiance_luminance": float(
                 truth["exposure"] * omega * (radiance @ np.array([0.2126, 0.7152, 0.0722])))}
         for (name, preset), run in runs.items():
-            comp = _comp_rec709(run["shot"])
             aovs = read_aovs(run["shot"] / "render" / "aovs.exr")
             est = aovs["shadow"].mean(axis=-1)
             est_shadow = np.where((aovs["mask"][..., 0] <= 0) & near & (est < SHADOW_RATIO), est, 1.0)
-            row = {"world": world.name, "config": name, "preset": preset,
-                   "objects_rmse": float(np.sqrt(np.mean((comp - true_comp)[object_px] ** 2))),
-                   "shadow_rmse": float(np.sqrt(np.mean((comp - true_comp)[shadow_px] ** 2))) if shadow_px.any()
-                   else float("nan"),
+            obj_rmse, obj_bias, obj_noise = _errors(run["comps"], true_comp, object_px)
+            shd_rmse, shd_bias, shd_noise = _errors(run["comps"], true_comp, shadow_px)
+            row = {"world": world.name, "config": name, "preset": preset, "renders": len(run["comps"]),
+                   "objects_rmse": obj_rmse, "objects_bias_rmse": obj_bias, "objects_noise": obj_noise,
+                   "shadow_rmse": shd_rmse, "shadow_bias_rmse": shd_bias, "shadow_noise": shd_noise,
                    "shadow_direction_deg": metrics.shadow_direction_error_deg(est_shadow, true_shadow, contact),
                    "render_s": float(np.median(run["render_repeats_s"])) if run["render_repeats_s"]
                    else run["render_stage_s"], "render_repeats_s": run["render_repeats_s"],
@@ -198,40 +228,45 @@ def _relative(value, reference) -> float:
 
 def _table_lines(rows, presets, label) -> list:
     """The table of ``rows`` (one world, or every world through their means) under the title ``label``:
-    per preset and configuration, the errors and their change against the same preset's uniform mesh
-    and against the uniform ``preview`` mesh (the issue's reference), the median render seconds and the
-    speed-up over the same preset's uniform mesh, the faces and their share of the uniform preview's."""
+    per preset and configuration, the errors (:func:`_errors`: one render's RMSE, and the bias RMSE
+    with the render's noise taken out) and their change against the same preset's uniform mesh, the
+    median render seconds and the speed-up over the same preset's uniform mesh, the faces and their
+    share of the uniform ``preview`` mesh's (the issue's reference)."""
     def mean(preset, name, key):
         return _mean([r for r in rows if r["preset"] == preset and r["config"] == name], key)
 
+    keys = ("objects_rmse", "objects_bias_rmse", "shadow_rmse", "shadow_bias_rmse")
     ref = "preview" if "preview" in presets else presets[0]
-    lines = [label, f"{'preset':<8}{'config':<17}{'obj RMSE':>9}{'vs uni':>8}{'vs uni-' + ref[:4]:>10}"
-                    f"{'shd RMSE':>9}{'vs uni':>8}{'shd deg':>8}{'render s':>9}{'speed':>7}{'faces':>8}"
-                    f"{'% ' + ref[:4]:>7}{'KB':>7}"]
-    ref_obj, ref_faces = mean(ref, "uniform", "objects_rmse"), mean(ref, "uniform", "faces")
+    lines = [label, f"{'preset':<8}{'config':<16}{'obj RMSE':>9}{'vs uni':>8}{'obj bias':>9}{'vs uni':>8}"
+                    f"{'shd RMSE':>9}{'vs uni':>8}{'shd bias':>9}{'vs uni':>8}{'shd deg':>8}{'render s':>9}"
+                    f"{'speed':>7}{'faces':>8}{'% ' + ref[:4]:>7}{'KB':>6}"]
+    ref_faces = mean(ref, "uniform", "faces")
     for preset in presets:
-        uni = {k: mean(preset, "uniform", k) for k in ("objects_rmse", "shadow_rmse", "render_s")}
+        uni = {k: mean(preset, "uniform", k) for k in (*keys, "render_s")}
         for name in CONFIGS:
-            obj, shd, sec = (mean(preset, name, k) for k in ("objects_rmse", "shadow_rmse", "render_s"))
-            faces = mean(preset, name, "faces")
-            lines.append(f"{preset:<8}{name:<17}{obj:>9.4f}{_relative(obj, uni['objects_rmse']):>+7.1f}%"
-                         f"{_relative(obj, ref_obj):>+9.1f}%{shd:>9.4f}{_relative(shd, uni['shadow_rmse']):>+7.1f}%"
-                         f"{mean(preset, name, 'shadow_direction_deg'):>8.1f}{sec:>9.2f}{uni['render_s'] / sec:>6.2f}x"
-                         f"{faces:>8.0f}{100.0 * faces / ref_faces:>6.1f}%{mean(preset, name, 'layer_bytes') / 1024:>7.0f}")
+            text = f"{preset:<8}{name:<16}"
+            for key in keys:
+                value = mean(preset, name, key)
+                text += f"{value:>9.4f}{_relative(value, uni[key]):>+7.1f}%"
+            sec, faces = mean(preset, name, "render_s"), mean(preset, name, "faces")
+            lines.append(text + f"{mean(preset, name, 'shadow_direction_deg'):>8.1f}{sec:>9.2f}"
+                                f"{uni['render_s'] / sec:>6.2f}x{faces:>8.0f}{100.0 * faces / ref_faces:>6.1f}%"
+                                f"{mean(preset, name, 'layer_bytes') / 1024:>6.0f}")
     return lines
 
 
 def _print_table(rows, presets, settings, printer) -> None:
     worlds = list(dict.fromkeys(r["world"] for r in rows))
     printer(f"emitter representation, {settings['width_px']} px wide, {settings['spp']} spp for every render, "
-            f"true panorama and depth; render s: median of {settings['repeats']} renders in one process, "
-            f"the shots interleaved")
+            f"true panorama and depth; errors over {settings['repeats'] + 1} renders (seeds); render s: median of "
+            f"{settings['repeats']} renders in one process, the shots interleaved")
     for world in worlds:
         for line in _table_lines([r for r in rows if r["world"] == world], presets, f"{world}:"):
             printer(line)
         for r in rows:
             if r["world"] == world and r["pass_s"]:
-                printer(f"  passes ({r['preset']}, {r['config']}, median s): "
+                printer(f"  {r['preset']}, {r['config']}: one render's noise obj {r['objects_noise']:.4f} shd "
+                        f"{r['shadow_noise']:.4f}; passes (median s) "
                         + ", ".join(f"{k} {v:.2f}" for k, v in r["pass_s"].items() if k != "total"))
         suns = [r for r in rows if r["world"] == world and "sun_energy_ratio" in r]
         for r in suns:
