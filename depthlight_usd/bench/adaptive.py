@@ -28,8 +28,10 @@ Render seconds
     world is described and rendered again in this process ``repeats``
     times, the configurations interleaved within each repeat (so a change
     of machine load falls on all of them alike), and the median is
-    reported, with the speed-up ``uniform / adaptive-hybrid`` per world and
-    preset.
+    reported, wall clock and CPU seconds (``time.process_time``: every
+    render thread's work; on a machine shared with other work the wall
+    clock of one render moved by 2x between repeats), with the speed-up
+    ``uniform / adaptive-hybrid`` in CPU seconds per world and preset.
 """
 
 from __future__ import annotations
@@ -90,15 +92,16 @@ def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     layer_bytes = sum((shot / rel).stat().st_size for rel in (layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY))
     return {"shot": shot, "preset": preset, "render_stage_s": seconds["render"], "emitter_s": seconds["emitter"],
             "total_s": time.perf_counter() - start, "faces": record["result"]["faces"], "layer_bytes": layer_bytes,
-            "analysis": record["result"], "render_repeats_s": [], "pass_repeats_s": [],
+            "analysis": record["result"], "render_repeats_s": [], "render_cpu_repeats_s": [], "pass_repeats_s": [],
             "comps": [_comp_rec709(shot)]}
 
 
 def _time_renders(runs: dict, resolution, settings) -> None:
     """Describe, render and composite every shot of ``runs`` again ``settings["repeats"]`` times,
     repeat ``k`` with seed ``k`` (the pipeline's render was seed 0), the shots interleaved within each
-    repeat; appends the seconds (describe and render) to each run's ``render_repeats_s``, the passes'
-    own to its ``pass_repeats_s`` and the composite (display Rec.709, as the suite compares) to its
+    repeat; appends the seconds (describe and render) to each run's ``render_repeats_s``, the CPU
+    seconds of this process over the same span (every render thread's) to ``render_cpu_repeats_s``,
+    the passes' own to its ``pass_repeats_s`` and the composite (display Rec.709, as the suite compares) to its
     ``comps``."""
     from depthlight_usd.comp.composite import composite, plate_acescg
     from depthlight_usd.core.colour import acescg_to_rec709
@@ -108,11 +111,12 @@ def _time_renders(runs: dict, resolution, settings) -> None:
 
     for seed in range(1, int(settings["repeats"]) + 1):
         for run in runs.values():
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             shot = describe_shot(open_shot(run["shot"] / layout.SHOT), resolution=resolution, spp=settings["spp"],
                                  max_depth=get_preset(run["preset"]).max_depth)
             result = render_passes(shot, seed=seed, log=lambda *_: None)
             run["render_repeats_s"].append(time.perf_counter() - start)
+            run["render_cpu_repeats_s"].append(time.process_time() - cpu_start)
             run["pass_repeats_s"].append(result.seconds)
             plate = plate_acescg(shot.camera.plate, *resolution)
             run["comps"].append(np.clip(acescg_to_rec709(composite(result.aovs, plate)), 0.0, 1.0))
@@ -192,6 +196,8 @@ def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, pr
                    "shadow_direction_deg": metrics.shadow_direction_error_deg(est_shadow, true_shadow, contact),
                    "render_s": float(np.median(run["render_repeats_s"])) if run["render_repeats_s"]
                    else run["render_stage_s"], "render_repeats_s": run["render_repeats_s"],
+                   "render_cpu_s": float(np.median(run["render_cpu_repeats_s"])) if run["render_cpu_repeats_s"]
+                   else float("nan"),
                    "pass_s": {k: float(np.median([r[k] for r in run["pass_repeats_s"]]))
                               for k in (run["pass_repeats_s"][0] if run["pass_repeats_s"] else {})},
                    **{k: run[k] for k in ("render_stage_s", "emitter_s", "total_s", "faces", "layer_bytes")},
@@ -230,7 +236,9 @@ def _table_lines(rows, presets, label) -> list:
     """The table of ``rows`` (one world, or every world through their means) under the title ``label``:
     per preset and configuration, the errors (:func:`_errors`: one render's RMSE, and the bias RMSE
     with the render's noise taken out) and their change against the same preset's uniform mesh, the
-    median render seconds and the speed-up over the same preset's uniform mesh, the faces and their
+    median render seconds (wall clock, and CPU: the render's own work, which other processes on a
+    shared machine slow far less) and the speed-up in CPU seconds over the same preset's uniform mesh,
+    the faces and their
     share of the uniform ``preview`` mesh's (the issue's reference)."""
     def mean(preset, name, key):
         return _mean([r for r in rows if r["preset"] == preset and r["config"] == name], key)
@@ -238,19 +246,20 @@ def _table_lines(rows, presets, label) -> list:
     keys = ("objects_rmse", "objects_bias_rmse", "shadow_rmse", "shadow_bias_rmse")
     ref = "preview" if "preview" in presets else presets[0]
     lines = [label, f"{'preset':<8}{'config':<16}{'obj RMSE':>9}{'vs uni':>8}{'obj bias':>9}{'vs uni':>8}"
-                    f"{'shd RMSE':>9}{'vs uni':>8}{'shd bias':>9}{'vs uni':>8}{'shd deg':>8}{'render s':>9}"
-                    f"{'speed':>7}{'faces':>8}{'% ' + ref[:4]:>7}{'KB':>6}"]
+                    f"{'shd RMSE':>9}{'vs uni':>8}{'shd bias':>9}{'vs uni':>8}{'shd deg':>8}{'wall s':>8}"
+                    f"{'cpu s':>7}{'speed':>7}{'faces':>8}{'% ' + ref[:4]:>7}{'KB':>6}"]
     ref_faces = mean(ref, "uniform", "faces")
     for preset in presets:
-        uni = {k: mean(preset, "uniform", k) for k in (*keys, "render_s")}
+        uni = {k: mean(preset, "uniform", k) for k in (*keys, "render_cpu_s")}
         for name in CONFIGS:
             text = f"{preset:<8}{name:<16}"
             for key in keys:
                 value = mean(preset, name, key)
                 text += f"{value:>9.4f}{_relative(value, uni[key]):>+7.1f}%"
-            sec, faces = mean(preset, name, "render_s"), mean(preset, name, "faces")
-            lines.append(text + f"{mean(preset, name, 'shadow_direction_deg'):>8.1f}{sec:>9.2f}"
-                                f"{uni['render_s'] / sec:>6.2f}x{faces:>8.0f}{100.0 * faces / ref_faces:>6.1f}%"
+            cpu, faces = mean(preset, name, "render_cpu_s"), mean(preset, name, "faces")
+            lines.append(text + f"{mean(preset, name, 'shadow_direction_deg'):>8.1f}"
+                                f"{mean(preset, name, 'render_s'):>8.2f}{cpu:>7.1f}"
+                                f"{uni['render_cpu_s'] / cpu:>6.2f}x{faces:>8.0f}{100.0 * faces / ref_faces:>6.1f}%"
                                 f"{mean(preset, name, 'layer_bytes') / 1024:>6.0f}")
     return lines
 
@@ -284,12 +293,12 @@ def _plot(rows, presets, path) -> None:
 
     fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
     for name in CONFIGS:
-        xs = [_mean([r for r in rows if r["config"] == name and r["preset"] == p], "render_s") for p in presets]
+        xs = [_mean([r for r in rows if r["config"] == name and r["preset"] == p], "render_cpu_s") for p in presets]
         ys = [_mean([r for r in rows if r["config"] == name and r["preset"] == p], "objects_rmse") for p in presets]
         ax.plot(xs, ys, "o-", label=name)
         for p, x, y in zip(presets, xs, ys):
             ax.annotate(p, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    ax.set_xlabel("render seconds (same spp)")
+    ax.set_xlabel("render CPU seconds (same spp)")
     ax.set_ylabel("object RMSE against the truth")
     ax.legend()
     ax.grid(alpha=0.3)
