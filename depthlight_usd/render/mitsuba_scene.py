@@ -473,11 +473,11 @@ def far_shell(shot: ShotScene, rows: int = FAR_SHELL_ROWS):
     return points.reshape(-1, 3), np.arange(3 * len(points)).reshape(-1, 3), tri.reshape(-1, 2)
 
 
-def _emitter_arrays(shot: ShotScene, representation: str) -> tuple:
+def _emitter_arrays(shot: ShotScene, representation: str, shell: bool = True) -> tuple:
     """The emitter mesh's ``(points, faces, uv)``, with the far field's shell (:func:`far_shell`)
-    for ``representation="mesh"``."""
+    for ``representation="mesh"`` unless ``shell`` is False."""
     mesh: MeshData = shot.emitter.mesh
-    shell = far_shell(shot) if representation == "mesh" else None
+    shell = far_shell(shot) if representation == "mesh" and shell else None
     if shell is None:
         return mesh.points, mesh.faces, mesh.uv
     points, faces, uv = shell
@@ -485,21 +485,24 @@ def _emitter_arrays(shot: ShotScene, representation: str) -> tuple:
             np.concatenate([mesh.uv, uv]))
 
 
-def occluder_shapes(shot: ShotScene, representation: str = "mesh") -> dict:
+def occluder_shapes(shot: ShotScene, representation: str = "mesh", shell: bool = True) -> dict:
     """The emitter mesh as a black occluder with its uv (the room's geometry
-    without its light; also the uv parameterization light sampling needs).
+    without its light; also the uv parameterization light sampling needs),
+    with the far field's shell unless ``shell`` is False.
     None for ``envmap``: there is no room geometry."""
     if shot.emitter is None or representation == "envmap":
         return {}
-    return {"emitter_occluder": make_mesh("emitter_occluder", *_emitter_arrays(shot, representation))}
+    return {"emitter_occluder": make_mesh("emitter_occluder", *_emitter_arrays(shot, representation, shell))}
 
 
 def emitter_shapes(shot: ShotScene, occluders: dict, sampling: str | None = None, *,
-                   representation: str = "mesh") -> dict:
+                   representation: str = "mesh", shell: bool = True) -> dict:
     """The emitter mesh with its area light (radiance texture sampled as
     ``sampling`` says, see :mod:`depthlight_usd.render.lights`, which reads the
-    geometry of ``occluders``, from :func:`occluder_shapes`), and the lights
-    at infinity (:func:`infinite_lights`, :func:`far_shell`).
+    geometry of ``occluders``, from :func:`occluder_shapes` with the same
+    ``shell``), and the lights at infinity (:func:`infinite_lights`; the
+    far field as :func:`far_shell`, or with ``shell=False`` as the dome's
+    ``envmap``).
     ``representation="mesh"`` adds a panorama at infinity, which only rays
     leaving through the mesh's holes and openings reach; ``"mesh-only"``
     leaves them black; ``"envmap"``: the HDR panorama as an infinitely
@@ -517,9 +520,9 @@ def emitter_shapes(shot: ShotScene, occluders: dict, sampling: str | None = None
     bitmap = mi.load_dict({**_texture(shot.emitter.radiance_rec709), "wrap_mode": "clamp"})
     radiance = lights.radiance_texture(bitmap, shot, occluders["emitter_occluder"], sampling)
     emitter = mi.load_dict({"type": "area", "radiance": radiance})
-    shapes["emitter"] = make_mesh("emitter", *_emitter_arrays(shot, representation), emitter=emitter)
+    shapes["emitter"] = make_mesh("emitter", *_emitter_arrays(shot, representation, shell), emitter=emitter)
     if representation == "mesh":
-        shapes.update(infinite_lights(shot))
+        shapes.update(infinite_lights(shot, shell))
     return shapes
 
 
@@ -572,11 +575,11 @@ def open_directions(shot: ShotScene, rows: int = OPENING_GRID_ROWS) -> np.ndarra
     return ~hit.reshape(rows, 2 * rows)
 
 
-def infinite_lights(shot: ShotScene) -> dict:
+def infinite_lights(shot: ShotScene, shell: bool = True) -> dict:
     """The light behind the emitter mesh, reached only by rays that leave through it.
 
     Without a dome, or with DepthLight's own (the emitter's texture, drawn as the far
-    field's shell, :func:`far_shell`): the emitter's panorama at infinity with
+    field's shell, :func:`far_shell`, unless ``shell`` is False): the emitter's panorama at infinity with
     :data:`FAR_FIELD_SAMPLING_WEIGHT` of the light samples (the holes at
     depth edges). With a ``UsdLux.DomeLight`` (the hybrid representation's
     far field): the dome, with a share of the light samples set by the
@@ -585,7 +588,7 @@ def infinite_lights(shot: ShotScene) -> dict:
     :data:`FAR_FIELD_WEIGHT_BOUNDS` (Mitsuba takes one environment emitter
     per scene, so the dome is not split: its samples toward directions the
     mesh covers are occluded, noise but no bias)."""
-    if shot.dome is None or far_shell(shot) is not None:
+    if shot.dome is None or (shell and far_shell(shot) is not None):
         return {"far_field": _envmap(shot.emitter.radiance_rec709, sampling_weight=FAR_FIELD_SAMPLING_WEIGHT)}
     radiance = np.asarray(shot.dome.radiance_rec709, np.float64)
     height, width = radiance.shape[:2]

@@ -29,6 +29,15 @@ passes are compared, so their noise is correlated):
     ``aov`` integrator ``dd.y:depth``: distance along the camera ray to the
     first surface (objects, catchers or emitter), metres.
 
+The far field (the hybrid emitter's dome, drawn as emissive geometry by
+:func:`~depthlight_usd.render.mitsuba_scene.far_shell` so the objects'
+light samples it with the rest of the room) is the dome's ``envmap`` in
+the two shadow passes: their ratio comes from correlated samples, so the
+envmap's extra noise mostly cancels, and the shell's long shadow rays made
+those passes 2x slower (the sunlit courtyard, adaptive hybrid, 320 px, 128
+spp: without + with 13.5 s against 6.4 s; shadow RMSE 0.0075 against
+0.0080, the uniform mesh's 0.19).
+
 ``representation="envmap"`` replaces the emissive mesh by the same HDR
 panorama as an infinitely distant ``envmap`` (the regular HDRI approach the
 DepthLight paper compares against): light without position, and no room
@@ -275,7 +284,7 @@ def _catcher_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, 
     import mitsuba as mi
 
     x0, y0, x1, y1 = result.windows["catchers"] = window
-    room = {**shapes["emitters"], **shapes["catchers"]}
+    room = {**shapes["shadow_emitters"], **shapes["catchers"]}
     without_scene = mitsuba_scene.build_scene(sensor, room)
     without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log)
     with_scene = mitsuba_scene.build_scene(sensor, {**room, **shapes["objects"]})
@@ -326,6 +335,12 @@ def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | N
               "catchers": mitsuba_scene.catcher_shapes(shot), "surfaces": mitsuba_scene.catcher_surface_shapes(shot, representation),
               "occluders": occluders,
               "emitters": mitsuba_scene.emitter_shapes(shot, occluders, sampling, representation=representation)}
+    shapes["shadow_emitters"] = shapes["emitters"]
+    if shot.catchers and representation == "mesh" and shot.emitter is not None and mitsuba_scene.far_shell(shot) is not None:
+        # the shadow passes light the catchers with the far field as the dome's envmap (module docstring)
+        shapes["shadow_emitters"] = mitsuba_scene.emitter_shapes(
+            shot, mitsuba_scene.occluder_shapes(shot, representation, shell=False), sampling,
+            representation=representation, shell=False)
     result.seconds["scene"] = time.perf_counter() - t0
     aovs = {
         "objects": np.zeros((height, width, 4)),
