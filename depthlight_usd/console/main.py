@@ -710,7 +710,7 @@ def _add_bench_parser(sub) -> argparse.ArgumentParser:
                    help="the uniform emitter mesh against the adaptive one with the hybrid representation (dome, "
                         "sun) per preset on the scenes suite's worlds, true panorama and depth: object / shadow RMSE, "
                         "render seconds at equal spp (480 px, median of --repeats renders), faces, layer bytes, "
-                        "with a plot; draft and preview unless --preset says (about 15 min on 2 cores)")
+                        "with a plot; draft and preview unless --preset says (about 20 min on 2 cores)")
     b.add_argument("--out", dest="bench_out", default="bench/adaptive",
                    help="--adaptive: folder for the worlds' shots and results.json (default bench/adaptive)")
     b.add_argument("--shot", help="shot for --lights")
