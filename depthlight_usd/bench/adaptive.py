@@ -236,8 +236,8 @@ def _table_lines(rows, presets, label) -> list:
     """The table of ``rows`` (one world, or every world through their means) under the title ``label``:
     per preset and configuration, the errors (:func:`_errors`: one render's RMSE, and the bias RMSE
     with the render's noise taken out) and their change against the same preset's uniform mesh, the
-    median render seconds (wall clock, and CPU: the render's own work, which other processes on a
-    shared machine slow far less) and the speed-up in CPU seconds over the same preset's uniform mesh,
+    median render seconds (wall clock, and CPU: every render thread's work) and the speed-up in CPU
+    seconds over the same preset's uniform mesh,
     the faces and their
     share of the uniform ``preview`` mesh's (the issue's reference)."""
     def mean(preset, name, key):
