@@ -11,11 +11,27 @@ emitter's representation, not the estimates) at each preset, renders at
 one width and one spp for all (so seconds and noise compare), and
 composites. Per configuration and preset: object RMSE (pixels the sphere
 covers fully) and shadow RMSE (the truth's shadow region near the object)
-of the composite against the truth, the shadow direction error, the
-render stage's seconds, the emitter's faces, and the emitter's layer bytes
+of the composite against the truth, each as one render's RMSE and as the
+bias RMSE, the render's own noise taken out (:func:`_errors`, over the
+pipeline's render and the timed ones, one seed each: at draft on room 1,
+one render's noise was nearly all of its RMSE, and two seeds of one
+configuration differed by 8 %), the shadow direction error, the
+render's seconds, the emitter's faces, and the emitter's layer bytes
 (``layers/emitter.usda`` + ``layers/emitter_geometry.usdc``); for a world
 with a sun, the distant light's irradiance against the true sun's. A PNG
 plots object RMSE against render seconds.
+
+Render seconds
+    The render stage's own seconds hold Mitsuba's kernel compilation and
+    scene setup, which dominate a small render. After the pipeline runs
+    (which compile each configuration's kernels once), every shot of a
+    world is described and rendered again in this process ``repeats``
+    times, the configurations interleaved within each repeat (so a change
+    of machine load falls on all of them alike), and the median is
+    reported, wall clock and CPU seconds (``time.process_time``: every
+    render thread's work; on a machine shared with other work the wall
+    clock of one render moved by 2x between repeats), with the speed-up
+    ``uniform / adaptive-hybrid`` in CPU seconds per world and preset.
 """
 
 from __future__ import annotations
@@ -30,8 +46,14 @@ from depthlight_usd.core import layout
 
 #: configuration name -> (emitter method, representation)
 CONFIGS = {"uniform": ("uniform", "mesh"), "adaptive-hybrid": ("adaptive", "hybrid")}
-SETTINGS = {"width_px": 160, "spp": 64, "truth_spp": 256, "pano_px": 1024, "pano_spp": 64, "fov_deg": 80.0,
-            "seeds": (1, 2), "courtyard": True}
+#: ``width_px``: the draft preset's render width, where the render itself outweighs Mitsuba's kernel
+#: compilation and scene setup (at 160 px they were most of the render stage's seconds and the speed-up
+#: read 1.06x where 480 px gave 1.44-1.50x in the rooms); ``repeats``: timed renders per shot (module docstring)
+SETTINGS = {"width_px": 480, "spp": 64, "truth_spp": 256, "pano_px": 1024, "pano_spp": 64, "fov_deg": 80.0,
+            "seeds": (1, 2), "courtyard": True, "repeats": 3}
+#: the presets compared by default: ``final`` (400k uniform faces) adds a third of the run and nothing the
+#: targets, stated at preview, need
+DEFAULT_PRESETS = ("draft", "preview")
 
 
 def _world_truth(world, settings, case: Path) -> dict:
@@ -54,6 +76,7 @@ def _world_truth(world, settings, case: Path) -> dict:
 
 def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     from depthlight_usd.core.records import read_layer_record
+    from depthlight_usd.eval.suite import _comp_rec709
     from depthlight_usd.pipeline import run_shot
 
     method, representation = CONFIGS[name]
@@ -67,17 +90,62 @@ def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     seconds = {s["stage"]: s["seconds"] for s in result["stages"]}
     record = read_layer_record(shot / layout.EMITTER_LAYER)
     layer_bytes = sum((shot / rel).stat().st_size for rel in (layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY))
-    return {"shot": shot, "render_s": seconds["render"], "emitter_s": seconds["emitter"],
+    return {"shot": shot, "preset": preset, "render_stage_s": seconds["render"], "emitter_s": seconds["emitter"],
             "total_s": time.perf_counter() - start, "faces": record["result"]["faces"], "layer_bytes": layer_bytes,
-            "analysis": record["result"]}
+            "analysis": record["result"], "render_repeats_s": [], "render_cpu_repeats_s": [], "pass_repeats_s": [],
+            "comps": [_comp_rec709(shot)]}
 
 
-def bench_adaptive(out, *, presets=("draft", "preview", "final"), settings=None, plot=None, printer=print) -> dict:
+def _time_renders(runs: dict, resolution, settings) -> None:
+    """Describe, render and composite every shot of ``runs`` again ``settings["repeats"]`` times,
+    repeat ``k`` with seed ``k`` (the pipeline's render was seed 0), the shots interleaved within each
+    repeat; appends the seconds (describe and render) to each run's ``render_repeats_s``, the CPU
+    seconds of this process over the same span (every render thread's) to ``render_cpu_repeats_s``,
+    the passes' own to its ``pass_repeats_s`` and the composite (display Rec.709, as the suite compares) to its
+    ``comps``."""
+    from depthlight_usd.comp.composite import composite, plate_acescg
+    from depthlight_usd.core.colour import acescg_to_rec709
+    from depthlight_usd.core.presets import get_preset
+    from depthlight_usd.render.passes import render_passes
+    from depthlight_usd.usd.scene import describe_shot, open_shot
+
+    for seed in range(1, int(settings["repeats"]) + 1):
+        for run in runs.values():
+            start, cpu_start = time.perf_counter(), time.process_time()
+            shot = describe_shot(open_shot(run["shot"] / layout.SHOT), resolution=resolution, spp=settings["spp"],
+                                 max_depth=get_preset(run["preset"]).max_depth)
+            result = render_passes(shot, seed=seed, log=lambda *_: None)
+            run["render_repeats_s"].append(time.perf_counter() - start)
+            run["render_cpu_repeats_s"].append(time.process_time() - cpu_start)
+            run["pass_repeats_s"].append(result.seconds)
+            plate = plate_acescg(shot.camera.plate, *resolution)
+            run["comps"].append(np.clip(acescg_to_rec709(composite(result.aovs, plate)), 0.0, 1.0))
+
+
+def _errors(comps: list, truth: np.ndarray, pixels: np.ndarray) -> tuple:
+    """``(RMSE, bias RMSE, noise)`` over ``pixels`` of renders ``comps`` (one per seed) against ``truth``:
+    the mean of each render's RMSE (what one render at this spp gives); the RMSE left when the
+    render's own noise is taken out, ``sqrt(max(mean((m - t)^2) - s^2 / N, 0))`` with ``m`` the mean
+    of the N renders and ``s^2`` their per-pixel sample variance (E|m - t|^2 = bias^2 + s^2 / N + the
+    truth's noise, which every configuration shares); and ``s``, one render's noise (nan for one
+    render)."""
+    if not pixels.any():
+        return float("nan"), float("nan"), float("nan")
+    stack = np.stack([c[pixels] for c in comps])
+    rmse = float(np.mean([np.sqrt(np.mean((c - truth[pixels]) ** 2)) for c in stack]))
+    if len(stack) < 2:
+        return rmse, float("nan"), float("nan")
+    variance = float(stack.var(axis=0, ddof=1).mean())
+    mean_sq = float(np.mean((stack.mean(axis=0) - truth[pixels]) ** 2))
+    return rmse, float(np.sqrt(max(mean_sq - variance / len(stack), 0.0))), float(np.sqrt(variance))
+
+
+def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, printer=print) -> dict:
     """Run the comparison (module docstring); writes ``results.json`` into ``out`` and returns the rows."""
     from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.eval import metrics, scenes
     from depthlight_usd.eval import worlds as world_kinds
-    from depthlight_usd.eval.suite import SHADOW_RATIO, _comp_rec709, near_object
+    from depthlight_usd.eval.suite import SHADOW_RATIO, near_object
     from depthlight_usd.pipeline import ObjectSpec
     from depthlight_usd.render.passes import project_points
     from depthlight_usd.usd.scene import describe_shot, open_shot
@@ -98,6 +166,7 @@ def bench_adaptive(out, *, presets=("draft", "preview", "final"), settings=None,
         obj_spec = ObjectSpec(str(obj_file), at, obj_scale)
         runs = {(name, preset): _run(world, case, name, preset, obj_spec, settings)
                 for preset in presets for name in CONFIGS}
+        _time_renders(runs, truth["resolution"], settings)
         reference = runs[("uniform", presets[0])]["shot"]
         described = describe_shot(open_shot(reference))
         with_objects = scenes.render_view({**world.shapes, **scene_frame_objects(described, world.frame)}, world.frame,
@@ -116,16 +185,22 @@ def bench_adaptive(out, *, presets=("draft", "preview", "final"), settings=None,
             sun_truth = {"direction": toward, "irradiance_luminance": float(
                 truth["exposure"] * omega * (radiance @ np.array([0.2126, 0.7152, 0.0722])))}
         for (name, preset), run in runs.items():
-            comp = _comp_rec709(run["shot"])
             aovs = read_aovs(run["shot"] / "render" / "aovs.exr")
             est = aovs["shadow"].mean(axis=-1)
             est_shadow = np.where((aovs["mask"][..., 0] <= 0) & near & (est < SHADOW_RATIO), est, 1.0)
-            row = {"world": world.name, "config": name, "preset": preset,
-                   "objects_rmse": float(np.sqrt(np.mean((comp - true_comp)[object_px] ** 2))),
-                   "shadow_rmse": float(np.sqrt(np.mean((comp - true_comp)[shadow_px] ** 2))) if shadow_px.any()
-                   else float("nan"),
+            obj_rmse, obj_bias, obj_noise = _errors(run["comps"], true_comp, object_px)
+            shd_rmse, shd_bias, shd_noise = _errors(run["comps"], true_comp, shadow_px)
+            row = {"world": world.name, "config": name, "preset": preset, "renders": len(run["comps"]),
+                   "objects_rmse": obj_rmse, "objects_bias_rmse": obj_bias, "objects_noise": obj_noise,
+                   "shadow_rmse": shd_rmse, "shadow_bias_rmse": shd_bias, "shadow_noise": shd_noise,
                    "shadow_direction_deg": metrics.shadow_direction_error_deg(est_shadow, true_shadow, contact),
-                   **{k: run[k] for k in ("render_s", "emitter_s", "total_s", "faces", "layer_bytes")},
+                   "render_s": float(np.median(run["render_repeats_s"])) if run["render_repeats_s"]
+                   else run["render_stage_s"], "render_repeats_s": run["render_repeats_s"],
+                   "render_cpu_s": float(np.median(run["render_cpu_repeats_s"])) if run["render_cpu_repeats_s"]
+                   else float("nan"),
+                   "pass_s": {k: float(np.median([r[k] for r in run["pass_repeats_s"]]))
+                              for k in (run["pass_repeats_s"][0] if run["pass_repeats_s"] else {})},
+                   **{k: run[k] for k in ("render_stage_s", "emitter_s", "total_s", "faces", "layer_bytes")},
                    "far_share": run["analysis"]["far_share"]}
             sun = run["analysis"].get("sun")
             if sun_truth is not None and sun is not None:
@@ -152,24 +227,62 @@ def _mean(rows, key):
     return float(values.mean()) if values.size else float("nan")
 
 
-def _print_table(rows, presets, settings, printer) -> None:
-    printer(f"emitter representation, {settings['width_px']} px wide, {settings['spp']} spp for every render, "
-            f"true panorama and depth; means over {len({r['world'] for r in rows})} worlds")
-    printer(f"{'preset':<8}{'config':<17}{'obj RMSE':>10}{'shd RMSE':>10}{'shd deg':>9}{'render s':>10}"
-            f"{'faces':>9}{'layer KB':>10}")
+def _relative(value, reference) -> float:
+    """``value / reference - 1`` in percent (nan without a reference)."""
+    return 100.0 * (value / reference - 1.0) if np.isfinite(reference) and reference > 0 else float("nan")
+
+
+def _table_lines(rows, presets, label) -> list:
+    """The table of ``rows`` (one world, or every world through their means) under the title ``label``:
+    per preset and configuration, the errors (:func:`_errors`: one render's RMSE, and the bias RMSE
+    with the render's noise taken out) and their change against the same preset's uniform mesh, the
+    median render seconds (wall clock, and CPU: every render thread's work) and the speed-up in CPU
+    seconds over the same preset's uniform mesh,
+    the faces and their
+    share of the uniform ``preview`` mesh's (the issue's reference)."""
+    def mean(preset, name, key):
+        return _mean([r for r in rows if r["preset"] == preset and r["config"] == name], key)
+
+    keys = ("objects_rmse", "objects_bias_rmse", "shadow_rmse", "shadow_bias_rmse")
+    ref = "preview" if "preview" in presets else presets[0]
+    lines = [label, f"{'preset':<8}{'config':<16}{'obj RMSE':>9}{'vs uni':>8}{'obj bias':>9}{'vs uni':>8}"
+                    f"{'shd RMSE':>9}{'vs uni':>8}{'shd bias':>9}{'vs uni':>8}{'shd deg':>8}{'wall s':>8}"
+                    f"{'cpu s':>7}{'speed':>7}{'faces':>8}{'% ' + ref[:4]:>7}{'KB':>6}"]
+    ref_faces = mean(ref, "uniform", "faces")
     for preset in presets:
+        uni = {k: mean(preset, "uniform", k) for k in (*keys, "render_cpu_s")}
         for name in CONFIGS:
-            sub = [r for r in rows if r["preset"] == preset and r["config"] == name]
-            printer(f"{preset:<8}{name:<17}{_mean(sub, 'objects_rmse'):>10.4f}{_mean(sub, 'shadow_rmse'):>10.4f}"
-                    f"{_mean(sub, 'shadow_direction_deg'):>9.1f}{_mean(sub, 'render_s'):>10.2f}"
-                    f"{_mean(sub, 'faces'):>9.0f}{_mean(sub, 'layer_bytes') / 1024:>10.1f}")
-    printer("per world:")
-    for r in rows:
-        extra = (f", sun {r['sun_direction_error_deg']:.2f} deg off, energy x{r['sun_energy_ratio']:.2f}"
-                 if "sun_energy_ratio" in r else "")
-        printer(f"  {r['world']:<18}{r['preset']:<8}{r['config']:<17} obj {r['objects_rmse']:.4f} shd "
-                f"{r['shadow_rmse']:.4f} dir {r['shadow_direction_deg']:.1f} deg, render {r['render_s']:.2f} s, "
-                f"{r['faces']} faces, far {100 * r['far_share']:.0f} %{extra}")
+            text = f"{preset:<8}{name:<16}"
+            for key in keys:
+                value = mean(preset, name, key)
+                text += f"{value:>9.4f}{_relative(value, uni[key]):>+7.1f}%"
+            cpu, faces = mean(preset, name, "render_cpu_s"), mean(preset, name, "faces")
+            lines.append(text + f"{mean(preset, name, 'shadow_direction_deg'):>8.1f}"
+                                f"{mean(preset, name, 'render_s'):>8.2f}{cpu:>7.1f}"
+                                f"{uni['render_cpu_s'] / cpu:>6.2f}x{faces:>8.0f}{100.0 * faces / ref_faces:>6.1f}%"
+                                f"{mean(preset, name, 'layer_bytes') / 1024:>6.0f}")
+    return lines
+
+
+def _print_table(rows, presets, settings, printer) -> None:
+    worlds = list(dict.fromkeys(r["world"] for r in rows))
+    printer(f"emitter representation, {settings['width_px']} px wide, {settings['spp']} spp for every render, "
+            f"true panorama and depth; errors over {settings['repeats'] + 1} renders (seeds); render s: median of "
+            f"{settings['repeats']} renders in one process, the shots interleaved")
+    for world in worlds:
+        for line in _table_lines([r for r in rows if r["world"] == world], presets, f"{world}:"):
+            printer(line)
+        for r in rows:
+            if r["world"] == world and r["pass_s"]:
+                printer(f"  {r['preset']}, {r['config']}: one render's noise obj {r['objects_noise']:.4f} shd "
+                        f"{r['shadow_noise']:.4f}; passes (median s) "
+                        + ", ".join(f"{k} {v:.2f}" for k, v in r["pass_s"].items() if k != "total"))
+        suns = [r for r in rows if r["world"] == world and "sun_energy_ratio" in r]
+        for r in suns:
+            printer(f"  sun ({r['preset']}, {r['config']}): {r['sun_direction_error_deg']:.2f} deg off, "
+                    f"energy x{r['sun_energy_ratio']:.2f}")
+    for line in _table_lines(rows, presets, f"mean over {len(worlds)} worlds:"):
+        printer(line)
 
 
 def _plot(rows, presets, path) -> None:
@@ -180,12 +293,12 @@ def _plot(rows, presets, path) -> None:
 
     fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
     for name in CONFIGS:
-        xs = [_mean([r for r in rows if r["config"] == name and r["preset"] == p], "render_s") for p in presets]
+        xs = [_mean([r for r in rows if r["config"] == name and r["preset"] == p], "render_cpu_s") for p in presets]
         ys = [_mean([r for r in rows if r["config"] == name and r["preset"] == p], "objects_rmse") for p in presets]
         ax.plot(xs, ys, "o-", label=name)
         for p, x, y in zip(presets, xs, ys):
             ax.annotate(p, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    ax.set_xlabel("render seconds (same spp)")
+    ax.set_xlabel("render CPU seconds (same spp)")
     ax.set_ylabel("object RMSE against the truth")
     ax.legend()
     ax.grid(alpha=0.3)
