@@ -542,6 +542,15 @@ def test_batch_resumes_an_estimated_shot(plate, shot, tmp_path, capsys):
     ("[[shot]]\ninput = 'a.png'\nout = 'x'\nframez = '1-2'\n", "unknown key(s) framez"),
     ("[[shot]\n", "is not valid TOML"),
     ("[defaults]\nquality = 'draft'\n", "has no [[shot]] table"),
+    # every key of an object table is checked: these were internal errors (KeyError, ValueError) or,
+    # for floating = 'no', a floating object
+    ("[[shot]]\ninput = 'a.png'\nout = 'x'\nobjects = [{ at = [0, 0, 2] }]\n", "object 1: path must be"),
+    ("[[shot]]\ninput = 'a.png'\nout = 'x'\nobjects = [{ path = 'b.ply', scale = 'big' }]\n", "scale must be"),
+    ("[[shot]]\ninput = 'a.png'\nout = 'x'\nobjects = [{ path = 'b.ply', floating = 'no' }]\n", "floating must be"),
+    ("[[shot]]\ninput = 'a.png'\nout = 'x'\nobjects = [{ path = 'b.ply', at = [1, 2] }]\n", "at must be"),
+    ("[[shot]]\ninput = 'a.png'\nout = 'x'\nobjects = ['b.ply']\n", "must be a table"),
+    ("[[shot]]\ninput = 'a.png'\nout = 'x'\nobjects = [{ path = 'b.ply', colour = 1 }]\n", "unknown key(s) colour"),
+    ("[[shot]]\ninput = 'a.png'\nout = 'x'\nobjects = 3\n", "objects must be a list"),
 ])
 def test_bad_batch_file_is_one_line(tmp_path, capsys, text, said):
     batch = tmp_path / "b.toml"

@@ -26,6 +26,7 @@ batch file's folder.
 
 from __future__ import annotations
 
+import math
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -84,6 +85,38 @@ def _path(base: Path, value) -> str:
     return str(path if path.is_absolute() else (base / path))
 
 
+#: the keys of an object table in a batch file, and what each must be
+OBJECT_KEYS = {"path": "a file path", "at": "[x, y, z] in metres", "scale": "a positive number",
+               "rotate_y": "degrees", "floating": "true or false"}
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _object_spec(table, base: Path, where: str) -> ObjectSpec:
+    """One ``objects`` entry of a shot as an :class:`ObjectSpec`; each key checked, so a wrong value
+    is one line naming it (``where``) and what it must be."""
+    if not isinstance(table, dict):
+        raise InputFileError(f"{where}: must be a table such as {{ path = \"bunny.ply\", at = [0, 0, 2] }}, "
+                             f"got {table!r}")
+    unknown = set(table) - set(OBJECT_KEYS)
+    if unknown:
+        raise InputFileError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}; known: {', '.join(OBJECT_KEYS)}")
+    at, scale, rotate = table.get("at", [0.0, 0.0, 2.0]), table.get("scale", 1.0), table.get("rotate_y", 0.0)
+    floating = table.get("floating", False)
+    checks = (("path", isinstance(table.get("path"), str) and table.get("path", "") != ""),
+              ("at", isinstance(at, list) and len(at) == 3 and all(_number(x) for x in at)),
+              ("scale", _number(scale) and scale > 0), ("rotate_y", _number(rotate)),
+              ("floating", isinstance(floating, bool)))
+    for key, ok in checks:
+        if not ok:
+            got = "nothing" if key not in table else repr(table[key])
+            raise InputFileError(f"{where}: {key} must be {OBJECT_KEYS[key]}, got {got}")
+    return ObjectSpec(_path(base, table["path"]), tuple(float(x) for x in at), float(scale), float(rotate),
+                      floating=floating)
+
+
 def load_batch(path) -> Batch:
     """A batch file (module docstring); one line naming the problem otherwise."""
     import tomllib
@@ -119,10 +152,12 @@ def load_batch(path) -> Batch:
             run["camera_track"] = _path(base, run["camera_track"])
         if "config" in run:
             run["config"] = _path(base, run["config"])
-        run["objects"] = [ObjectSpec(_path(base, o["path"]), tuple(o.get("at", (0.0, 0.0, 2.0))),
-                                     float(o.get("scale", 1.0)), float(o.get("rotate_y", 0.0)),
-                                     floating=bool(o.get("floating", False)))
-                          for o in entry.get("objects", [])]
+        objects = entry.get("objects", [])
+        if not isinstance(objects, list):
+            raise InputFileError(f"batch file {path}, shot {index}: objects must be a list of tables, e.g. "
+                                 f"objects = [{{ path = \"bunny.ply\", at = [0, 0, 2] }}]")
+        run["objects"] = [_object_spec(o, base, f"batch file {path}, shot {index}, object {k}")
+                          for k, o in enumerate(objects, start=1)]
         frames = None
         if "frames" in run:
             frame_range = parse_frame_range(str(run["frames"]))
