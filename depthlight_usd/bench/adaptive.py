@@ -237,9 +237,8 @@ def _table_lines(rows, presets, label) -> list:
     per preset and configuration, the errors (:func:`_errors`: one render's RMSE, and the bias RMSE
     with the render's noise taken out) and their change against the same preset's uniform mesh, the
     median render seconds (wall clock, and CPU: every render thread's work) and the speed-up in CPU
-    seconds over the same preset's uniform mesh,
-    the faces and their
-    share of the uniform ``preview`` mesh's (the issue's reference)."""
+    seconds over the same preset's uniform mesh, the faces and their share of the uniform
+    ``preview`` mesh's (the issue's reference)."""
     def mean(preset, name, key):
         return _mean([r for r in rows if r["preset"] == preset and r["config"] == name], key)
 

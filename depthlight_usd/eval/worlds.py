@@ -142,17 +142,15 @@ SIGHT_SHARE = 0.75
 
 def _sphere_in_sight(scene, origin, floor_point) -> bool:
     """Whether an eval sphere resting at ``floor_point`` (scene coordinates, +Y up) is free of the
-    scene's geometry (no surface within its radius along the six axes from its centre) and seen by
-    the camera at ``origin``: the lines of sight to its centre, its top and its sides at half the
-    radius are unblocked in at least ``SIGHT_SHARE`` of them. A spot the floor ray reaches may still
-    hide the sphere (under a stair, behind a low rail): the modern hall's left position once covered
-    one pixel of the plate, whose error said nothing of the lighting."""
+    scene's geometry (no surface within its radius from its centre along +-X, +-Z and +Y; below is
+    the floor it rests on) and seen by the camera at ``origin``: the lines of sight to its centre,
+    its top and its sides at half the radius are unblocked in at least ``SIGHT_SHARE`` of them. A
+    spot the floor ray reaches may still hide the sphere (under a stair, behind a low rail), and a
+    sphere at a wall's foot would stand in the wall: either truth says nothing of the lighting."""
     radius = EVAL_OBJECT_RADIUS_M
     centre = np.asarray(floor_point, np.float64) + np.array([0.0, radius, 0.0])
-    for axis in np.vstack([np.eye(3), -np.eye(3)]):
-        if axis[1] < 0:
-            continue  # the floor it rests on
-        if _first_hit(scene, centre, axis, radius) is not None:
+    for axis in ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0)):
+        if _first_hit(scene, centre, np.array(axis), radius) is not None:
             return False
     to_centre = centre - origin
     side = np.cross(to_centre, [0.0, 1.0, 0.0])
@@ -215,7 +213,7 @@ def from_xml(path) -> World:
     # the room, as in the Cornell box), above the floor it sees. Not the floor the objects land on: in the
     # modern hall the right position is on a platform 0.61 m up, and the median of the two made the
     # camera 1.34 m high against its true 1.65 m (every estimated distance 0.81x its truth)
-    below = _first_hit(scene, origin, up * -1.0)
+    below = _first_hit(scene, origin, -up)
     if below is not None and below[1][1] > 0.8:
         floor_y = float(below[0][1])
     else:

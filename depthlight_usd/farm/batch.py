@@ -91,6 +91,7 @@ OBJECT_KEYS = {"path": "a file path", "at": "[x, y, z] in metres", "scale": "a p
 
 
 def _number(value) -> bool:
+    """A finite int or float (TOML's booleans are Python ints: not a number here)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
@@ -105,7 +106,7 @@ def _object_spec(table, base: Path, where: str) -> ObjectSpec:
         raise InputFileError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}; known: {', '.join(OBJECT_KEYS)}")
     at, scale, rotate = table.get("at", [0.0, 0.0, 2.0]), table.get("scale", 1.0), table.get("rotate_y", 0.0)
     floating = table.get("floating", False)
-    checks = (("path", isinstance(table.get("path"), str) and table.get("path", "") != ""),
+    checks = (("path", isinstance(table.get("path"), str) and table["path"] != ""),
               ("at", isinstance(at, list) and len(at) == 3 and all(_number(x) for x in at)),
               ("scale", _number(scale) and scale > 0), ("rotate_y", _number(rotate)),
               ("floating", isinstance(floating, bool)))
