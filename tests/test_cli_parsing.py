@@ -214,3 +214,13 @@ def test_log_lines_land_above_a_live_progress_bar(quiet, tmp_path, monkeypatch):
         assert "\r" in terminal.getvalue()
         assert _screen(terminal.getvalue()) == ["case a: RMSE 0.1", "case b: RMSE 0.2",
                                                 "[t] [####] 2/2 100 %  0s elapsed, about 0s left: done"]
+
+
+def test_eval_emitter_choice_reaches_the_suite(tmp_path, monkeypatch):
+    """``--emitter``: the hybrid unless told, the uniform mesh when asked."""
+    seen = []
+    monkeypatch.setattr(importlib.import_module("depthlight_usd.eval.suite"), "eval_scenes",
+                        lambda out, **kwargs: seen.append(kwargs["emitter"]))
+    assert main(["eval", "--out", str(tmp_path / "a")]) == 0
+    assert main(["eval", "--out", str(tmp_path / "b"), "--emitter", "uniform"]) == 0
+    assert seen == ["hybrid", "uniform"]

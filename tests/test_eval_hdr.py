@@ -144,6 +144,10 @@ def test_hdr_flags_are_refused_elsewhere(tmp_path, capsys):
     assert "--suite hdr" in capsys.readouterr().err
     assert main(["eval", "--suite", "hdr", "--seeds", "1", "--out", str(tmp_path / "r")]) == 1
     assert "--seeds" in capsys.readouterr().err
+    for suite in ("hdr", "hdri"):  # the emitter's representation is the scenes suite's alone
+        assert main(["eval", "--suite", suite, "--emitter", "uniform", "--out", str(tmp_path / "r")]) == 1
+        assert "--emitter" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
 
 # -------------------------------------------------------------- calibration

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from depthlight_usd.console.main import main
+from depthlight_usd.core import layout
+from depthlight_usd.core.records import read_layer_record
 from depthlight_usd.eval import scenes
 from depthlight_usd.render.variant import choose_variant
 
@@ -49,6 +51,11 @@ def test_small_suite_report_and_direction(tmp_path, capsys):
     assert summary["depthlight"]["objects_rmse"]["mean"] < summary["hdri-infinite"]["objects_rmse"]["mean"]
     assert summary["oracle_objects_rmse_ratio_vs_hdri_infinite"] < 0.5
     assert "depthlight / hdri-infinite object RMSE" in (out / "summary.md").read_text()
+    # the suite's default emitter is the hybrid (issue 15): every depthlight shot models it
+    assert results["emitter"] == "hybrid" and "Emitter: hybrid" in (out / "summary.md").read_text()
+    for folder in ("shot", "oracle", "mirror", "configured", "preset_draft"):
+        record = read_layer_record(out / "cases" / "room1_diffuse-sphere_near" / folder / layout.EMITTER_LAYER)
+        assert (record["method"], record["result"]["representation"]) == ("adaptive", "hybrid"), folder
 
 
 SHARED_SCENES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "scenes"

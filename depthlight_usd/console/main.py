@@ -524,8 +524,8 @@ def _cmd_eval(args) -> int:
     if args.suite != "hdr" and (args.calibrate or args.outdoor):
         return _fail("--calibrate and --outdoor go with --suite hdr")
     if args.suite == "hdr":
-        if args.config or args.seeds or args.scene:
-            return _fail("--suite hdr takes --panorama, --size, --outdoor and --calibrate (not --config, --seeds, "
+        if args.config or args.seeds or args.scene or args.emitter:
+            return _fail("--suite hdr takes --panorama, --size, --outdoor and --calibrate (not --config, --seeds, --emitter, "
                          "--scene)")
         from depthlight_usd.eval.hdr_suite import eval_calibrate, eval_hdr
 
@@ -533,11 +533,13 @@ def _cmd_eval(args) -> int:
         run(args.out, size=args.size, panoramas=args.panorama, outdoor=args.outdoor, log=LOGGER.info)
         return 0
     if args.suite == "hdri":
+        if args.emitter:
+            return _fail("--emitter goes with --suite scenes (the hdri suite lights probes with the panorama alone)")
         from depthlight_usd.eval.hdri import eval_hdri
 
         eval_hdri(args.out, size=args.size, panoramas=args.panorama, config=args.config, log=LOGGER.info)
         return 0
-    from depthlight_usd.eval.suite import eval_scenes
+    from depthlight_usd.eval.suite import DEFAULT_EMITTER, eval_scenes
 
     try:
         seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else None
@@ -546,7 +548,7 @@ def _cmd_eval(args) -> int:
     if args.scene and seeds is None:
         seeds = []  # only the scenes asked for
     eval_scenes(args.out, size=args.size, seeds=seeds, xml_scenes=args.scene or (), config=args.config,
-                log=LOGGER.info)
+                emitter=args.emitter or DEFAULT_EMITTER, log=LOGGER.info)
     return 0
 
 
@@ -752,6 +754,10 @@ def _add_eval_parser(sub) -> argparse.ArgumentParser:
                                     "outpainter) as the method 'configured'; hdri reads its [panorama] and [hdr]")
     e.add_argument("--scene", action="append", help="scenes: a Mitsuba XML scene (file or folder, repeatable), "
                                                     "e.g. ../shared/data/scenes/cornell-box")
+    e.add_argument("--emitter", choices=["hybrid", "uniform"],
+                   help="scenes: what the depthlight shots model: hybrid (default: the adaptive near-field mesh, the "
+                        "far field as a dome, a sun as a distant light) or uniform (the pipeline's default uniform "
+                        "all-mesh grid)")
     e.add_argument("--outdoor", action="append", metavar="NAME",
                    help="hdr: file stems of outdoor panoramas (repeatable or comma-separated; default "
                         "kiara_1_dawn,venice_sunset); the others are indoor")

@@ -10,7 +10,11 @@ composite is compared with the truth, in the plate's exposed linear space
 clipped to [0, 1] (where a composite lives):
 
 ``depthlight``
-    the default pipeline (emissive mesh);
+    the default pipeline with the suite's emitter (``--emitter``):
+    ``hybrid`` (the default here: the adaptive mesh for the near field, the
+    far field as a dome, a sun as a distant light, ``--emitter-method
+    adaptive --emitter-representation hybrid``) or ``uniform`` (the
+    pipeline's own default, the uniform all-mesh grid);
 ``hdri-infinite``
     the same shot and HDR panorama rendered as an infinitely distant
     environment (``--light envmap``): the regular HDRI approach;
@@ -56,6 +60,9 @@ SIZES = {  # plate width; truth and render spp; room seeds; pipeline quality; ph
              "objects": ("diffuse-sphere", "glossy-sphere", "bunny"), "courtyard": True},
 }
 SHADOW_RATIO = 0.97
+#: ``--emitter`` name -> (emitter method, representation): what the depthlight methods' shots model
+EMITTERS = {"hybrid": ("adaptive", "hybrid"), "uniform": ("uniform", "mesh")}
+DEFAULT_EMITTER = "hybrid"
 
 
 def near_object(object_px: np.ndarray, reach: float = 1.5) -> np.ndarray:
@@ -120,12 +127,17 @@ def energy_ratio(estimate_exr, truth_exr) -> float:
     return sphere_mean_radiance(estimate) / max(sphere_mean_radiance(truth), 1e-30)
 
 
-def _method_runs(case: Path) -> dict:
-    """method -> (shot folder, methods, options, depth file) of the pipeline runs."""
-    return {"depthlight": ("shot", {}, {}, None), "mirror": ("mirror", {"panorama": "mirror"}, {}, None),
-            "depthlight-oracle": ("oracle", {"hdr": "file", "depth": "file"},
-                                  {"hdr": {"path": str(case / "true_pano.exr")}}, case / "true_depth.exr"),
-            "configured": ("configured", {}, {}, None)}
+def _method_runs(case: Path, emitter: str = DEFAULT_EMITTER) -> dict:
+    """method -> (shot folder, methods, options, depth file) of the pipeline runs, each with the
+    ``emitter``'s method and representation (:data:`EMITTERS`)."""
+    method, representation = EMITTERS[emitter]
+    em_methods, em_options = {"emitter": method}, {"emitter": {"representation": representation}}
+    return {"depthlight": ("shot", em_methods, em_options, None),
+            "mirror": ("mirror", {"panorama": "mirror", **em_methods}, em_options, None),
+            "depthlight-oracle": ("oracle", {"hdr": "file", "depth": "file", **em_methods},
+                                  {"hdr": {"path": str(case / "true_pano.exr")}, **em_options},
+                                  case / "true_depth.exr"),
+            "configured": ("configured", em_methods, em_options, None)}
 
 
 def _shot_of(case: Path, method: str) -> Path:
@@ -135,7 +147,7 @@ def _shot_of(case: Path, method: str) -> Path:
     return case / ("oracle" if method.endswith("oracle") else "shot")
 
 
-def _run_methods(methods_here, case, plate, world, size, obj_spec, config) -> tuple:
+def _run_methods(methods_here, case, plate, world, size, obj_spec, config, emitter=DEFAULT_EMITTER) -> tuple:
     """Every method's shot, rendered and composited: ``(comps, aovs, seconds)``."""
     from depthlight_usd.comp.composite import read_aovs
     from depthlight_usd.pipeline import run_shot, run_stage
@@ -149,7 +161,7 @@ def _run_methods(methods_here, case, plate, world, size, obj_spec, config) -> tu
             run_stage("render", shot, options={"light": "envmap"}, log=lambda *_: None)
             run_stage("comp", shot, log=lambda *_: None)
         else:
-            _folder, methods, options, depth_file = _method_runs(case)[method]
+            _folder, methods, options, depth_file = _method_runs(case, emitter)[method]
             run_shot(plate, out=shot, camera_height_m=world.frame.camera_height_m, fov_deg=world.fov_deg,
                      quality=size["quality"], objects=[obj_spec], options={**options, "render": render_options},
                      methods=methods, depth_file=depth_file, config=config if method == "configured" else None,
@@ -160,16 +172,18 @@ def _run_methods(methods_here, case, plate, world, size, obj_spec, config) -> tu
     return comps, aovs, seconds
 
 
-def _preset_trade(presets, plate, world, size, obj_spec, truth, object_px, case) -> dict:
+def _preset_trade(presets, plate, world, size, obj_spec, truth, object_px, case, emitter=DEFAULT_EMITTER) -> dict:
     """The speed / accuracy trade: depthlight at each preset's own spp, its seconds and object RMSE."""
     from depthlight_usd.pipeline import run_shot
 
+    method, representation = EMITTERS[emitter]
     out = {}
     for preset in presets:
         shot = case / f"preset_{preset}"
         start = time.perf_counter()
         run_shot(plate, out=shot, camera_height_m=world.frame.camera_height_m, fov_deg=world.fov_deg, quality=preset,
-                 objects=[obj_spec], options={"render": {"width_px": size["width_px"]}},
+                 objects=[obj_spec], methods={"emitter": method},
+                 options={"render": {"width_px": size["width_px"]}, "emitter": {"representation": representation}},
                  render=True, comp=True, force=True, log=lambda *_: None)
         error = float(np.sqrt(np.mean((_comp_rec709(shot) - truth)[object_px] ** 2)))
         out[preset] = {"seconds": time.perf_counter() - start, "objects_rmse": error}
@@ -177,9 +191,10 @@ def _preset_trade(presets, plate, world, size, obj_spec, truth, object_px, case)
 
 
 def run_case(world, position: str, obj: str, size: dict, work: Path, config=None, objects=None,
-             log=logs.info) -> dict:
+             emitter: str = DEFAULT_EMITTER, log=logs.info) -> dict:
     """One world, object and position: truth, every method, their errors.
-    ``objects``: name -> (file, scale), :func:`~depthlight_usd.eval.scenes.evaluation_objects`."""
+    ``objects``: name -> (file, scale), :func:`~depthlight_usd.eval.scenes.evaluation_objects`;
+    ``emitter``: a name of :data:`EMITTERS`."""
     from depthlight_usd.core import image_io
     from depthlight_usd.eval import scenes
     from depthlight_usd.pipeline import ObjectSpec
@@ -204,7 +219,7 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     result = {"world": world.name, "object": obj, "position": position, "at_m": list(at), "exposure": exposure,
               "unseen_light": bool(world.unseen_light), "methods": {}}
     methods_here = METHODS + (("configured",) if config else ())
-    comps, aovs, seconds = _run_methods(methods_here, case, plate, world, size, obj_spec, config)
+    comps, aovs, seconds = _run_methods(methods_here, case, plate, world, size, obj_spec, config, emitter)
     described = describe_shot(open_shot(case / "shot"))
     with_objects = scenes.render_view({**shapes, **scene_frame_objects(described, frame)}, frame, fov, resolution,
                                       size["spp"], seed=seed)
@@ -231,7 +246,8 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     result["methods"]["depthlight"]["energy_ratio_unfitted"] = energy_ratio(
         case / "shot" / "textures" / "pano_hdr_estimate.exr", case / "true_pano.exr")
     result["object_px"], result["shadow_px"] = int(object_px.sum()), int(shadow_px.sum())
-    result["presets"] = _preset_trade(size["presets"], plate, world, size, obj_spec, truth, object_px, case)
+    result["presets"] = _preset_trade(size["presets"], plate, world, size, obj_spec, truth, object_px, case,
+                                      emitter)
     _contact_sheet(case / "contact.png", np.clip(exposure * plate_hdr, 0, 1), truth, comps)
     row = result["methods"]
     log(f"{world.name} {obj} {position:<5}: object RMSE "
@@ -273,12 +289,14 @@ def summarise(cases: list) -> dict:
     return summary
 
 
-def write_report(out: Path, cases: list, summary: dict, size_name: str) -> None:
+def write_report(out: Path, cases: list, summary: dict, size_name: str, emitter: str = DEFAULT_EMITTER) -> None:
     methods = list(cases[0]["methods"])
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({"suite": "scenes", "size": size_name, "cases": cases,
-                                                  "summary": summary}, indent=2, default=float))
+    (out / "results.json").write_text(json.dumps({"suite": "scenes", "size": size_name, "emitter": emitter,
+                                                  "cases": cases, "summary": summary}, indent=2, default=float))
+    method, representation = EMITTERS[emitter]
     lines = [f"# Synthetic rooms ({size_name}): {len(cases)} cases", "",
+             f"Emitter: {emitter} (--emitter-method {method} --emitter-representation {representation}).", "",
              "| method | object RMSE mean | worst | shadow RMSE mean | worst | shadow direction deg mean | "
              "worst | energy ratio mean | seconds mean |", "|---|---|---|---|---|---|---|---|---|"]
 
@@ -336,16 +354,20 @@ def plot_presets(path: Path, cases: list) -> None:
     plt.close(fig)
 
 
-def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=None, log=logs.info) -> dict:
+def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=None, emitter: str = DEFAULT_EMITTER,
+                log=logs.info) -> dict:
     """The suite over procedural rooms (``seeds``) and Mitsuba XML scenes
     (``xml_scenes``, paths); see the module docstring. ``config``: a studio
     config (its ONNX models, its outpainter) run as one more method,
-    ``configured``."""
+    ``configured``; ``emitter``: what the depthlight methods' shots model, a
+    name of :data:`EMITTERS`."""
     from depthlight_usd.errors import InvalidParameterError
     from depthlight_usd.eval import worlds as world_kinds
 
     if size not in SIZES:
         raise InvalidParameterError(f"unknown suite size {size!r}: use {', '.join(SIZES)}")
+    if emitter not in EMITTERS:
+        raise InvalidParameterError(f"unknown emitter {emitter!r}: use {', '.join(EMITTERS)}")
     settings = dict(SIZES[size])
     out = Path(out)
     work = out / "cases"
@@ -364,11 +386,12 @@ def eval_scenes(out, *, size: str = "small", seeds=None, xml_scenes=(), config=N
     progress = Progress(len(todo), log)
     for world, obj, position in todo:
         progress.step(f"case {world.name}, {obj} {position}")
-        cases.append(run_case(world, position, obj, settings, work, config=config, objects=objects, log=log))
+        cases.append(run_case(world, position, obj, settings, work, config=config, objects=objects,
+                              emitter=emitter, log=log))
     summary = summarise(cases)
     summary["presets"] = {p: {k: float(np.nanmean([c["presets"][p][k] for c in cases]))
                               for k in ("seconds", "objects_rmse")} for p in settings["presets"]}
-    write_report(out, cases, summary, size)
+    write_report(out, cases, summary, size, emitter)
     plot_presets(out / "error_vs_time.png", cases)
     progress.done(f"{len(cases)} cases")
     log(f"wrote {out / 'results.json'}, {out / 'summary.md'}, {len(cases)} contact sheets in {work}")
