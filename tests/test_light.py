@@ -123,6 +123,8 @@ def test_fit_recovers_the_window_and_the_floor_albedo(room_one):
     print("window power: true", true_w, "itm", est_w, "fit", fit_w, fit.record["albedo"], fit.notes)
     assert est_w < 0.5 * true_w, "the clipped plate does not know the window (else this test proves nothing)"
     assert fit.record["trust"] == 1.0  # the true geometry re-renders the photo to the noise level
+    # a closed room: no direction is sky, so no sun is searched for
+    assert fit.record["sun"] == {"kept": False, "why": "no sky the photo did not see"}
     assert fit_w == pytest.approx(true_w, rel=0.15)
     floor_true = float(np.mean(rec709_to_acescg(r.colours["floor"])))
     assert float(np.mean(fit.record["albedo"]["floor"])) == pytest.approx(floor_true, rel=0.10)

@@ -97,8 +97,11 @@ def missing_light_masks(seen: np.ndarray) -> list:
     return [(name, mask) for name, mask in out if mask.sum() >= 4]
 
 
-def albedo_regions(points_m: np.ndarray, normals: np.ndarray, observed: np.ndarray) -> tuple:
-    """``(region (R,) int, names)`` for receivers (module docstring)."""
+def albedo_regions(points_m: np.ndarray, normals: np.ndarray, observed: np.ndarray,
+                   chroma_split: float = CHROMA_SPLIT) -> tuple:
+    """``(region (R,) int, names)`` for receivers (module docstring);
+    ``chroma_split=np.inf`` keeps each surface group whole (the sun search:
+    sunlit and shadowed ground differ in colour, not in material)."""
     from scipy.cluster.vq import kmeans2
 
     ny = normals[:, 1]
@@ -119,7 +122,7 @@ def albedo_regions(points_m: np.ndarray, normals: np.ndarray, observed: np.ndarr
     final = keys.astype(str).copy()
     for key in np.unique(final):
         members = np.nonzero(final == key)[0]
-        if len(members) >= 2 * MIN_REGION and chroma[members].std(axis=0).max() > CHROMA_SPLIT:
+        if len(members) >= 2 * MIN_REGION and chroma[members].std(axis=0).max() > chroma_split:
             _, assign = kmeans2(chroma[members, :2], 2, seed=1, minit="++")
             for part in (0, 1):
                 final[members[assign == part]] = f"{key}/{part}"

@@ -40,16 +40,18 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 
-from depthlight_usd.core import image_io, layout
+from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.colour import acescg_to_display_srgb
 from depthlight_usd.core.registry import Registry
 from depthlight_usd.core.sampling import sphere_mean_radiance
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.lightfit import clusters, solve
+from depthlight_usd.lightfit import sun as sunfit
 from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean
 
 METHODS = Registry("light", default="fit")
@@ -60,7 +62,24 @@ MIN_RECEIVERS_AT_128 = 40
 #: otherwise let the unseen room amplify its own light without end
 UNSEEN_ALBEDO = (0.05, 0.7)
 #: texels at least this far are the far field: kept as estimated (see :func:`fit_lights`)
-FAR_FIELD_M = 50.0
+FAR_FIELD_M = sunfit.FAR_FIELD_M
+#: the angular diameter of the sun the fit adds (the real sun's), at least 1.5 texels of the panorama
+SUN_DIAMETER_DEG = 0.53
+#: prior sigma of the sun's scale (units of U: the irradiance of a sphere of the estimate's mean radiance):
+#: the data set it or the sun is not kept
+SUN_PRIOR_SIGMA = 1.0e3
+#: the sun's fit (surfaces not split by colour) must re-render the photo within this factor of the
+#: colour-split fit's residual: sunlit and shadowed parts of one floor, not two materials
+SUN_SPLIT_TOLERANCE = 1.1
+#: a sun lights level ground at least this many times as much as the sky does (a clear sky's sun does
+#: 2-10x; a fainter one casts no shadow worth a distant light, and a sunless courtyard's fit found one
+#: at 0.3x, correcting the transport's own error in the sky's occlusion by the walls)
+SUN_OVER_SKY = 1.0
+#: an upward surface (ground, a table top: normal y above this) too bright for the estimate's light is
+#: kept for the sun search (a sun the estimate lacks may light it); a sky or a lamp is not upward
+SUNLIT_NORMAL_Y = 0.8
+#: a receiver whose log depth differs from a neighbour's by more than this is at a depth edge
+EDGE_LOG_JUMP = 0.15
 #: a receiver whose radiance needs an albedo above this under the estimate's light emits: not a receiver
 MAX_IMPLIED_ALBEDO = 1.0
 #: missing light is let in when the seen lights alone leave the seen surfaces this much too dark (median)
@@ -95,23 +114,34 @@ class LightFit:
         self.panel = panel
 
 
-def _receivers(geometry, ldr_fit, seen_fit, light_fit_mask, max_receivers):
+def _receivers(geometry, ldr_fit, seen_fit, light_fit_mask, max_receivers, ground_slopes=False):
     """Flat indices of usable receivers: seen, unclipped, not a light or next
-    to one, not black, not at a depth edge; a deterministic subsample."""
+    to one, not black, not at a depth edge (log depth jumping by
+    ``EDGE_LOG_JUMP`` to a neighbour); a deterministic subsample.
+    ``ground_slopes``: an upward surface whose log depth changes fast down
+    the rows but evenly (second difference below ``EDGE_LOG_JUMP``: ground
+    seen at a grazing angle, 10-20 degrees below the horizon at 128 px) is
+    no edge (the sun search: most of an outdoor plate's ground lies there)."""
     from scipy import ndimage
 
     clipped = clusters.clipped_mask(ldr_fit)
     near_light = ndimage.binary_dilation(light_fit_mask | clipped, iterations=1)
     depth = geometry.depth_m
-    ratio = np.maximum(depth, 1e-6)
-    edge = np.zeros_like(depth, bool)
+    log_depth = np.log(np.maximum(depth, 1e-6))
+    edges = []
     for axis in (0, 1):
-        jump = np.abs(np.diff(np.log(ratio), axis=axis)) > 0.15
+        jump = np.abs(np.diff(log_depth, axis=axis)) > EDGE_LOG_JUMP
         pad = [(0, 0), (0, 0)]
         pad[axis] = (0, 1)
-        edge |= np.pad(jump, pad)
+        edge = np.pad(jump, pad)
         pad[axis] = (1, 0)
-        edge |= np.pad(jump, pad)
+        edges.append(edge | np.pad(jump, pad))
+    edge = edges[0] | edges[1]
+    if ground_slopes:
+        second = np.zeros_like(log_depth)
+        second[1:-1] = np.abs(log_depth[2:] - 2.0 * log_depth[1:-1] + log_depth[:-2])
+        up = geometry.normals[..., 1] > SUNLIT_NORMAL_Y
+        edge &= ~(up & (second < EDGE_LOG_JUMP) & ~edges[1])
     luminance = ldr_fit.mean(axis=-1)
     ok = seen_fit & ~near_light & ~edge & (luminance > 2e-3)
     index = np.flatnonzero(ok)
@@ -250,8 +280,106 @@ def _fit_with_missing_last(observed, region, n_regions, e0, bases):
     return solve.fit(observed, region, n_regions, e0, bases), True
 
 
+def _sky_irradiance(radiance_acescg) -> float:
+    """Irradiance (channel mean) of an upward plane at the camera from the
+    panorama's upper hemisphere, unoccluded: ``sum L_t max(d_t . y, 0) Omega_t``."""
+    height, width = radiance_acescg.shape[:2]
+    up = np.maximum(conventions.panorama_directions(width, height)[..., 1], 0.0)
+    omega = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
+    return float((np.asarray(radiance_acescg).mean(axis=-1) * up * omega).sum())
+
+
+def _sun_hypothesis(occluders, seen_small, ext, scales, power_today, sky_irradiance):
+    """The sun the photo does not see (:mod:`depthlight_usd.lightfit.sun`) on
+    the receivers ``ext`` (the fit's, and the upward surfaces too bright for
+    the estimate's light: ``receivers``, ``transport``, ``points``,
+    ``normals``, ``observed``, ``e0``, ``bases`` at the fit's ``scales``):
+    searched on the fit grid's sky, then everything refitted with it, the
+    albedo regions not split by colour, and compared with the same fit
+    without it and with the colour-split fit without it. Returns ``(sun or
+    None, record)``; ``sun`` holds the refit (``fit``, ``bases`` with the
+    sun's three last, ``region``, ``region_names``, ``receivers``,
+    ``transport``, ``e0``), the ``direction``, ``unit_rgb`` (irradiance at
+    unit scale) and ``sources_small`` (the sun as one texel of the fit grid,
+    per channel as its bases, for the unseen room's response)."""
+    points, normals, observed, e0, bases = ext["points"], ext["normals"], ext["observed"], ext["e0"], ext["bases"]
+    unit_rgb = np.full(3, np.pi * power_today)
+    if len(points) < 16:
+        return None, {"kept": False, "why": "too few receivers"}
+    bases_e = np.stack([b.irradiance for b in bases]) if bases else np.zeros((0,) + e0.shape)
+    e_fit = e0 + np.tensordot(scales, bases_e, axes=(0, 0)) if len(bases) else e0
+    region, names = clusters.albedo_regions(points, normals, observed, chroma_split=np.inf)
+    found = sunfit.search(occluders, seen_small, points, normals, observed, region, len(names), e_fit, unit_rgb)
+    if found is None:
+        return None, {"kept": False, "why": "no sky the photo did not see"}
+    # one basis per channel: the sun's colour is fitted too
+    sun_bases = [solve.Basis(f"sun-{c}", "sun", 0.0, SUN_PRIOR_SIGMA,
+                             found["irradiance"][:, None] * (unit_rgb * (np.arange(3) == i))[None, :])
+                 for i, c in enumerate("rgb")]
+    fit, _missing = _fit_with_missing_last(observed, region, len(names), e0, bases + sun_bases)
+    plain, _missing = _fit_with_missing_last(observed, region, len(names), e0, bases)
+    split_region, split_names = clusters.albedo_regions(points, normals, observed)
+    split, _missing = _fit_with_missing_last(observed, split_region, len(split_names), e0, bases)
+    azimuth, elevation = sunfit.azimuth_elevation_deg(found["direction"])
+    scale, stderr = fit.scales[-3:], fit.stderr[-3:]
+    luminance = float(scale.mean())
+    # compared with the same regions without a sun, and with the fit's own (colour-split) regions
+    gain = 1.0 - fit.residual_rel / max(plain.residual_rel, 1e-12)
+    record = {"direction": [round(float(x), 4) for x in found["direction"]], "azimuth_deg": round(azimuth, 2),
+              "elevation_deg": round(elevation, 2), "scale_rgb": [round(float(x), 4) for x in scale],
+              "stderr_rgb": [round(float(x), 4) for x in stderr],
+              "residual_rel_without": round(plain.residual_rel, 4),
+              "residual_rel_split_without": round(split.residual_rel, 4), "residual_rel_with": round(fit.residual_rel, 4),
+              "residual_spread": round(found["residual_spread"], 3), "candidates": found["candidates"]}
+    why = None
+    if gain < sunfit.MIN_GAIN:
+        why = f"residual {100 * plain.residual_rel:.0f} % -> {100 * fit.residual_rel:.0f} %: no clear gain"
+    elif fit.residual_rel > SUN_SPLIT_TOLERANCE * split.residual_rel:
+        why = (f"residual {100 * fit.residual_rel:.0f} % against {100 * split.residual_rel:.0f} % with the surfaces "
+               "split by colour: a second material explains the photo better than a sun")
+    elif luminance < sunfit.MIN_SIGNIFICANCE * max(float(np.sqrt(np.mean(stderr ** 2))), 1e-12):
+        why = f"scale {luminance:.3g} +- {float(np.sqrt(np.mean(stderr ** 2))):.2g}: the data do not set it"
+    elif luminance * unit_rgb[0] * np.sin(np.radians(elevation)) < SUN_OVER_SKY * sky_irradiance:
+        why = (f"it would light the ground {luminance * unit_rgb[0] * np.sin(np.radians(elevation)):.3g}, the sky "
+               f"{sky_irradiance:.3g}: too faint for a sun (the fit's own error, as the sky's occlusion)")
+    elif fit_trust(fit.residual_rel) <= 0.0:
+        why = f"the room re-renders the photo only to {100 * fit.residual_rel:.0f} % even with it"
+    record.update(kept=why is None, why=why or "the data set it")
+    if why is not None:
+        return None, record
+    height, width = seen_small.shape
+    source = np.zeros((height * width, 3))
+    u, v = conventions.direction_to_uv(np.asarray(found["direction"], np.float64)[None])
+    row, col = min(int(v[0] * height), height - 1), min(int(u[0] * width), width - 1)
+    omega = float(np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))[row, col])
+    source[row * width + col] = unit_rgb / omega
+    sources = [source * (np.arange(3) == i) for i in range(3)]  # one per channel, as the bases
+    return {"fit": fit, "bases": bases + sun_bases, "region": region, "region_names": names,
+            "receivers": ext["receivers"], "transport": ext["transport"], "e0": e0,
+            "direction": found["direction"], "unit_rgb": unit_rgb, "sources_small": sources}, record
+
+
+def sun_disc(direction, irradiance_rgb, width: int, height: int, diameter_deg: float = SUN_DIAMETER_DEG):
+    """``(H, W, 3)`` radiance of a sun disc toward ``direction`` whose
+    irradiance on a plane facing it is ``irradiance_rgb``: the texels within
+    ``max(diameter / 2, 0.75 texel)`` of the direction, each at
+    ``L = E / sum_t Omega_t (d_t . d)``."""
+    dirs = conventions.panorama_directions(width, height)
+    d = np.asarray(direction, np.float64) / np.linalg.norm(direction)
+    cos = dirs @ d
+    radius = max(np.radians(diameter_deg) / 2, 0.75 * np.pi / height)
+    disc = cos >= np.cos(radius)
+    if not disc.any():
+        disc.flat[int(np.argmax(cos))] = True
+    omega = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
+    weight = float((omega * cos)[disc].sum())
+    out = np.zeros((height, width, 3), np.float32)
+    out[disc] = np.asarray(irradiance_rgb, np.float64) / max(weight, 1e-30)
+    return out
+
+
 def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, *, fill_copies=True,
-               work_width_px=128, max_receivers=1500) -> LightFit:
+               work_width_px=128, max_receivers=1500, find_sun=True) -> LightFit:
     """The ``fit`` method (module docstring); arrays at full resolution."""
     start = time.perf_counter()
     height, width = seen_mask.shape
@@ -312,6 +440,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     today = transport @ hdr_fit.reshape(-1, 3).astype(np.float32)
     implied = np.pi * ldr_fit.reshape(-1, 3)[receivers].mean(axis=-1) / np.maximum(today.mean(axis=-1), 1e-12)
     reflecting = implied <= MAX_IMPLIED_ALBEDO
+    all_receivers, all_transport = receivers, transport
     receivers, transport = receivers[reflecting], transport[reflecting]
     record["receivers"] = int(len(receivers))
     record["self_luminous_receivers"] = int((~reflecting).sum())
@@ -354,6 +483,38 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         e0 = (transport @ bg_full.astype(np.float32)).astype(np.float64)
         result, missing_used = _fit_with_missing_last(observed, region, len(region_names), e0, bases)
         albedo_unseen = _albedo_by_class(result.albedo, region, region_names)
+    sun = None
+    if find_sun:
+        # the ground a grazing view sees, and the ground and table tops too bright for the estimate's light
+        # (lit by a sun it does not hold), join the receivers
+        ext_receivers = _receivers(grid, ldr_fit, seen_fit, fine(light_any) > 0, max_receivers, ground_slopes=True)
+        known = np.isin(ext_receivers, all_receivers)
+        ext_transport = np.empty((len(ext_receivers), all_transport.shape[1]), all_transport.dtype)
+        ext_transport[known] = all_transport[np.searchsorted(all_receivers, ext_receivers[known])]
+        if (~known).any():
+            ext_transport[~known] = geometry.transport(grid.points_m.reshape(-1, 3)[ext_receivers[~known]],
+                                                       grid.normals.reshape(-1, 3)[ext_receivers[~known]])
+        today = ext_transport @ hdr_fit.reshape(-1, 3).astype(np.float32)
+        implied = np.pi * ldr_fit.reshape(-1, 3)[ext_receivers].mean(axis=-1) / np.maximum(today.mean(axis=-1), 1e-12)
+        keep = (implied <= MAX_IMPLIED_ALBEDO) | (grid.normals.reshape(-1, 3)[ext_receivers][:, 1] > SUNLIT_NORMAL_Y)
+        ext_receivers, ext_transport = ext_receivers[keep], ext_transport[keep]
+        ext = {"receivers": ext_receivers, "transport": ext_transport,
+               "points": grid.points_m.reshape(-1, 3)[ext_receivers],
+               "normals": grid.normals.reshape(-1, 3)[ext_receivers],
+               "observed": ldr_fit.reshape(-1, 3)[ext_receivers],
+               "e0": (ext_transport @ bg_full.astype(np.float32)).astype(np.float64),
+               "bases": [replace(b, irradiance=(ext_transport @ (src + resp).astype(np.float32)).astype(np.float64))
+                         for b, (_n, _k, src, _m, _l), resp in zip(bases, sources, responses)]}
+        sun, record["sun"] = _sun_hypothesis(RoomGeometry(depth_m, camera_height_m), small(seen) > 0.5, ext,
+                                             result.scales, power_today, _sky_irradiance(hdr_fit))
+    if sun is not None:  # the sun explains the colour of shadowed and sunlit ground: their regions are one
+        result, bases, region, region_names = sun["fit"], sun["bases"], sun["region"], sun["region_names"]
+        receivers, transport, e0 = sun["receivers"], sun["transport"], sun["e0"]
+        record["receivers"] = int(len(receivers))
+        albedo_unseen = _albedo_by_class(result.albedo, region, region_names)
+        bg_full = seen_bg + room.response(seen_bg, albedo_unseen)
+        responses = [room.response(src, albedo_unseen) for _n, _k, src, _m, _l in sources]
+        responses += [room.response(src, albedo_unseen) for src in sun["sources_small"]]
     trust = fit_trust(result.residual_rel)
     scales = np.array([1.0 + trust * (s - 1.0) if b.kind in TRUSTED_KINDS else s
                        for b, s in zip(bases, result.scales)])
@@ -365,6 +526,10 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         else:
             refined[mask] += scale * (boost[mask] if kind == "seen" else pano_hdr_acescg[mask])
     refined = refined + _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, unseen_room, light_any, factor)
+    if sun is not None:
+        sun_irradiance = scales[-3:] * sun["unit_rgb"]
+        refined = refined + sun_disc(sun["direction"], sun_irradiance, width, height)
+        record["sun"].update(irradiance_acescg=[round(float(x), 4) for x in sun_irradiance])
     refined = np.nan_to_num(np.maximum(refined, 0.0), nan=0.0, posinf=0.0).astype(np.float32)
     energy_before, energy_after = sphere_mean_radiance(pano_hdr_acescg), sphere_mean_radiance(refined)
     record.update(
@@ -461,9 +626,9 @@ def write_panel(path, panel) -> None:
 
 @METHODS.register("fit", "fit light scales and albedos so the room re-renders the photo (default)")
 def method_fit(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, fill_copies, *,
-               work_width_px: int = 128, max_receivers: int = 1500):
+               work_width_px: int = 128, max_receivers: int = 1500, find_sun: bool = True):
     return fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, fill_copies=fill_copies,
-                      work_width_px=work_width_px, max_receivers=max_receivers)
+                      work_width_px=work_width_px, max_receivers=max_receivers, find_sun=bool(find_sun))
 
 
 @METHODS.register("none", "keep the HDR estimate as it is (the unfitted light, for comparison)")
@@ -523,7 +688,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="light",
-    version=1,
+    version=2,
     outputs=(layout.PANO_HDR,),
     inputs=_inputs,
     parameters=_parameters,
