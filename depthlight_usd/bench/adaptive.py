@@ -74,17 +74,25 @@ def _world_truth(world, settings, case: Path) -> dict:
     return {"plate_hdr": plate_hdr, "exposure": exposure, "resolution": resolution}
 
 
+#: for a world with a sun: the hybrid with the HDR estimated from the plate (the sun the light fit finds,
+#: :mod:`depthlight_usd.lightfit.sun`) and the true depth (the room's geometry is not what is measured)
+PLATE_SUN = "plate-sun"
+
+
 def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     from depthlight_usd.core.records import read_layer_record
     from depthlight_usd.eval.suite import _comp_rec709
     from depthlight_usd.pipeline import run_shot
 
-    method, representation = CONFIGS[name]
+    method, representation = CONFIGS.get(name, CONFIGS["adaptive-hybrid"])
     shot = case / f"{name}_{preset}"
     start = time.perf_counter()
+    methods, options = {"depth": "file", "emitter": method}, {}
+    if name != PLATE_SUN:
+        methods["hdr"], options["hdr"] = "file", {"path": str(case / "true_pano.exr")}
     result = run_shot(case / "plate.png", out=shot, camera_height_m=world.frame.camera_height_m, fov_deg=world.fov_deg,
-                      quality=preset, objects=[obj_spec], methods={"hdr": "file", "depth": "file", "emitter": method},
-                      options={"hdr": {"path": str(case / "true_pano.exr")}, "emitter": {"representation": representation},
+                      quality=preset, objects=[obj_spec], methods=methods,
+                      options={**options, "emitter": {"representation": representation},
                                "render": {"width_px": settings["width_px"], "spp": settings["spp"]}},
                       depth_file=case / "true_depth.exr", render=True, comp=True, force=True, log=lambda *_: None)
     seconds = {s["stage"]: s["seconds"] for s in result["stages"]}
@@ -167,6 +175,9 @@ def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, pr
         runs = {(name, preset): _run(world, case, name, preset, obj_spec, settings)
                 for preset in presets for name in CONFIGS}
         _time_renders(runs, truth["resolution"], settings)
+        if world.name.startswith("courtyard"):  # the sun from the plate: errors only, not timed
+            runs.update({(PLATE_SUN, preset): _run(world, case, PLATE_SUN, preset, obj_spec, settings)
+                         for preset in presets})
         reference = runs[("uniform", presets[0])]["shot"]
         described = describe_shot(open_shot(reference))
         with_objects = scenes.render_view({**world.shapes, **scene_frame_objects(described, world.frame)}, world.frame,
@@ -280,6 +291,13 @@ def _print_table(rows, presets, settings, printer) -> None:
         for r in suns:
             printer(f"  sun ({r['preset']}, {r['config']}): {r['sun_direction_error_deg']:.2f} deg off, "
                     f"energy x{r['sun_energy_ratio']:.2f}")
+        for r in rows:
+            if r["world"] == world and r["config"] == PLATE_SUN:
+                found = (f"the light fit's sun {r['sun_direction_error_deg']:.1f} deg off, energy "
+                         f"x{r['sun_energy_ratio']:.2f}" if "sun_energy_ratio" in r else "no sun found")
+                printer(f"  sun from the plate ({r['preset']}, estimated HDR, true depth): {found}; shadow direction "
+                        f"{r['shadow_direction_deg']:.1f} deg, obj RMSE {r['objects_rmse']:.4f}, shd RMSE "
+                        f"{r['shadow_rmse']:.4f}")
     for line in _table_lines(rows, presets, f"mean over {len(worlds)} worlds:"):
         printer(line)
 
