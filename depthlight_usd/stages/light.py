@@ -25,7 +25,10 @@ Methods (``--light-method``):
     is observed) and the missing-light regions their fitted radiance.
     Plates that cannot constrain anything (all clipped, all black, fewer
     than ``MIN_RECEIVERS_AT_128`` usable receivers at 128 px, scaled by area)
-    keep the estimate, with a note.
+    keep the estimate, with a note. Where the depth has sky the photo did
+    not see, a sun there is tried (:mod:`depthlight_usd.lightfit.sun`,
+    :func:`_sun_hypothesis`; option ``find_sun``) and, kept, added to the
+    panorama as a disc (:func:`sun_disc`).
 ``none``
     The estimate unchanged (today's result, for comparison).
 
