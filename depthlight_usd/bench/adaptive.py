@@ -75,8 +75,9 @@ def _world_truth(world, settings, case: Path) -> dict:
 
 
 #: for a world with a sun: the hybrid with the HDR estimated from the plate (the sun the light fit finds,
-#: :mod:`depthlight_usd.lightfit.sun`) and the true depth (the room's geometry is not what is measured)
-PLATE_SUN = "plate-sun"
+#: :mod:`depthlight_usd.lightfit.sun`) and the true depth (the room's geometry is not what is measured);
+#: and the same without the light fit's sun search (what the search adds)
+PLATE_SUN, PLATE_NO_SUN = "plate-sun", "plate-no-sun"
 
 
 def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
@@ -88,8 +89,10 @@ def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     shot = case / f"{name}_{preset}"
     start = time.perf_counter()
     methods, options = {"depth": "file", "emitter": method}, {}
-    if name != PLATE_SUN:
+    if name not in (PLATE_SUN, PLATE_NO_SUN):
         methods["hdr"], options["hdr"] = "file", {"path": str(case / "true_pano.exr")}
+    if name == PLATE_NO_SUN:
+        options["light"] = {"find_sun": False}
     result = run_shot(case / "plate.png", out=shot, camera_height_m=world.frame.camera_height_m, fov_deg=world.fov_deg,
                       quality=preset, objects=[obj_spec], methods=methods,
                       options={**options, "emitter": {"representation": representation},
@@ -176,8 +179,8 @@ def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, pr
                 for preset in presets for name in CONFIGS}
         _time_renders(runs, truth["resolution"], settings)
         if world.name.startswith("courtyard"):  # the sun from the plate: errors only, not timed
-            runs.update({(PLATE_SUN, preset): _run(world, case, PLATE_SUN, preset, obj_spec, settings)
-                         for preset in presets})
+            runs.update({(name, preset): _run(world, case, name, preset, obj_spec, settings)
+                         for preset in presets for name in (PLATE_SUN, PLATE_NO_SUN)})
         reference = runs[("uniform", presets[0])]["shot"]
         described = describe_shot(open_shot(reference))
         with_objects = scenes.render_view({**world.shapes, **scene_frame_objects(described, world.frame)}, world.frame,
@@ -292,10 +295,12 @@ def _print_table(rows, presets, settings, printer) -> None:
             printer(f"  sun ({r['preset']}, {r['config']}): {r['sun_direction_error_deg']:.2f} deg off, "
                     f"energy x{r['sun_energy_ratio']:.2f}")
         for r in rows:
-            if r["world"] == world and r["config"] == PLATE_SUN:
+            if r["world"] == world and r["config"] in (PLATE_SUN, PLATE_NO_SUN):
                 found = (f"the light fit's sun {r['sun_direction_error_deg']:.1f} deg off, energy "
-                         f"x{r['sun_energy_ratio']:.2f}" if "sun_energy_ratio" in r else "no sun found")
-                printer(f"  sun from the plate ({r['preset']}, estimated HDR, true depth): {found}; shadow direction "
+                         f"x{r['sun_energy_ratio']:.2f}" if "sun_energy_ratio" in r else "no sun")
+                search = "with" if r["config"] == PLATE_SUN else "without"
+                printer(f"  from the plate ({r['preset']}, estimated HDR, true depth, {search} the sun search): "
+                        f"{found}; shadow direction "
                         f"{r['shadow_direction_deg']:.1f} deg, obj RMSE {r['objects_rmse']:.4f}, shd RMSE "
                         f"{r['shadow_rmse']:.4f}")
     for line in _table_lines(rows, presets, f"mean over {len(worlds)} worlds:"):

@@ -72,20 +72,25 @@ class RoomGeometry:
     depth_m : (H, W) array
         Distance from the camera along each ray, metres.
     camera_height_m : float
+    lookup_only : bool
+        Only :meth:`depth_along` (no points, normals, areas): the sun's
+        occluders at the depth's own resolution.
     """
 
-    def __init__(self, depth_m: np.ndarray, camera_height_m: float):
+    def __init__(self, depth_m: np.ndarray, camera_height_m: float, lookup_only: bool = False):
         self.depth_m = np.asarray(depth_m, np.float64)
         height, width = self.depth_m.shape
         self.shape = (height, width)
         self.camera_m = conventions.camera_position_m(camera_height_m)
+        # depth padded by one column each side for wrap-around bilinear lookups
+        self._padded = np.concatenate([self.depth_m[:, -1:], self.depth_m, self.depth_m[:, :1]], axis=1)
+        if lookup_only:  # only depth_along (an occluder test at full resolution): no texel patches
+            return
         self.dirs = conventions.panorama_directions(width, height)
         self.points_m, self.normals = point_cloud(self.depth_m, camera_height_m)
         solid = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
         facing = np.maximum(np.abs((self.normals * self.dirs).sum(axis=-1)), COS_FLOOR)
         self.area_m2 = self.depth_m ** 2 * solid / facing
-        # depth padded by one column each side for wrap-around bilinear lookups
-        self._padded = np.concatenate([self.depth_m[:, -1:], self.depth_m, self.depth_m[:, :1]], axis=1)
 
     def depth_along(self, dirs: np.ndarray) -> np.ndarray:
         """Bilinear depth of the panorama in world directions ``(..., 3)``."""

@@ -487,7 +487,10 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         result, missing_used = _fit_with_missing_last(observed, region, len(region_names), e0, bases)
         albedo_unseen = _albedo_by_class(result.albedo, region, region_names)
     sun = None
-    if find_sun:
+    upper = (np.arange(height) < height // 2)[:, None]  # rows above the horizon
+    if find_sun and not (far & ~seen & upper).any():
+        record["sun"] = {"kept": False, "why": "no sky the photo did not see"}
+    elif find_sun:
         # the ground a grazing view sees, and the ground and table tops too bright for the estimate's light
         # (lit by a sun it does not hold), join the receivers
         ext_receivers = _receivers(grid, ldr_fit, seen_fit, fine(light_any) > 0, max_receivers, ground_slopes=True)
@@ -508,7 +511,8 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
                "e0": (ext_transport @ bg_full.astype(np.float32)).astype(np.float64),
                "bases": [replace(b, irradiance=(ext_transport @ (src + resp).astype(np.float32)).astype(np.float64))
                          for b, (_n, _k, src, _m, _l), resp in zip(bases, sources, responses)]}
-        sun, record["sun"] = _sun_hypothesis(RoomGeometry(depth_m, camera_height_m), small(seen) > 0.5, ext,
+        sun, record["sun"] = _sun_hypothesis(RoomGeometry(depth_m, camera_height_m, lookup_only=True),
+                                             small(seen) > 0.5, ext,
                                              result.scales, power_today, _sky_irradiance(hdr_fit))
     if sun is not None:  # the sun explains the colour of shadowed and sunlit ground: their regions are one
         result, bases, region, region_names = sun["fit"], sun["bases"], sun["region"], sun["region_names"]
