@@ -72,3 +72,23 @@ def test_a_mitsuba_xml_scene_by_path(tmp_path):
     assert main(["eval", "--scene", str(SHARED_SCENES / "cornell-box"), "--out", str(tmp_path / "r")]) == 0
     results = json.loads((tmp_path / "r" / "results.json").read_text())
     assert results["cases"] and all(c["world"] == "cornell-box" and c["object_px"] > 0 for c in results["cases"])
+
+
+def test_the_truth_with_objects_shares_the_plates_noise(monkeypatch):
+    """The true shadow is a ratio of two renders: ``render_view_like`` repeats the second until it shares
+    the first's random numbers (Mitsuba here sometimes gives one seed other numbers), so away from what
+    was added the ratio is exactly 1, not noise."""
+    world = scenes.room(4)
+    shapes, frame = scenes.room_shapes(world), scenes.Frame.level(world.camera_height_m)
+    plate = scenes.render_view(shapes, frame, 80.0, (80, 60), 16, seed=4)
+    probe = {"probe": {"type": "sphere", "center": [0.8, 0.15, 2.8], "radius": 0.15, "bsdf": {"type": "diffuse"}}}
+    image, tries = scenes.render_view_like({**shapes, **probe}, frame, 80.0, (80, 60), 16, plate, seed=4)
+    same = np.all(image == plate, axis=-1)
+    assert same.mean() >= scenes.SAME_STREAM_SHARE and tries <= scenes.SAME_STREAM_TRIES
+    # a render with other numbers is told apart and rendered again
+    other = scenes.render_view(shapes, frame, 80.0, (80, 60), 16, seed=5)
+    assert np.mean(np.all(other == plate, axis=-1)) < 0.05
+    calls = iter([other, plate])
+    monkeypatch.setattr(scenes, "render_view", lambda *a, **k: next(calls))
+    image, tries = scenes.render_view_like(shapes, frame, 80.0, (80, 60), 16, plate, seed=4)
+    assert tries == 2 and np.array_equal(image, plate)

@@ -183,8 +183,9 @@ def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, pr
                          for preset in presets for name in (PLATE_SUN, PLATE_NO_SUN)})
         reference = runs[("uniform", presets[0])]["shot"]
         described = describe_shot(open_shot(reference))
-        with_objects = scenes.render_view({**world.shapes, **scene_frame_objects(described, world.frame)}, world.frame,
-                                          world.fov_deg, truth["resolution"], settings["truth_spp"], seed=world.seed)
+        with_objects, _tries = scenes.render_view_like(
+            {**world.shapes, **scene_frame_objects(described, world.frame)}, world.frame, world.fov_deg,
+            truth["resolution"], settings["truth_spp"], truth["plate_hdr"], seed=world.seed)
         true_comp = np.clip(truth["exposure"] * with_objects, 0.0, 1.0)
         mask = read_aovs(reference / "render" / "aovs.exr")["mask"][..., 0]
         object_px = mask >= 0.999

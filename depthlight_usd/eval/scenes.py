@@ -273,6 +273,31 @@ def render_view(shapes: dict, frame: Frame, fov_deg: float, resolution, spp: int
     return np.array(mi.render(scene, spp=spp, seed=seed), dtype=np.float64)[..., :3]
 
 
+#: a render counts as sharing ``reference``'s random numbers when at least this share of its pixels is
+#: bitwise the reference's (the paths that never meet what was added are the same paths; measured 1.4 %
+#: equal between two renders that do not share them, most of the image where they do)
+SAME_STREAM_SHARE = 0.3
+SAME_STREAM_TRIES = 8
+
+
+def render_view_like(shapes: dict, frame: Frame, fov_deg: float, resolution, spp: int, reference: np.ndarray,
+                     seed: int = 0, max_depth: int = 6) -> tuple:
+    """:func:`render_view` of ``shapes`` (the reference's scene with something added: the objects) whose
+    noise is the reference's, so their ratio is the added thing's shadow and not noise: ``(image,
+    tries)``.
+
+    Why: Mitsuba 3.9.1's ``llvm_ad_rgb`` (Dr.Jit 1.5.0, this AMD EPYC) gives one scene, rendered again
+    with the same seed in the same process, other random numbers in about a third of the renders
+    (98.6 % of the pixels differ, by the noise level); the suite's true shadow is the ratio of two
+    renders, and there it was noise. So the render is repeated (at most ``SAME_STREAM_TRIES``) until
+    ``SAME_STREAM_SHARE`` of its pixels equal the reference's; the last try is returned otherwise."""
+    for tries in range(1, SAME_STREAM_TRIES + 1):
+        image = render_view(shapes, frame, fov_deg, resolution, spp, seed=seed, max_depth=max_depth)
+        if float(np.mean(np.all(image == reference, axis=-1))) >= SAME_STREAM_SHARE:
+            break
+    return image, tries
+
+
 def render_panorama(shapes: dict, frame: Frame, width_px: int, spp: int, seed: int = 0,
                     max_depth: int = 6) -> tuple:
     """``(radiance (H, W, 3) linear Rec.709, distance_m (H, W))`` at the camera,

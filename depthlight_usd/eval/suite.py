@@ -221,8 +221,8 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     methods_here = METHODS + (("configured",) if config else ())
     comps, aovs, seconds = _run_methods(methods_here, case, plate, world, size, obj_spec, config, emitter)
     described = describe_shot(open_shot(case / "shot"))
-    with_objects = scenes.render_view({**shapes, **scene_frame_objects(described, frame)}, frame, fov, resolution,
-                                      size["spp"], seed=seed)
+    with_objects, truth_tries = scenes.render_view_like({**shapes, **scene_frame_objects(described, frame)}, frame,
+                                                        fov, resolution, size["spp"], plate_hdr, seed=seed)
     truth = np.clip(exposure * with_objects, 0.0, 1.0)
     object_px = aovs["depthlight"]["mask"][..., 0] >= 0.999
     ratio = with_objects.mean(axis=-1) / np.maximum(plate_hdr.mean(axis=-1), 1e-9)
@@ -246,6 +246,7 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     result["methods"]["depthlight"]["energy_ratio_unfitted"] = energy_ratio(
         case / "shot" / "textures" / "pano_hdr_estimate.exr", case / "true_pano.exr")
     result["object_px"], result["shadow_px"] = int(object_px.sum()), int(shadow_px.sum())
+    result["truth_renders"] = truth_tries  # renders until the truth with objects shared the plate's noise
     result["presets"] = _preset_trade(size["presets"], plate, world, size, obj_spec, truth, object_px, case,
                                       emitter)
     _contact_sheet(case / "contact.png", np.clip(exposure * plate_hdr, 0, 1), truth, comps)
