@@ -83,11 +83,13 @@ def test_the_truth_with_objects_shares_the_plates_noise(monkeypatch):
     plate = scenes.render_view(shapes, frame, 80.0, (80, 60), 16, seed=4)
     probe = {"probe": {"type": "sphere", "center": [0.8, 0.15, 2.8], "radius": 0.15, "bsdf": {"type": "diffuse"}}}
     image, tries = scenes.render_view_like({**shapes, **probe}, frame, 80.0, (80, 60), 16, plate, seed=4)
-    same = np.all(image == plate, axis=-1)
-    assert same.mean() >= scenes.SAME_STREAM_SHARE and tries <= scenes.SAME_STREAM_TRIES
+    def median_rel(a):
+        return float(np.median(np.abs(a - plate).mean(axis=-1) / np.maximum(plate.mean(axis=-1), 1e-6)))
+
+    assert median_rel(image) < scenes.SAME_STREAM_REL and tries <= scenes.SAME_STREAM_TRIES
     # a render with other numbers is told apart and rendered again
     other = scenes.render_view(shapes, frame, 80.0, (80, 60), 16, seed=5)
-    assert np.mean(np.all(other == plate, axis=-1)) < 0.05
+    assert median_rel(other) > 3 * scenes.SAME_STREAM_REL
     calls = iter([other, plate])
     monkeypatch.setattr(scenes, "render_view", lambda *a, **k: next(calls))
     image, tries = scenes.render_view_like(shapes, frame, 80.0, (80, 60), 16, plate, seed=4)

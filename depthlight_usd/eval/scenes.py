@@ -273,10 +273,11 @@ def render_view(shapes: dict, frame: Frame, fov_deg: float, resolution, spp: int
     return np.array(mi.render(scene, spp=spp, seed=seed), dtype=np.float64)[..., :3]
 
 
-#: a render counts as sharing ``reference``'s random numbers when at least this share of its pixels is
-#: bitwise the reference's (the paths that never meet what was added are the same paths; measured 1.4 %
-#: equal between two renders that do not share them, most of the image where they do)
-SAME_STREAM_SHARE = 0.3
+#: a render counts as sharing ``reference``'s random numbers when its pixels' median relative difference
+#: from the reference is below this (the paths that never meet what was added are the same paths).
+#: Measured, eval room 1 with its sphere, 160 px, 64 spp: 0.25 % where they share them (19 % of the pixels
+#: bitwise equal), 5.1 % where they do not (2 % equal), the noise level; at 256 spp that is about 2.5 %
+SAME_STREAM_REL = 0.01
 SAME_STREAM_TRIES = 8
 
 
@@ -290,12 +291,18 @@ def render_view_like(shapes: dict, frame: Frame, fov_deg: float, resolution, spp
     with the same seed in the same process, other random numbers in about a third of the renders
     (98.6 % of the pixels differ, by the noise level); the suite's true shadow is the ratio of two
     renders, and there it was noise. So the render is repeated (at most ``SAME_STREAM_TRIES``) until
-    ``SAME_STREAM_SHARE`` of its pixels equal the reference's; the last try is returned otherwise."""
+    the median of ``|image - reference| / reference`` (channel mean) is below ``SAME_STREAM_REL``; the
+    try nearest the reference is returned otherwise."""
+    best = None
     for tries in range(1, SAME_STREAM_TRIES + 1):
         image = render_view(shapes, frame, fov_deg, resolution, spp, seed=seed, max_depth=max_depth)
-        if float(np.mean(np.all(image == reference, axis=-1))) >= SAME_STREAM_SHARE:
+        difference = float(np.median(np.abs(image - reference).mean(axis=-1)
+                                     / np.maximum(np.asarray(reference).mean(axis=-1), 1e-6)))
+        if best is None or difference < best[0]:
+            best = (difference, image, tries)
+        if difference < SAME_STREAM_REL:
             break
-    return image, tries
+    return best[1], best[2]
 
 
 def render_panorama(shapes: dict, frame: Frame, width_px: int, spp: int, seed: int = 0,
