@@ -27,10 +27,12 @@ log-spaced grid, with the albedos re-solved in closed form for each
 (:func:`~depthlight_usd.lightfit.solve.best_albedo`, vectorised: the
 per-region sums are quadratic in ``s``), scored by the mean relative residual
 of the receivers, each capped at ``SCORE_CAP``; then the best direction
-refined on a grid ``REFINE_STEP_DEG`` fine around it. The caller refits
-everything with the sun as one more basis and keeps it only when the
-residual falls by ``MIN_GAIN`` (relative) and the data set the scale
-(at least ``MIN_SIGNIFICANCE`` standard errors from 0).
+refined on a grid ``REFINE_STEP_DEG`` fine around it. The caller
+(:func:`depthlight_usd.stages.light._sun_hypothesis`) refits everything
+with the sun as three more bases (one per channel) and keeps it only when
+the residual falls by ``MIN_GAIN`` (relative), the data set the scale (at
+least ``MIN_SIGNIFICANCE`` standard errors from 0) and the rest of its
+tests hold (docs/stages.md, "A sun the photo does not see").
 
 With one long wall's shadow on the ground, the shadow's edge fixes only
 ``cot(el) sin(az)`` (its offset from the wall, across it): the direction
@@ -40,9 +42,10 @@ irradiance ``s U sin(el)`` is what the plate measures; ``s`` follows from
 the elevation found.
 
 Reference: Lalonde, Efros and Narasimhan, "Estimating the natural
-illumination conditions from a single outdoor image", IJCV 98 (2012),
-estimate the sun from cast shadows and shading the same way (a
-visibility-weighted Lambertian term per candidate direction).
+illumination conditions from a single outdoor image", IJCV 98 (2012), take
+the shadows cast on the ground and the shading of surfaces as cues to the
+sun's direction; here they enter one least-squares fit with the room's
+other lights.
 """
 
 from __future__ import annotations
