@@ -160,8 +160,8 @@ def search(geometry, seen_small, points_m, normals, observed, region, n_regions,
     of the depth at its own resolution: a depth averaged over the fit
     grid's blocks mixes a wall's top with the sky behind it (4.7 m and
     1000 m make 500 m), which lowered the courtyard's 1.2 m wall by a texel
-    (0.2 m at 128 px) and the sun found with it by 5-9 degrees. ``{"direction", "scale_rgb",
-    "residual_rel", "irradiance" (R,), "residual_spread", "candidates"}`` or None where no
+    (0.2 m at 128 px) and the sun found with it by 5-9 degrees. ``{"direction", "irradiance"
+    (R,): S_i / U, "residual_spread", "candidates"}`` or None where no
     direction can hold a sun. ``e_fit (R, 3)``: the receivers' irradiance
     from every other light at its fitted scale."""
     coarse = candidate_directions(geometry, seen_small)
@@ -177,10 +177,9 @@ def search(geometry, seen_small, points_m, normals, observed, region, n_regions,
                                 span_deg=REFINE_SPAN_DEG)
     fine = np.concatenate([coarse[c:c + 1], fine])
     sun_e = irradiance(geometry, points_m, normals, fine)
-    fine_scores, scale_index = _scores(observed, region, n_regions, e_fit, sun_e, unit_rgb)
+    fine_scores, _ = _scores(observed, region, n_regions, e_fit, sun_e, unit_rgb)
     f = int(np.argmin(fine_scores))
     lit = best_per_dir[np.isfinite(best_per_dir)]
-    return {"direction": fine[f] / np.linalg.norm(fine[f]), "scale_rgb": SCALES[scale_index[f]],
-            "residual_rel": float(fine_scores[f]), "irradiance": sun_e[f],
+    return {"direction": fine[f] / np.linalg.norm(fine[f]), "irradiance": sun_e[f],
             # how many coarse directions score within 10 % of the best: a ridge (module docstring) or a peak
             "residual_spread": float(np.mean(lit <= 1.1 * best_per_dir[c])), "candidates": int(len(coarse))}

@@ -78,6 +78,8 @@ SUN_SPLIT_TOLERANCE = 1.1
 #: 2-10x; a fainter one casts no shadow worth a distant light, and a sunless courtyard's fit found one
 #: at 0.3x, correcting the transport's own error in the sky's occlusion by the walls)
 SUN_OVER_SKY = 1.0
+#: the sun record's reason where no direction can hold a sun
+NO_SKY = "no sky the photo did not see"
 #: an upward surface (ground, a table top: normal y above this) too bright for the estimate's light is
 #: kept for the sun search (a sun the estimate lacks may light it); a sky or a lamp is not upward
 SUNLIT_NORMAL_Y = 0.8
@@ -283,6 +285,41 @@ def _fit_with_missing_last(observed, region, n_regions, e0, bases):
     return solve.fit(observed, region, n_regions, e0, bases), True
 
 
+def _implied_albedo(transport, hdr_fit, ldr_fit, receivers) -> np.ndarray:
+    """``pi B / E`` of each receiver (channel means): the albedo its radiance
+    needs under the estimate's whole light ``hdr_fit``."""
+    today = transport @ hdr_fit.reshape(-1, 3).astype(np.float32)
+    return np.pi * ldr_fit.reshape(-1, 3)[receivers].mean(axis=-1) / np.maximum(today.mean(axis=-1), 1e-12)
+
+
+def _sun_receivers(geometry, grid, ldr_fit, seen_fit, light_fit_mask, max_receivers, hdr_fit, fitted, bg_full,
+                   bases, sources, responses) -> dict:
+    """The receivers of the sun search: the fit's (``fitted``: their indices
+    and transport rows before the self-luminous ones were dropped), the
+    ground a grazing view sees (:func:`_receivers` with ``ground_slopes``),
+    and the upward surfaces too bright for the estimate's light (lit by a sun
+    it does not hold); with each one's ``e0`` and the bases' irradiance, as
+    :func:`_sun_hypothesis` takes them. Transport rows the fit computed are
+    reused."""
+    all_receivers, all_transport = fitted
+    receivers = _receivers(grid, ldr_fit, seen_fit, light_fit_mask, max_receivers, ground_slopes=True)
+    known = np.isin(receivers, all_receivers)
+    transport = np.empty((len(receivers), all_transport.shape[1]), all_transport.dtype)
+    transport[known] = all_transport[np.searchsorted(all_receivers, receivers[known])]
+    if (~known).any():
+        transport[~known] = geometry.transport(grid.points_m.reshape(-1, 3)[receivers[~known]],
+                                               grid.normals.reshape(-1, 3)[receivers[~known]])
+    upward = grid.normals.reshape(-1, 3)[receivers][:, 1] > SUNLIT_NORMAL_Y
+    keep = (_implied_albedo(transport, hdr_fit, ldr_fit, receivers) <= MAX_IMPLIED_ALBEDO) | upward
+    receivers, transport = receivers[keep], transport[keep]
+    return {"receivers": receivers, "transport": transport,
+            "points": grid.points_m.reshape(-1, 3)[receivers], "normals": grid.normals.reshape(-1, 3)[receivers],
+            "observed": ldr_fit.reshape(-1, 3)[receivers],
+            "e0": (transport @ bg_full.astype(np.float32)).astype(np.float64),
+            "bases": [replace(b, irradiance=(transport @ (src + resp).astype(np.float32)).astype(np.float64))
+                      for b, (_n, _k, src, _m, _l), resp in zip(bases, sources, responses)]}
+
+
 def _sky_irradiance(radiance_acescg) -> float:
     """Irradiance (channel mean) of an upward plane at the camera from the
     panorama's upper hemisphere, unoccluded: ``sum L_t max(d_t . y, 0) Omega_t``."""
@@ -314,7 +351,7 @@ def _sun_hypothesis(occluders, seen_small, ext, scales, power_today, sky_irradia
     region, names = clusters.albedo_regions(points, normals, observed, chroma_split=np.inf)
     found = sunfit.search(occluders, seen_small, points, normals, observed, region, len(names), e_fit, unit_rgb)
     if found is None:
-        return None, {"kept": False, "why": "no sky the photo did not see"}
+        return None, {"kept": False, "why": NO_SKY}
     # one basis per channel: the sun's colour is fitted too
     sun_bases = [solve.Basis(f"sun-{c}", "sun", 0.0, SUN_PRIOR_SIGMA,
                              found["irradiance"][:, None] * (unit_rgb * (np.arange(3) == i))[None, :])
@@ -325,7 +362,8 @@ def _sun_hypothesis(occluders, seen_small, ext, scales, power_today, sky_irradia
     split, _missing = _fit_with_missing_last(observed, split_region, len(split_names), e0, bases)
     azimuth, elevation = sunfit.azimuth_elevation_deg(found["direction"])
     scale, stderr = fit.scales[-3:], fit.stderr[-3:]
-    luminance = float(scale.mean())
+    mean_scale, mean_stderr = float(scale.mean()), float(np.sqrt(np.mean(stderr ** 2)))
+    ground_e = mean_scale * unit_rgb[0] * np.sin(np.radians(elevation))  # what it gives level ground
     # compared with the same regions without a sun, and with the fit's own (colour-split) regions
     gain = 1.0 - fit.residual_rel / max(plain.residual_rel, 1e-12)
     record = {"direction": [round(float(x), 4) for x in found["direction"]], "azimuth_deg": round(azimuth, 2),
@@ -340,11 +378,11 @@ def _sun_hypothesis(occluders, seen_small, ext, scales, power_today, sky_irradia
     elif fit.residual_rel > SUN_SPLIT_TOLERANCE * split.residual_rel:
         why = (f"residual {100 * fit.residual_rel:.0f} % against {100 * split.residual_rel:.0f} % with the surfaces "
                "split by colour: a second material explains the photo better than a sun")
-    elif luminance < sunfit.MIN_SIGNIFICANCE * max(float(np.sqrt(np.mean(stderr ** 2))), 1e-12):
-        why = f"scale {luminance:.3g} +- {float(np.sqrt(np.mean(stderr ** 2))):.2g}: the data do not set it"
-    elif luminance * unit_rgb[0] * np.sin(np.radians(elevation)) < SUN_OVER_SKY * sky_irradiance:
-        why = (f"it would light the ground {luminance * unit_rgb[0] * np.sin(np.radians(elevation)):.3g}, the sky "
-               f"{sky_irradiance:.3g}: too faint for a sun (the fit's own error, as the sky's occlusion)")
+    elif mean_scale < sunfit.MIN_SIGNIFICANCE * max(mean_stderr, 1e-12):
+        why = f"scale {mean_scale:.3g} +- {mean_stderr:.2g}: the data do not set it"
+    elif ground_e < SUN_OVER_SKY * sky_irradiance:
+        why = (f"it would light the ground {ground_e:.3g}, the sky {sky_irradiance:.3g}: too faint for a sun "
+               "(the fit's own error, as the sky's occlusion)")
     elif fit_trust(fit.residual_rel) <= 0.0:
         why = f"the room re-renders the photo only to {100 * fit.residual_rel:.0f} % even with it"
     record.update(kept=why is None, why=why or "the data set it")
@@ -440,9 +478,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     # a receiver brighter than any diffuse surface could be under the estimate's whole light (albedo > 1:
     # a sky, a lamp shade, a screen) emits rather than reflects: it is no evidence of the light
     hdr_fit = small(pano_hdr_acescg)
-    today = transport @ hdr_fit.reshape(-1, 3).astype(np.float32)
-    implied = np.pi * ldr_fit.reshape(-1, 3)[receivers].mean(axis=-1) / np.maximum(today.mean(axis=-1), 1e-12)
-    reflecting = implied <= MAX_IMPLIED_ALBEDO
+    reflecting = _implied_albedo(transport, hdr_fit, ldr_fit, receivers) <= MAX_IMPLIED_ALBEDO
     all_receivers, all_transport = receivers, transport
     receivers, transport = receivers[reflecting], transport[reflecting]
     record["receivers"] = int(len(receivers))
@@ -489,28 +525,10 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     sun = None
     upper = (np.arange(height) < height // 2)[:, None]  # rows above the horizon
     if find_sun and not (far & ~seen & upper).any():
-        record["sun"] = {"kept": False, "why": "no sky the photo did not see"}
+        record["sun"] = {"kept": False, "why": NO_SKY}
     elif find_sun:
-        # the ground a grazing view sees, and the ground and table tops too bright for the estimate's light
-        # (lit by a sun it does not hold), join the receivers
-        ext_receivers = _receivers(grid, ldr_fit, seen_fit, fine(light_any) > 0, max_receivers, ground_slopes=True)
-        known = np.isin(ext_receivers, all_receivers)
-        ext_transport = np.empty((len(ext_receivers), all_transport.shape[1]), all_transport.dtype)
-        ext_transport[known] = all_transport[np.searchsorted(all_receivers, ext_receivers[known])]
-        if (~known).any():
-            ext_transport[~known] = geometry.transport(grid.points_m.reshape(-1, 3)[ext_receivers[~known]],
-                                                       grid.normals.reshape(-1, 3)[ext_receivers[~known]])
-        today = ext_transport @ hdr_fit.reshape(-1, 3).astype(np.float32)
-        implied = np.pi * ldr_fit.reshape(-1, 3)[ext_receivers].mean(axis=-1) / np.maximum(today.mean(axis=-1), 1e-12)
-        keep = (implied <= MAX_IMPLIED_ALBEDO) | (grid.normals.reshape(-1, 3)[ext_receivers][:, 1] > SUNLIT_NORMAL_Y)
-        ext_receivers, ext_transport = ext_receivers[keep], ext_transport[keep]
-        ext = {"receivers": ext_receivers, "transport": ext_transport,
-               "points": grid.points_m.reshape(-1, 3)[ext_receivers],
-               "normals": grid.normals.reshape(-1, 3)[ext_receivers],
-               "observed": ldr_fit.reshape(-1, 3)[ext_receivers],
-               "e0": (ext_transport @ bg_full.astype(np.float32)).astype(np.float64),
-               "bases": [replace(b, irradiance=(ext_transport @ (src + resp).astype(np.float32)).astype(np.float64))
-                         for b, (_n, _k, src, _m, _l), resp in zip(bases, sources, responses)]}
+        ext = _sun_receivers(geometry, grid, ldr_fit, seen_fit, fine(light_any) > 0, max_receivers, hdr_fit,
+                             (all_receivers, all_transport), bg_full, bases, sources, responses)
         sun, record["sun"] = _sun_hypothesis(RoomGeometry(depth_m, camera_height_m, lookup_only=True),
                                              small(seen) > 0.5, ext,
                                              result.scales, power_today, _sky_irradiance(hdr_fit))
@@ -635,7 +653,7 @@ def write_panel(path, panel) -> None:
 def method_fit(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, fill_copies, *,
                work_width_px: int = 128, max_receivers: int = 1500, find_sun: bool = True):
     return fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_height_m, fill_copies=fill_copies,
-                      work_width_px=work_width_px, max_receivers=max_receivers, find_sun=bool(find_sun))
+                      work_width_px=work_width_px, max_receivers=max_receivers, find_sun=find_sun)
 
 
 @METHODS.register("none", "keep the HDR estimate as it is (the unfitted light, for comparison)")
