@@ -92,6 +92,25 @@ def test_pixel_direction_pixel_round_trip():
     np.testing.assert_allclose(np.linalg.norm(dirs, axis=-1), 1.0, atol=1e-12)  # unit vectors, float64
 
 
+def test_float32_mapping_agrees_with_float64_and_stays_in_range():
+    """The light fit's visibility lookups run ``direction_to_uv`` in float32:
+    within 1e-2 texel of the float64 mapping at 2048 x 1024 (float32 rounds
+    y / |d| to 6e-8; asin's slope 1 / cos(lat) makes that up to 4e-3 texel
+    a few rows from the poles, 1e-4 elsewhere), and u stays in [0, 1) where
+    lon = -pi maps to 1."""
+    rng = np.random.default_rng(3)
+    dirs = np.concatenate([rng.normal(size=(10000, 3)) * rng.uniform(0.1, 50.0, size=(10000, 1)),
+                           [[-1e-9, 0.2, -1.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]])
+    u64, v64 = conventions.direction_to_uv(dirs)
+    u32, v32 = conventions.direction_to_uv(dirs.astype(np.float32), dtype=np.float32)
+    assert u32.dtype == np.float32 and v32.dtype == np.float32
+    du = np.abs(u32 - u64)
+    du = np.minimum(du, 1.0 - du)  # across the seam
+    assert du.max() * 2048 < 1e-2 and np.abs(v32 - v64).max() * 1024 < 1e-2
+    for u in (u64, u32):
+        assert u.min() >= 0.0 and u.max() < 1.0
+
+
 def test_solid_angles_sum_to_sphere():
     # the rows telescope (sin(pi/2) - sin(-pi/2)) * 2 pi: exact up to float64 rounding
     assert conventions.pixel_solid_angle_sr(40, 20).sum() * 40 == pytest.approx(4 * np.pi, rel=1e-12)

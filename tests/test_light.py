@@ -12,7 +12,7 @@ from depthlight_usd.bench.rooms import box_room_distance
 from depthlight_usd.core import conventions
 from depthlight_usd.core.colour import rec709_to_acescg, srgb_decode
 from depthlight_usd.lightfit import clusters
-from depthlight_usd.lightfit.transport import RoomGeometry
+from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean
 from depthlight_usd.render.variant import choose_variant
 from depthlight_usd.stages import light
 from depthlight_usd.stages.hdr import inverse_tone_map
@@ -49,6 +49,38 @@ def test_a_wall_occludes_what_is_behind_it():
     below_floor = np.array([[0.0, -2.0, 3.0]])
     assert not room.visible(floor, below_floor)[0, 0]
     assert room.transport(floor, up).shape == (1, depth.size)
+
+
+def test_depth_lookup_hits_texel_centres_and_wraps_at_the_seam():
+    """Bilinear depth at a texel's centre is that texel's depth, in float64
+    and in the float32 of the visibility tests (to 2e-4 relative: float32
+    puts the lookup up to 1e-5 texel off next to the poles, where this
+    random depth changes by up to 8 m a texel), and across u = 0 / 1 it
+    blends the first and last columns."""
+    rng = np.random.default_rng(5)
+    depth = rng.uniform(1.0, 9.0, size=(32, 64))
+    room = RoomGeometry(depth, 1.5)
+    dirs = conventions.panorama_directions(64, 32) * rng.uniform(0.5, 3.0, size=(32, 64, 1))  # not unit
+    np.testing.assert_allclose(room.depth_along(dirs), depth, rtol=1e-9)
+    np.testing.assert_allclose(room.depth_along(dirs.astype(np.float32)), depth, rtol=2e-4)
+    seam = conventions.uv_to_direction(np.array([0.0]), np.array([(10 + 0.5) / 32]))
+    assert room.depth_along(seam)[0] == pytest.approx(0.5 * (depth[10, 0] + depth[10, -1]), rel=1e-9)
+
+
+def test_block_mean_keeps_each_blocks_power():
+    """``latlong_block_mean`` against the definition: each block's
+    ``sum L dOmega / sum dOmega``, one or three channels."""
+    rng = np.random.default_rng(6)
+    pano = rng.uniform(0.0, 5.0, size=(32, 64, 3))
+    omega = np.broadcast_to(conventions.pixel_solid_angle_sr(64, 32), (32, 64))
+    small = latlong_block_mean(pano, 8)
+    assert small.shape == (4, 8, 3)
+    block = (slice(8, 16), slice(40, 48))
+    expected = (pano[block] * omega[block][..., None]).sum(axis=(0, 1)) / omega[block].sum()
+    np.testing.assert_allclose(small[1, 5], expected, rtol=1e-12)
+    np.testing.assert_allclose(latlong_block_mean(pano[..., 0], 8), small[..., 0], rtol=1e-12)
+    small_omega = np.broadcast_to(conventions.pixel_solid_angle_sr(8, 4), (4, 8))
+    assert (small * small_omega[..., None]).sum() == pytest.approx((pano * omega[..., None]).sum(), rel=1e-12)
 
 
 @pytest.mark.skipif(choose_variant(log=lambda *_: None) != "llvm_ad_rgb", reason="needs llvm_ad_rgb")

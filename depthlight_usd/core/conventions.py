@@ -43,18 +43,23 @@ def uv_to_direction(u, v):
     return np.stack([np.sin(lon) * cos_lat, np.sin(lat), np.cos(lon) * cos_lat], axis=-1)
 
 
-def direction_to_uv(dirs):
+def direction_to_uv(dirs, dtype=np.float64):
     """Panorama coordinates of world directions (inverse of :func:`uv_to_direction`).
 
     ``lon = atan2(x, z)``, ``lat = asin(y / |d|)``, ``u = (1 - lon / pi) / 2``,
     ``v = 0.5 - lat / pi``. Directions need not be normalised; u is in [0, 1).
+    ``dtype`` is the arithmetic's: ``float32`` for the light fit's millions
+    of visibility lookups (2-3x faster; u, v to 1e-7, a 2e-4 texel of a
+    2048-wide panorama).
     """
-    d = np.asarray(dirs, dtype=np.float64)
-    norm = np.linalg.norm(d, axis=-1)
+    d = np.asarray(dirs, dtype=dtype)
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    norm = np.sqrt(x * x + y * y + z * z)  # not .sum(axis=-1): a reduce over 3 is 10x slower
     norm = np.where(norm > 0.0, norm, 1.0)
-    lon = np.arctan2(d[..., 0], d[..., 2])
-    lat = np.arcsin(np.clip(d[..., 1] / norm, -1.0, 1.0))
-    u = np.mod(0.5 * (1.0 - lon / np.pi), 1.0)
+    lon = np.arctan2(x, z)
+    lat = np.arcsin(np.clip(y / norm, -1.0, 1.0))
+    u = 0.5 * (1.0 - lon / np.pi)           # in [0, 1]: only lon = -pi gives 1, which is u = 0
+    u = np.where(u >= 1.0, u - 1.0, u)
     v = 0.5 - lat / np.pi
     return u, v
 

@@ -111,18 +111,15 @@ def azimuth_elevation_deg(direction) -> tuple:
 def irradiance(geometry, points_m: np.ndarray, normals: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """``(C, R)``: ``max(n_i . d, 0) V(p_i, d)`` for each direction and receiver (module docstring)."""
     steps = np.geomspace(VISIBILITY_START_M, FAR_FIELD_M, VISIBILITY_STEPS).astype(np.float32)
-    cam = geometry.camera_m.astype(np.float32)
+    start = (np.asarray(points_m) - geometry.camera_m).astype(np.float32)
     out = np.zeros((len(directions), len(points_m)), np.float32)
     for c, d in enumerate(np.asarray(directions, np.float32)):
         cos = np.maximum(normals @ d, 0.0)
         lit = np.flatnonzero(cos > 0)
         if not len(lit):
             continue
-        seg = points_m[lit, None, :].astype(np.float32) + steps[None, :, None] * d[None, None, :]
-        rel = seg - cam
-        dist = np.sqrt((rel ** 2).sum(axis=-1))
-        inside = dist <= geometry.depth_along(rel / np.maximum(dist, 1e-12)[..., None]) * (1 + INSIDE_TOLERANCE)
-        out[c, lit] = cos[lit] * inside.all(axis=-1)
+        rel = start[lit, None, :] + steps[None, :, None] * d[None, None, :]
+        out[c, lit] = cos[lit] * geometry.inside(rel, INSIDE_TOLERANCE).all(axis=-1)
     return out
 
 

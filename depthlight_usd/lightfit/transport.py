@@ -50,18 +50,19 @@ INSIDE_TOLERANCE = 0.03
 def latlong_block_mean(pano: np.ndarray, factor: int) -> np.ndarray:
     """Radiance mean over ``factor x factor`` texel blocks, weighted by solid
     angle, so the downsampled map carries the same power per block
-    (``sum L dOmega`` is kept)."""
+    (``sum L dOmega`` is kept). The weight depends on the row only: each
+    row's ``factor`` texels are summed first, then the rows weighted."""
     height, width = pano.shape[:2]
     if height % factor or width % factor:
         raise ValueError(f"panorama {width}x{height} is not divisible by {factor}")
-    weight = np.broadcast_to(conventions.pixel_solid_angle_sr(width, height), (height, width))
+    row_weight = conventions.pixel_solid_angle_sr(width, height).reshape(height)
     extra = pano.shape[2:]
-    w = weight.reshape(height // factor, factor, width // factor, factor)
-    values = pano.reshape(height // factor, factor, width // factor, factor, *extra)
-    wsum = w.sum(axis=(1, 3))
-    if extra:
-        return (values * w[..., None]).sum(axis=(1, 3)) / wsum[..., None]
-    return (values * w).sum(axis=(1, 3)) / wsum
+    trailing = (1,) * (1 + len(extra))
+    row_sums = pano.reshape(height, width // factor, factor, *extra).sum(axis=2)          # (H, W/f, ...)
+    blocks = (row_sums * row_weight.reshape(height, *trailing)).reshape(
+        height // factor, factor, width // factor, *extra).sum(axis=1)
+    block_weight = row_weight.reshape(height // factor, factor).sum(axis=1) * factor
+    return blocks / block_weight.reshape(-1, *trailing)
 
 
 class RoomGeometry:
@@ -84,6 +85,7 @@ class RoomGeometry:
         self.camera_m = conventions.camera_position_m(camera_height_m)
         # depth padded by one column each side for wrap-around bilinear lookups
         self._padded = np.concatenate([self.depth_m[:, -1:], self.depth_m, self.depth_m[:, :1]], axis=1)
+        self._padded32 = self._padded.astype(np.float32)
         if lookup_only:  # only depth_along (an occluder test at full resolution): no texel patches
             return
         self.dirs = conventions.panorama_directions(width, height)
@@ -93,33 +95,41 @@ class RoomGeometry:
         self.area_m2 = self.depth_m ** 2 * solid / facing
 
     def depth_along(self, dirs: np.ndarray) -> np.ndarray:
-        """Bilinear depth of the panorama in world directions ``(..., 3)``."""
+        """Bilinear depth of the panorama in world directions ``(..., 3)``
+        (not necessarily unit), in the directions' precision (``float32``
+        for the visibility tests, ``float64`` otherwise)."""
         height, width = self.shape
-        u, v = conventions.direction_to_uv(dirs)
-        col = np.mod(u, 1.0) * width - 0.5 + 1.0
+        dtype = np.float32 if np.asarray(dirs).dtype == np.float32 else np.float64
+        u, v = conventions.direction_to_uv(dirs, dtype=dtype)
+        col = u * width + 0.5                       # texel centres at +0.5, one padding column in front
         row = np.clip(v * height - 0.5, 0.0, height - 1.0)
-        c0 = np.floor(col).astype(np.int64)
-        r0 = np.floor(row).astype(np.int64)
+        c0, r0 = col.astype(np.int64), row.astype(np.int64)   # floor: both are >= 0
         fc, fr = col - c0, row - r0
-        c1, r1 = np.minimum(c0 + 1, width + 1), np.minimum(r0 + 1, height - 1)
-        p = self._padded
-        top = p[r0, c0] * (1 - fc) + p[r0, c1] * fc
-        bottom = p[r1, c0] * (1 - fc) + p[r1, c1] * fc
-        return top * (1 - fr) + bottom * fr
+        flat = (self._padded32 if dtype == np.float32 else self._padded).ravel()
+        i00 = r0 * (width + 2) + c0
+        i10 = i00 + np.where(r0 < height - 1, width + 2, 0)   # the last row is its own neighbour below
+        top = flat[i00] + (flat[i00 + 1] - flat[i00]) * fc
+        bottom = flat[i10] + (flat[i10 + 1] - flat[i10]) * fc
+        return top + (bottom - top) * fr
+
+    def inside(self, rel_m: np.ndarray, tolerance: float = INSIDE_TOLERANCE) -> np.ndarray:
+        """Whether points ``(..., 3)``, relative to the camera, are inside the
+        room: ``|q| <= D(q / |q|) (1 + tolerance)`` (module docstring)."""
+        x, y, z = rel_m[..., 0], rel_m[..., 1], rel_m[..., 2]
+        dist = np.sqrt(x * x + y * y + z * z)
+        return dist <= self.depth_along(rel_m) * (1 + tolerance)
 
     def visible(self, receivers_m: np.ndarray, targets_m: np.ndarray) -> np.ndarray:
         """``(R, T)`` bool: whether the segment from each receiver to each
-        target stays inside the room (module docstring)."""
+        target stays inside the room (module docstring), in ``float32``."""
         steps = ((np.arange(SEGMENT_STEPS) + 0.5) / SEGMENT_STEPS * 0.9 + 0.05).astype(np.float32)
+        start = (receivers_m - self.camera_m).astype(np.float32)                       # (R, 3)
         offset = (targets_m[None] - receivers_m[:, None]).astype(np.float32)            # (R, T, 3)
-        seg = receivers_m[:, None, None, :].astype(np.float32) + offset[:, :, None, :] * steps[None, None, :, None]
-        rel = seg - self.camera_m.astype(np.float32)
-        dist = np.sqrt((rel ** 2).sum(axis=-1))
-        inside = dist <= self.depth_along(rel / np.maximum(dist, 1e-12)[..., None]) * (1 + INSIDE_TOLERANCE)
-        return inside.all(axis=-1)
+        rel = start[:, None, None, :] + offset[:, :, None, :] * steps[None, None, :, None]
+        return self.inside(rel).all(axis=-1)
 
     def transport(self, receivers_m: np.ndarray, receiver_normals: np.ndarray, block_px: int = 4,
-                  chunk: int = 64) -> np.ndarray:
+                  chunk: int = 32) -> np.ndarray:
         """Form-factor matrix ``G (R, H*W)``: ``E_i = sum_t G[i, t] L_t`` over
         every texel of the grid.
 
@@ -139,15 +149,19 @@ class RoomGeometry:
         centres = (rows[:, None] * width + cols[None, :]).ravel()
         block_of = ((np.arange(height)[:, None] // b) * (width // b) + np.arange(width)[None, :] // b).ravel()
         out = np.zeros((len(receivers_m), height * width), np.float32)
+        pts_sq, pts_dot_nrm = (pts * pts).sum(axis=1), (pts * nrm).sum(axis=1)
+        area32, disc32 = area.astype(np.float32), (area / np.pi).astype(np.float32)
         for start in range(0, len(receivers_m), chunk):
-            p_i = receivers_m[start:start + chunk, None, :]
-            n_i = receiver_normals[start:start + chunk, None, :]
-            offset = pts[None] - p_i                                   # (C, T, 3)
-            r2 = (offset ** 2).sum(axis=-1)
-            r = np.sqrt(np.maximum(r2, 1e-18))
-            cos_i = np.maximum((offset * n_i).sum(axis=-1) / r, 0.0)
-            cos_t = np.maximum(-(offset * nrm[None]).sum(axis=-1) / r, 0.0)
-            g = cos_i * cos_t * area[None] / (r2 + area[None] / np.pi)
-            vis = self.visible(receivers_m[start:start + chunk], pts[centres])
+            p_i = receivers_m[start:start + chunk]
+            n_i = receiver_normals[start:start + chunk]
+            # r^2 = |p_t - p_i|^2, (p_t - p_i) . n_i and (p_t - p_i) . n_t as matrix products in float64
+            # (no cancellation for a texel next to the receiver: 1e-15 of 50 m^2), the rest in float32
+            r2 = np.maximum(pts_sq[None] + (p_i * p_i).sum(axis=1)[:, None] - 2.0 * (p_i @ pts.T),
+                            1e-18).astype(np.float32)
+            along_i = np.maximum(n_i @ pts.T - (p_i * n_i).sum(axis=1)[:, None], 0.0).astype(np.float32)
+            along_t = np.maximum(p_i @ nrm.T - pts_dot_nrm[None], 0.0).astype(np.float32)
+            # cos_i cos_t = along_i along_t / r^2
+            g = along_i * along_t * area32 / (r2 * (r2 + disc32))
+            vis = self.visible(p_i, pts[centres])
             out[start:start + chunk] = g * vis[:, block_of]
         return out

@@ -163,8 +163,8 @@ def _finer_factors(factor, width, height):
 def _upsample(small_map, small_weight, width, height):
     """Normalised upsampling of a masked fit-resolution map to ``width x
     height``: ``resize(map * w) / resize(w)`` (no dark rim where the mask ends)."""
-    num = image_io.resize_area(np.asarray(small_map * small_weight[..., None], np.float32), width, height)
-    den = image_io.resize_area(np.asarray(small_weight, np.float32), width, height)
+    num = image_io.upsample_bilinear(np.asarray(small_map * small_weight[..., None], np.float32), width, height)
+    den = image_io.upsample_bilinear(np.asarray(small_weight, np.float32), width, height)
     return np.where(den[..., None] > 1e-3, num / np.maximum(den[..., None], 1e-3), 0.0)
 
 
