@@ -242,3 +242,48 @@ def test_albedo_look_is_one_variant_selection_away(interop, tmp_path):
         albedo = np.array(stage.GetPrimAtPath(catchers[name].path).GetAttribute("depthlight:albedo").Get())
         assert base_colour == pytest.approx(np.clip(acescg_to_rec709(albedo), 0, 1).tolist(), abs=1e-6), name
         assert not emission_fed, name
+
+
+SUN_SCRIPT = Path(__file__).with_name("bpy_sun_script.py")
+
+
+def test_the_sun_comes_in_as_a_sun_lamp_and_cycles_lights_a_floor_with_its_irradiance(tmp_path):
+    """A saturated sun authored as the emitter stage does (``author_sun``), imported by Blender:
+    a Sun lamp pointing the same way with the authored colour; Blender's importer gives it 4x the
+    Strength and 2x the Angle (its rule, ``usd_reader_light.cc``: ``energy = intensity * 4``,
+    "approximately matches Karma"; ``sun_angle = 2 * angle``; docs/usd.md), and set as docs/usd.md
+    says, Cycles lights a white Lambertian floor with ``E cos(theta) / pi``, ``E`` the irradiance
+    the delegate reads from the layer."""
+    from pxr import Usd, UsdGeom
+
+    from depthlight_usd.stages import emitter
+    from depthlight_usd.usd.scene import describe_lights
+
+    python = _bpy_python()
+    toward = np.array([0.5, 0.6, -0.3]) / np.linalg.norm([0.5, 0.6, -0.3])
+    sun = {"irradiance_acescg": [9.0, 5.0, 2.0], "angle_deg": 0.53, "direction": toward}
+    layer = tmp_path / "sun.usda"
+    stage = Usd.Stage.CreateNew(str(layer))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    light = emitter.author_sun(stage, sun)
+    stage.GetRootLayer().Save()
+    _dome, (read,) = describe_lights(stage, [])
+    intensity, exposure = light.GetIntensityAttr().Get(), light.GetExposureAttr().Get()
+    args = {"usd": str(layer), "out_json": str(tmp_path / "sun.json"), "workdir": str(tmp_path),
+            "intensity": intensity, "exposure": exposure, "angle_deg": sun["angle_deg"]}
+    run = subprocess.run([python, str(SUN_SCRIPT), "--", json.dumps(args)], capture_output=True, text=True,
+                         timeout=600, check=False)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    facts = json.loads((tmp_path / "sun.json").read_text())
+    (lamp,) = facts["lights"]
+    # float32 attributes and Blender's float matrices: 1e-5 per component (0.001 degrees)
+    np.testing.assert_allclose(lamp["toward_usd"], toward, atol=1e-5)
+    assert facts["working_space"] == "Linear Rec.709"
+    np.testing.assert_allclose(np.array(lamp["colour"]) * intensity, read.irradiance_rec709, rtol=1e-5)
+    assert lamp["strength"] == pytest.approx(4.0 * intensity * 2.0 ** exposure, rel=1e-5)   # Blender's rule
+    assert lamp["angle_deg"] == pytest.approx(2.0 * sun["angle_deg"], rel=1e-4)              # Blender's rule
+    # a 0.53-degree sun on a flat floor, 64 spp: the noise is the disc's sampling, well under 1 %
+    expected = read.irradiance_rec709 * toward[1] / np.pi
+    np.testing.assert_allclose(facts["as_documented"], expected, rtol=0.02)
+    np.testing.assert_allclose(facts["as_imported"], 4.0 * expected, rtol=0.02)

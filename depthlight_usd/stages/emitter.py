@@ -88,7 +88,7 @@ from __future__ import annotations
 import numpy as np
 
 from depthlight_usd.core import conventions, image_io, layout
-from depthlight_usd.core.colour import luminance_acescg
+from depthlight_usd.core.colour import acescg_to_rec709, luminance_acescg
 from depthlight_usd.core.registry import Registry
 from depthlight_usd.emission import adaptive as adaptive_mesh
 from depthlight_usd.emission import analysis
@@ -103,6 +103,8 @@ DEFAULT_REPRESENTATION = "mesh"
 MATERIAL_PATH = layout.EMITTER_MATERIAL_PATH
 #: the emission texture's colour space (docs/conventions.md), as OpenUSD names it
 ACESCG_SPACE = "lin_ap1_scene"
+#: a light's colour attribute's: what importers that ignore ``colorSpace`` assume (:func:`author_sun`)
+REC709_SPACE = "lin_rec709_scene"
 
 
 def grid_rings_for_budget(face_budget: int) -> int:
@@ -313,9 +315,15 @@ def sun_transform(direction) -> np.ndarray:
 
 def author_sun(stage, sun: dict):
     """The sun as a ``UsdLux.DistantLight``: ``inputs:normalize = true``, so its irradiance on a
-    surface facing it is ``intensity * color``; ``intensity`` = the ACEScg luminance of
-    ``sun["irradiance_acescg"]``, ``color`` = irradiance / intensity (ACEScg), ``inputs:angle`` =
-    ``sun["angle_deg"]``."""
+    surface facing it is ``intensity * color``; ``intensity`` = the luminance of
+    ``sun["irradiance_acescg"]``, ``color`` = irradiance / intensity in **linear Rec.709**
+    (``colorSpace = "lin_rec709_scene"``), ``inputs:angle`` = ``sun["angle_deg"]``.
+
+    The colour is authored in Rec.709, not the shot's ACEScg, because importers that ignore an
+    attribute's ``colorSpace`` take a light's colour as linear Rec.709: Blender 5.0.1 read an
+    ACEScg (1.52, 0.84, 0.34) as that Rec.709 colour, red against green 0.67x the sun's
+    (Rec.709 (2.04, 0.76, 0.24)); ``tests/test_interop_blender.py``. The delegate reads the
+    metadata either way."""
     from pxr import Gf, UsdGeom, UsdLux
 
     light = UsdLux.DistantLight.Define(stage, layout.SUN_PATH)
@@ -324,7 +332,8 @@ def author_sun(stage, sun: dict):
     light.CreateIntensityAttr(intensity)
     light.CreateExposureAttr(0.0)
     light.CreateNormalizeAttr(True)
-    light.CreateColorAttr(Gf.Vec3f(*map(float, irradiance / intensity))).SetColorSpace(ACESCG_SPACE)
+    colour_rec709 = acescg_to_rec709(irradiance) / intensity
+    light.CreateColorAttr(Gf.Vec3f(*map(float, colour_rec709))).SetColorSpace(REC709_SPACE)
     light.CreateAngleAttr(float(sun["angle_deg"]))
     UsdGeom.Xformable(light).AddTransformOp().Set(Gf.Matrix4d(sun_transform(sun["direction"]).tolist()))
     light.GetPrim().SetCustomDataByKey("depthlight:role", "sun")
@@ -433,7 +442,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="emitter",
-    version=3,
+    version=4,
     outputs=(layout.EMITTER_LAYER, layout.EMITTER_GEOMETRY, layout.PANO_EMISSION),
     inputs=_inputs,
     parameters=_parameters,
