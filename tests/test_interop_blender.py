@@ -244,7 +244,64 @@ def test_albedo_look_is_one_variant_selection_away(interop, tmp_path):
         assert not emission_fed, name
 
 
-SUN_SCRIPT = Path(__file__).with_name("bpy_sun_script.py")
+LIGHTS_SCRIPT = Path(__file__).with_name("bpy_lights_script.py")
+
+
+def _blender_lights(python, layer, folder, **args) -> dict:
+    """What ``bpy_lights_script.py`` reports of ``layer`` (see its docstring for ``args``)."""
+    args = {"usd": str(layer), "out_json": str(folder / "lights.json"), "workdir": str(folder), **args}
+    run = subprocess.run([python, str(LIGHTS_SCRIPT), "--", json.dumps(args)], capture_output=True, text=True,
+                         timeout=600, check=False)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    return json.loads((folder / "lights.json").read_text())
+
+
+def _y_up_layer(path):
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    return stage
+
+
+def test_the_far_field_dome_comes_in_as_the_world_the_right_way_round(tmp_path):
+    """The hybrid's far field, a ``UsdLux.DomeLight`` authored as the emitter stage does
+    (``_author_dome``: lat-long ACEScg EXR, identity transform): Blender 5.0.1 makes it the
+    World's Environment Texture, read as ACEScg, and the World seen along +X, +Z, +Y and -X
+    (USD frame) is the radiance the delegate reads from the dome in those directions, so its
+    orientation (a 90-degree turn about the up axis would swap the patches), colour space and
+    strength come through. Into a scene without a World the importer puts nothing."""
+    from depthlight_usd.core import conventions
+    from depthlight_usd.stages import emitter
+    from depthlight_usd.usd.scene import describe_lights
+
+    python = _bpy_python()
+    width, height = 256, 128
+    dirs = conventions.panorama_directions(width, height)
+    patches = {(1, 0, 0): (4.0, 0.2, 0.2), (0, 0, 1): (0.2, 4.0, 0.2), (0, 1, 0): (0.2, 0.2, 4.0),
+               (-1, 0, 0): (3.0, 3.0, 0.2)}
+    pano = np.full((height, width, 3), 0.1, np.float32)
+    for axis, rgb in patches.items():
+        pano[dirs @ np.array(axis, float) > np.cos(np.radians(12.0))] = rgb   # 24-degree discs
+    image_io.write_exr(tmp_path / "far.exr", pano)
+    stage = _y_up_layer(tmp_path / "dome.usda")
+    emitter._author_dome(stage, "/World/DepthLight/FarField", "./far.exr")
+    stage.GetRootLayer().Save()
+    dome, _distant = describe_lights(stage, [])
+    views = [list(axis) for axis in patches]
+    facts = _blender_lights(python, tmp_path / "dome.usda", tmp_path, world=True, views=views)
+    assert facts["world"] == {"exists": True, "texture_colorspace": "ACEScg"}
+    assert facts["working_space"] == "Linear Rec.709"
+    for axis, seen in zip(patches, facts["views"]):
+        u, v = conventions.direction_to_uv(np.array(axis, float))
+        expected = dome.radiance_rec709[int(v * height), int(u * width) % width]
+        # a 5-degree view inside a 24-degree disc of one colour, 64 spp: only Cycles' colour
+        # management (its OCIO ACEScg -> Rec.709 matrix against colour-science's) differs, ~1 %
+        np.testing.assert_allclose(seen, expected, rtol=0.03, atol=0.02, err_msg=str(axis))
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    assert _blender_lights(python, tmp_path / "dome.usda", bare, world=False)["world"]["exists"] is False
 
 
 def test_the_sun_comes_in_as_a_sun_lamp_and_cycles_lights_a_floor_with_its_irradiance(tmp_path):
@@ -254,8 +311,6 @@ def test_the_sun_comes_in_as_a_sun_lamp_and_cycles_lights_a_floor_with_its_irrad
     "approximately matches Karma"; ``sun_angle = 2 * angle``; docs/usd.md), and set as docs/usd.md
     says, Cycles lights a white Lambertian floor with ``E cos(theta) / pi``, ``E`` the irradiance
     the delegate reads from the layer."""
-    from pxr import Usd, UsdGeom
-
     from depthlight_usd.stages import emitter
     from depthlight_usd.usd.scene import describe_lights
 
@@ -263,19 +318,13 @@ def test_the_sun_comes_in_as_a_sun_lamp_and_cycles_lights_a_floor_with_its_irrad
     toward = np.array([0.5, 0.6, -0.3]) / np.linalg.norm([0.5, 0.6, -0.3])
     sun = {"irradiance_acescg": [9.0, 5.0, 2.0], "angle_deg": 0.53, "direction": toward}
     layer = tmp_path / "sun.usda"
-    stage = Usd.Stage.CreateNew(str(layer))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage = _y_up_layer(layer)
     light = emitter.author_sun(stage, sun)
     stage.GetRootLayer().Save()
     _dome, (read,) = describe_lights(stage, [])
     intensity, exposure = light.GetIntensityAttr().Get(), light.GetExposureAttr().Get()
-    args = {"usd": str(layer), "out_json": str(tmp_path / "sun.json"), "workdir": str(tmp_path),
-            "intensity": intensity, "exposure": exposure, "angle_deg": sun["angle_deg"]}
-    run = subprocess.run([python, str(SUN_SCRIPT), "--", json.dumps(args)], capture_output=True, text=True,
-                         timeout=600, check=False)
-    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
-    facts = json.loads((tmp_path / "sun.json").read_text())
+    facts = _blender_lights(python, layer, tmp_path, intensity=intensity, exposure=exposure,
+                            angle_deg=sun["angle_deg"])
     (lamp,) = facts["lights"]
     # float32 attributes and Blender's float matrices: 1e-5 per component (0.001 degrees)
     np.testing.assert_allclose(lamp["toward_usd"], toward, atol=1e-5)
