@@ -56,7 +56,7 @@ demo: $(STAMP) llvm
 	    --object samples/bunny.ply --at 0.4,0.76,2.2 --scale 1.5 --out shots/classroom --force --render --comp
 
 test: $(STAMP) llvm nvval bpy-venv
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 bench: $(STAMP)
 	$(VENV)/bin/depthlight bench --stages
