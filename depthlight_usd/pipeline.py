@@ -23,7 +23,7 @@ from depthlight_usd.comp import stage as comp_stage
 from depthlight_usd.core import interrupts, layout, logs
 from depthlight_usd.core.commit import WorkFolder, detach, needs_recovery, recover
 from depthlight_usd.core.conventions import camera_position_m
-from depthlight_usd.core.image_io import HDR_EXTENSIONS, image_orientation, image_size
+from depthlight_usd.core.image_io import HDR_EXTENSIONS, holds_radiance, image_orientation, image_size
 from depthlight_usd.core.layout import ALL_STAGES, ORDER, RENDER_ORDER
 from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.core.params import ObjectSpec, ShotParams
@@ -75,7 +75,7 @@ def resolve_input_kind(path: Path, kind: str) -> str:
     if path.suffix.lower() in HDR_EXTENSIONS:
         return "pano-hdr"
     width, height = image_size(path)
-    return "pano-ldr" if abs(width / height - 2.0) < 0.02 else "photo"
+    return "pano-ldr" if is_latlong(width, height) else "photo"
 
 
 def plate_sequence(pattern, frames, camera_track, *, step: int = 1, fps: float = 24.0, reference_frame=None,
@@ -195,6 +195,10 @@ def validate(params: ShotParams) -> ShotParams:
         dpath = Path(params.depth_file).expanduser()
         if not dpath.is_file():
             raise InputFileError(f"depth file not found: {dpath} (give a depth EXR in metres)")
+        width, height = image_size(dpath)
+        if not is_latlong(width, height):
+            raise InputFileError(f"depth file {dpath} is {width}x{height} pixels ({width / height:.2f}:1); a lat-long "
+                                 f"depth panorama is 2:1, metres along each ray from the camera")
         depth_file = str(dpath.resolve())
     resolved = replace(params, input_path=str(path), input_kind=kind, objects=objects, depth_file=depth_file)
     if resolved.sequence:
@@ -229,6 +233,21 @@ def _check_image_size(path: Path, kind: str) -> None:
     if kind == "photo" and aspect > MAX_PHOTO_ASPECT:
         raise InputFileError(f"photo {path} is {width}x{height} pixels, {aspect:.1f}:1; crop it to at most "
                              f"{MAX_PHOTO_ASPECT:g}:1 (a 360 panorama is 2:1: --input-kind pano-ldr)")
+    if kind in ("pano-ldr", "pano-hdr") and not is_latlong(width, height):
+        raise InputFileError(f"{kind} input {path} is {width}x{height} pixels ({width / height:.2f}:1); a 360 "
+                             f"lat-long panorama is 2:1 (for a photo: --input-kind photo --fov DEG)")
+    hdr_file = holds_radiance(path)
+    if kind == "pano-hdr" and not hdr_file:
+        raise InputFileError(f"pano-hdr input {path} is an 8/16-bit image: its pixels are display values, not "
+                             f"radiance; give the EXR / HDR, or --input-kind pano-ldr")
+    if kind == "pano-ldr" and hdr_file:
+        raise InputFileError(f"pano-ldr input {path} holds linear radiance, not a photo's display values; "
+                             f"--input-kind pano-hdr")
+
+
+def is_latlong(width: int, height: int) -> bool:
+    """A lat-long panorama's 2:1, to 1 % (an odd row or column of a resize)."""
+    return abs(width / height - 2.0) < 0.02
 
 
 def composition_problem(usd_path: Path) -> str | None:
@@ -396,7 +415,12 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
         record = _record_for(spec, params, shot_dir)
     previous = stored_record(shot_dir, spec)
     outputs_exist = all((shot_dir / rel).exists() for rel in spec.outputs)
-    edited = edited_files(shot_dir, spec.outputs)
+    try:
+        edited = edited_files(shot_dir, spec.outputs)
+    except ShotStateError:
+        if not force_overwrite:
+            raise
+        edited = []  # replaced as asked; the manifest is written again below
     if not force and previous is not None and previous.get("hash") == record["hash"] and outputs_exist:
         _note_outputs(shot_dir, spec, stage_name, only_missing=True)
         for rel in edited:
@@ -409,7 +433,8 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
                              f"parameters as they were) or pass --force-overwrite to replace it")
     for rel in spec.outputs:
         detach(shot_dir / rel)  # a hard link shared with the committed shot gets its own file first
-    ctx = StageContext(shot_dir=shot_dir, params=params, preset=preset, spec=spec, record=record, log=log)
+    ctx = StageContext(shot_dir=shot_dir, params=params, preset=preset, spec=spec, record=record, log=log,
+                       writers={rel: name for name, s in STAGES.items() for rel in s.outputs})
     start = time.perf_counter()
     notes = spec.compute(ctx) or []
     seconds = time.perf_counter() - start
@@ -727,6 +752,15 @@ def _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_o
             raise InvalidParameterError(f"stage {stage_name!r} has no methods to choose")
         methods[stage_name] = method
     merged = {k: dict(v) for k, v in params.options.items()}
+    if method is not None and merged.get(stage_name):
+        # options recorded for the old method that the new one does not take go (said), not block the switch
+        accepted = STAGES[stage_name].option_types(replace(params, methods=methods))
+        dropped = sorted(k for k in merged[stage_name] if k not in accepted and k not in (options or {}))
+        for key in dropped:
+            del merged[stage_name][key]
+        if dropped:
+            log(f"note: {', '.join(f'{stage_name}.{k}' for k in dropped)} dropped: method {method!r} does not take "
+                f"{'it' if len(dropped) == 1 else 'them'}")
     if options:
         merged.setdefault(stage_name, {}).update(options)
     unknown = set(param_overrides) - set(ShotParams.__dataclass_fields__)

@@ -38,10 +38,19 @@ def photo(tmp_path):
 
 
 def _cases(tmp_path, photo):
+    from depthlight_usd.core import image_io
+
     not_image = tmp_path / "notes.txt"
     not_image.write_text("hello")
     a_file = tmp_path / "taken"
     a_file.write_text("x")
+    wide = tmp_path / "wide.exr"
+    image_io.write_exr(wide, np.full((100, 300, 3), 0.5, np.float32))   # 3:1, radiance
+    pano_png = write_photo(tmp_path / "pano.png", np.full((128, 256, 3), 0.5))
+    pano_exr = tmp_path / "pano.exr"
+    image_io.write_exr(pano_exr, np.full((128, 256, 3), 0.5, np.float32))
+    depth = tmp_path / "depth.exr"
+    image_io.write_exr(depth, np.full((64, 100), 3.0, np.float32))    # not 2:1
     return {
         "missing input": ([str(tmp_path / "nope.jpg"), "--camera-height", "1.2"], "not found"),
         "not an image": ([str(not_image), "--camera-height", "1.2"], "cannot be read"),
@@ -52,11 +61,27 @@ def _cases(tmp_path, photo):
         "missing object": ([str(photo), "--camera-height", "1.2", "--object", str(tmp_path / "no.ply")], "object"),
         "unknown method": ([str(photo), "--camera-height", "1.2", "--depth-method", "magic"], "known methods"),
         "output is a file": ([str(photo), "--camera-height", "1.2"], "is a file", a_file),
+        # a panorama input is 2:1, an HDR one radiance, an LDR one display values; a depth file is 2:1
+        "photo as pano-ldr": ([str(photo), "--camera-height", "1.2", "--input-kind", "pano-ldr"], "is 2:1"),
+        "3:1 pano-hdr": ([str(wide), "--camera-height", "1.2", "--input-kind", "pano-hdr"], "is 2:1"),
+        "png as pano-hdr": ([str(pano_png), "--camera-height", "1.2", "--input-kind", "pano-hdr"], "8/16-bit"),
+        "exr as pano-ldr": ([str(pano_exr), "--camera-height", "1.2", "--input-kind", "pano-ldr"],
+                            "--input-kind pano-hdr"),
+        "depth not 2:1": ([str(photo), "--camera-height", "1.2", "--depth-file", str(depth)], "is 2:1"),
+        "NaN option": ([str(photo), "--camera-height", "1.2", "--set", "hdr.size_exponent=NaN"], "finite number"),
+        "zero reference_sr": ([str(photo), "--camera-height", "1.2", "--quality", "draft", "--set",
+                               "hdr.reference_sr=0"], "reference_sr must be positive"),
+        "zero lowres width": ([str(photo), "--camera-height", "1.2", "--quality", "draft", "--set",
+                               "panorama.lowres_width_px=0"], "lowres_width_px must be 8..4096"),
+        "spp zero unrendered": ([str(photo), "--camera-height", "1.2", "--spp", "0"], "spp"),
     }
 
 
 @pytest.mark.parametrize("case", ["missing input", "not an image", "fov too big", "fov zero", "negative height",
-                                  "tilt out of range", "missing object", "unknown method", "output is a file"])
+                                  "tilt out of range", "missing object", "unknown method", "output is a file",
+                                  "photo as pano-ldr", "3:1 pano-hdr", "png as pano-hdr", "exr as pano-ldr",
+                                  "depth not 2:1", "NaN option", "zero reference_sr", "zero lowres width",
+                                  "spp zero unrendered"])
 def test_bad_input_one_line_exit_1_nothing_written(case, tmp_path, photo, capsys):
     spec = _cases(tmp_path, photo)[case]
     args, expected = spec[0], spec[1]

@@ -196,3 +196,33 @@ def test_comp_before_render_and_bad_shot_fail_cleanly(shot_copy, tmp_path, capsy
     assert main(["render", str(shot_copy), "--spp", "0"]) == 1
     assert "spp" in capsys.readouterr().err
     assert not (shot_copy / "render").exists()
+
+
+@pytest.mark.parametrize("damage, expected", [("truncate", "damaged or truncated"), ("nan", "NaN/Inf values (shadow)")])
+def test_comp_refuses_damaged_aovs_and_keeps_its_comp(rendered_shot, tmp_path, capsys, damage, expected):
+    """Half an aovs.exr (its missing chunks would read as 0) or NaN in it: one line, exit 1, the
+    comp as it was."""
+    import shutil
+
+    shot = tmp_path / "shot"
+    shutil.copytree(rendered_shot, shot)
+    aovs = shot / "render" / "aovs.exr"
+    if damage == "truncate":
+        aovs.write_bytes(aovs.read_bytes()[: aovs.stat().st_size // 2])
+    else:
+        import OpenImageIO as oiio
+
+        buf = oiio.ImageBuf(str(aovs))
+        spec = buf.spec()
+        pixels = buf.get_pixels(oiio.FLOAT)
+        pixels[2:4, 2:4, list(spec.channelnames).index("shadow.R")] = np.nan
+        out = oiio.ImageOutput.create(str(aovs))
+        out.open(str(aovs), spec)
+        out.write_image(pixels)
+        out.close()
+    comp = (shot / "comp" / "comp.exr").read_bytes()
+    capsys.readouterr()
+    assert main(["comp", str(shot), "--force"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0] and "run 'depthlight render' again" in err[0], err
+    assert (shot / "comp" / "comp.exr").read_bytes() == comp

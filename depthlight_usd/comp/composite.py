@@ -27,17 +27,23 @@ from __future__ import annotations
 import numpy as np
 
 from depthlight_usd.core import colour, image_io, layout
-from depthlight_usd.errors import RenderError
+from depthlight_usd.errors import InputFileError, RenderError
 
 
 def read_aovs(path) -> dict:
-    """The AOVs of ``render/aovs.exr`` by layer name, from the channel names."""
-    oiio = image_io._oiio()
-    buf = oiio.ImageBuf(str(path))
-    if buf.has_error:
-        raise RenderError(f"cannot read {path}: {buf.geterror()}; run 'depthlight render' first")
-    names = list(buf.spec().channelnames)
-    pixels = buf.get_pixels(oiio.FLOAT)
+    """The AOVs of ``render/aovs.exr`` by layer name, from the channel names;
+    a damaged, truncated or non-finite file is refused in one line (its
+    missing chunks would read as 0, a NaN would reach the comp)."""
+    try:
+        names = list(image_io.channel_names(path))
+        pixels = image_io.read_image(path, what="render AOVs")
+    except InputFileError as err:
+        raise RenderError(f"{err}; run 'depthlight render' again") from None
+    bad = ~np.isfinite(pixels)
+    if bad.any():
+        layers = sorted({names[c].split(".")[0] for c in np.flatnonzero(bad.any(axis=(0, 1)))})
+        raise RenderError(f"{path} has {int(bad.sum())} NaN/Inf values ({', '.join(layers)}); "
+                          "run 'depthlight render' again")
     out = {}
     for layer, chans in layout.AOV_CHANNELS.items():
         try:

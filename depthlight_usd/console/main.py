@@ -12,6 +12,7 @@ import argparse
 import logging
 import re
 import sys
+import traceback
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -294,7 +295,16 @@ def _collect_options(args) -> dict:
 
 
 def _cmd_run(args) -> int:
+    from depthlight_usd.errors import InvalidParameterError
     from depthlight_usd.pipeline import ObjectSpec, run_shot
+
+    if not args.render:
+        given = [k for k in ("spp", "max_depth", "width_px", "variant", "sampling", "sampler", "light", "seed")
+                 if getattr(args, k, None) is not None] + (["full_frame"] if getattr(args, "full_frame", False) else [])
+        if given:
+            flags = ", ".join("--" + {"width_px": "width"}.get(k, k).replace("_", "-") for k in given)
+            raise InvalidParameterError(f"{flags} only appl{'ies' if len(given) == 1 else 'y'} with --render: add --render, or render later with "
+                                        f"'depthlight render SHOT {flags.split(', ')[0]} ...'")
 
     methods = {k: v for k, v in (("panorama", args.panorama_method), ("hdr", args.hdr_method),
                                   ("depth", args.depth_method), ("light", args.light_method),
@@ -866,7 +876,8 @@ def main(argv=None) -> int:
         return _fail(f"cannot write or read{where}: {exc.strerror or exc} (check the path, its permissions and the "
                      f"free disk space)")
     except Exception as exc:  # a bug: one line, the traceback only when asked for
-        LOGGER.debug("traceback", exc_info=True)
+        if str(getattr(args, "log_level", "") or "").lower() == "debug":
+            traceback.print_exc(file=sys.stderr)  # the logging handler is gone by now: straight to stderr
         return _fail(f"internal error {type(exc).__name__}: {' '.join(str(exc).split())[:300]} (a bug: please "
                      f"report it with the command line; --log-level debug shows the traceback)")
 

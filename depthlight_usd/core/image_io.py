@@ -125,6 +125,17 @@ def image_orientation(path) -> int:
     return _header(path).get_int_attribute("Orientation", 1)
 
 
+def holds_radiance(path) -> bool:
+    """Whether an image stores floating-point pixels (EXR, HDR, float TIFF:
+    linear radiance) rather than 8/16-bit display values."""
+    return str(_header(path).format) in ("half", "float", "double")
+
+
+def channel_names(path) -> tuple:
+    """An image's channel names, from its header."""
+    return tuple(_header(path).channelnames)
+
+
 def image_size(path) -> tuple[int, int]:
     """``(width_px, height_px)`` of an image as shown (after its EXIF
     orientation, as :func:`read_image` returns it), without reading its pixels."""

@@ -14,6 +14,7 @@ import hashlib
 import json
 from pathlib import Path
 
+from depthlight_usd.errors import ShotStateError
 from depthlight_usd.version import __version__
 
 _CHUNK = 1 << 20
@@ -81,13 +82,25 @@ def layer_record_data(record: dict) -> dict:
 MANIFEST = ".depthlight/outputs.json"
 
 
-def read_manifest(shot_dir) -> dict:
+def read_manifest(shot_dir, strict: bool = False) -> dict:
     """``relative path -> {"sha256", "stage"}`` of the outputs the stages
-    wrote ({} for a shot without a manifest, e.g. another tool's)."""
+    wrote ({} for a shot without a manifest, e.g. another tool's or one made
+    before manifests). ``strict``: a manifest that is there but unreadable
+    raises :class:`ShotStateError` (hand edits could no longer be told from
+    the stages' own files) instead of counting as none."""
     path = Path(shot_dir) / MANIFEST
     try:
-        return dict(json.loads(path.read_text()).get("files", {}))
-    except (OSError, ValueError, AttributeError):
+        files = json.loads(path.read_text()).get("files", {})
+        if not isinstance(files, dict) or not all(isinstance(v, dict) for v in files.values()):
+            raise ValueError("files is not a table of tables")
+        return dict(files)
+    except FileNotFoundError:
+        return {}
+    except (OSError, ValueError, AttributeError) as err:
+        if strict:
+            raise ShotStateError(f"{path} is damaged ({' '.join(str(err).split())[:80]}): files edited by hand can no "
+                                 f"longer be told from the stages' own, so nothing was replaced; pass "
+                                 f"--force-overwrite to replace them and write the manifest again") from None
         return {}
 
 
@@ -103,7 +116,7 @@ def write_manifest(shot_dir, files: dict) -> None:
 def edited_files(shot_dir, rels) -> list:
     """Those of ``rels`` that exist and differ from what their stage wrote
     (per the manifest): edited by hand or by another tool."""
-    manifest = read_manifest(shot_dir)
+    manifest = read_manifest(shot_dir, strict=True)
     edited = []
     for rel in rels:
         full = Path(shot_dir) / rel

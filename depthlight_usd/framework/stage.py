@@ -10,6 +10,7 @@ record with the same hash (and every output exists) the stage is skipped.
 from __future__ import annotations
 
 import inspect
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -21,7 +22,7 @@ from depthlight_usd.core.params import ShotParams
 from depthlight_usd.core.presets import QualityPreset
 from depthlight_usd.core.records import layer_record_data, read_layer_record
 from depthlight_usd.core.registry import Registry
-from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.errors import InputFileError, InvalidParameterError
 from depthlight_usd.usd.authoring import new_stage
 
 
@@ -90,6 +91,9 @@ class StageSpec:
             if expected is not None and not _is_instance(value, expected):
                 raise InvalidParameterError(f"option {self.name}.{name} must be {_type_word(expected)}, got {value!r} "
                                             f"(e.g. --set {self.name}.{name}={_example(expected)})")
+            if isinstance(value, float) and not math.isfinite(value):
+                raise InvalidParameterError(f"option {self.name}.{name} must be a finite number, got {value!r} "
+                                            f"(e.g. --set {self.name}.{name}={_example(expected or float)})")
 
 
 #: keywords the pipeline itself passes to a method, not user options
@@ -130,6 +134,8 @@ class StageContext:
     record: dict
     log: Callable[[str], None] = logs.info
     notes: list = field(default_factory=list)
+    #: shot-relative output -> the stage that writes it (the pipeline's), for :meth:`read_texture`'s fix
+    writers: dict = field(default_factory=dict)
 
     def path(self, rel: str) -> Path:
         return self.shot_dir / rel
@@ -140,6 +146,27 @@ class StageContext:
 
     def _record_for(self, rel: str):
         return self.record if rel == self.primary else None
+
+    def read_texture(self, rel: str, channels: int, panorama: str | None = None) -> np.ndarray:
+        """The first ``channels`` channels of a shot texture an earlier stage
+        wrote, refused in one line (:class:`InputFileError`) when it holds
+        NaN/Inf or, with ``panorama`` (another texture's path), is not that
+        texture's size: a file edited or replaced by hand. The line names the
+        stage to run again."""
+        path = self.path(rel)
+        writer = self.writers.get(rel)
+        fix = (f"run 'depthlight stage {writer} {self.shot_dir} --force-overwrite' to write it again" if writer
+               else "write it again with the stage that made it")
+        pixels = image_io.read_image(path, what=f"shot texture {rel}")
+        bad = int((~np.isfinite(pixels)).sum())
+        if bad:
+            raise InputFileError(f"{rel} has {bad} NaN/Inf values (edited by hand?); {fix}")
+        if panorama is not None:
+            width, height = image_io.image_size(self.path(panorama))
+            if pixels.shape[:2] != (height, width):
+                raise InputFileError(f"{rel} is {pixels.shape[1]}x{pixels.shape[0]}, the shot's panorama ({panorama}) "
+                                     f"{width}x{height} (replaced by hand?); {fix}")
+        return pixels[:, :, :channels]
 
     def write_exr(self, rel: str, pixels: np.ndarray, **kwargs) -> Path:
         return image_io.write_exr(self.path(rel), pixels, record=self._record_for(rel), **kwargs)

@@ -72,6 +72,7 @@ import numpy as np
 
 from depthlight_usd.core import conventions, image_io, layout
 from depthlight_usd.core.sampling import point_cloud
+from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.usd.authoring import add_crate_sublayer
 
@@ -246,12 +247,17 @@ def _compute(ctx):
     from depthlight_usd.usd.schema import SHADOW_CATCHER_API
 
     options = ctx.params.stage_options("catcher")
+    support_gap_m = float(options.get("support_gap_m", 0.05))
+    min_half_size_m = float(options.get("min_half_size_m", 1.0))
+    if support_gap_m < 0:
+        raise InvalidParameterError(f"catcher.support_gap_m must be 0 or more metres (default 0.05), got {support_gap_m}")
+    if min_half_size_m <= 0:
+        raise InvalidParameterError(f"catcher.min_half_size_m must be positive metres (default 1.0), got {min_half_size_m}")
     h = ctx.params.camera_height_m
-    depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
+    depth = ctx.read_texture(layout.DEPTH, 1, layout.PANO_LDR)[:, :, 0]
     points, normals = point_cloud(depth, h)
     groups, unreached = plan_catchers(object_bounds(ctx.path(layout.OBJECTS_LAYER)), points, normals,
-                           support_gap_m=float(options.get("support_gap_m", 0.05)),
-                           min_half_size_m=float(options.get("min_half_size_m", 1.0)))
+                           support_gap_m=support_gap_m, min_half_size_m=min_half_size_m)
     ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
     mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
     radiance = image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3]

@@ -201,7 +201,8 @@ def layout_depth(wall_m_per_column: np.ndarray, height_px: int, camera_height_m:
 def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | None = None, wall_distance_m: float = 3.0,
                far_m: float = FAR_M, edge_contrast: float = 3.0, max_wall_m: float = 30.0, depth_file=None):
     """See the module docstring. Returns ``(H, W)`` metres."""
-    for name, value in (("ceiling_height_m", ceiling_height_m), ("wall_distance_m", wall_distance_m), ("far_m", far_m)):
+    for name, value in (("ceiling_height_m", ceiling_height_m), ("wall_distance_m", wall_distance_m), ("far_m", far_m),
+                        ("max_wall_m", max_wall_m), ("edge_contrast", edge_contrast)):
         if value is not None and not (np.isfinite(value) and value > 0):
             raise InvalidParameterError(f"depth option {name} must be a positive number of metres, got {value}")
     height, width = mask.shape

@@ -36,6 +36,8 @@ linear Rec.709 to ACEScg), resized to the preset's panorama size.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from scipy import ndimage
 
@@ -82,9 +84,12 @@ def inverse_tone_map(pano_ldr_acescg: np.ndarray, *, clip_threshold: float = 0.9
     ramp : float
         Fraction of the region radius over which the gain rises from 1.
     """
-    for name, value in (("clip_threshold", clip_threshold), ("light_gain", light_gain), ("max_gain", max_gain)):
+    for name, value in (("clip_threshold", clip_threshold), ("light_gain", light_gain), ("max_gain", max_gain),
+                        ("reference_sr", reference_sr), ("ramp", ramp)):
         if not (np.isfinite(value) and value > 0):
             raise InvalidParameterError(f"hdr option {name} must be positive, got {value}")
+    if not (np.isfinite(size_exponent) and size_exponent >= 0):
+        raise InvalidParameterError(f"hdr option size_exponent must be 0 or more (0.5 by default), got {size_exponent}")
     rgb709 = acescg_to_rec709(pano_ldr_acescg)
     encoded_max = srgb_encode(rgb709).max(axis=-1)
     clipped = encoded_max >= clip_threshold
@@ -125,9 +130,15 @@ def hdr_file(pano_ldr_acescg: np.ndarray, *, path=None):
     return hdr_from_file(path, pano_ldr_acescg.shape[1])
 
 
-def hdr_from_file(path, pano_width_px: int) -> np.ndarray:
-    """An HDR panorama file (linear Rec.709) as ACEScg at the preset size."""
+def hdr_from_file(path, pano_width_px: int, notes: list | None = None) -> np.ndarray:
+    """An HDR panorama file (linear Rec.709) as ACEScg at the preset size;
+    negative values (out-of-gamut colour from a conversion) are clamped to
+    0, said in ``notes`` when given."""
     pixels = image_io.to_rgb(image_io.require_finite(image_io.read_image(path, what="HDR panorama"), path))
+    negative = int((pixels < 0).any(axis=-1).sum())
+    if negative and notes is not None:
+        notes.append(f"{negative} texels of {Path(path).name} had negative values (out-of-gamut colour?): clamped "
+                     f"to 0, {100 * negative / (pixels.shape[0] * pixels.shape[1]):.2g} % of the panorama")
     pixels = image_io.resize_area(np.maximum(pixels, 0.0), pano_width_px, pano_width_px // 2)
     return rec709_to_acescg(pixels).astype(np.float32)
 
@@ -145,8 +156,8 @@ def _compute(ctx):
 
     params = ctx.params
     if params.input_kind == "pano-hdr":
-        radiance = hdr_from_file(ctx.path(params.source_relpath), ctx.preset.pano_width_px)
         notes = ["HDR input used as radiance"]
+        radiance = hdr_from_file(ctx.path(params.source_relpath), ctx.preset.pano_width_px, notes)
     else:
         ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
         method = METHODS.get(params.method("hdr"))

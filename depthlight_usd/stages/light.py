@@ -155,6 +155,22 @@ def _receivers(geometry, ldr_fit, seen_fit, light_fit_mask, max_receivers, groun
     return index
 
 
+def _fit_factor(width, height, work_width_px):
+    """Block size of the fit grid: the smallest ``f >= width / work_width_px``
+    dividing the panorama into an even number of block rows, so the grid is
+    never wider than asked (the transport's cost grows with the square of
+    its texels: 512 texels wide takes 16x the 128's); a panorama no such
+    ``f`` divides is fitted at the nearest wider grid that tiles it."""
+    def tiles(f):
+        return width % f == 0 and height % f == 0 and (height // f) % 2 == 0
+
+    first = max(1, -(-width // work_width_px))
+    for f in range(first, max(first, width // 16) + 1):
+        if tiles(f):
+            return f
+    return next((f for f in range(first - 1, 0, -1) if tiles(f)), 1)
+
+
 def _finer_factors(factor, width, height):
     """The block sizes below ``factor`` that divide the panorama, largest first."""
     return [f for f in range(factor - 1, 0, -1) if width % f == 0 and height % f == 0]
@@ -429,9 +445,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
                                     f"its own width), got {work_width_px}")
     if int(max_receivers) < 16:
         raise InvalidParameterError(f"light.max_receivers must be at least 16, got {max_receivers}")
-    factor = max(1, width // int(work_width_px))
-    while width % factor or height % factor or (height // factor) % 2:
-        factor -= 1
+    factor = _fit_factor(width, height, int(work_width_px))
     seen = seen_mask > 0.5
     # the far field (a sky, a sun, a hall's far end) lights the room's surfaces alike wherever they are:
     # their pattern cannot tell its brightness, so it is kept as estimated and only lights the receivers
@@ -466,6 +480,9 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         if len(receivers) >= min_receivers:
             break
     notes = []
+    if geometry.shape[1] != int(work_width_px):
+        notes.append(f"light fit at {geometry.shape[1]}x{geometry.shape[0]}: the widest grid not above "
+                     f"light.work_width_px={int(work_width_px)} whose blocks tile the {width}x{height} panorama")
     record = {"method": "fit", "work_px": list(geometry.shape[::-1]), "receiver_px": list(grid.shape[::-1]),
               "receivers": int(len(receivers))}
     if len(receivers) < min_receivers:
@@ -694,10 +711,10 @@ def _parameters(params, preset):
 
 def _compute(ctx):
     params = ctx.params
-    ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
-    mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
-    estimate = image_io.read_image(ctx.path(layout.PANO_HDR_ESTIMATE))[:, :, :3]
-    depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
+    ldr = ctx.read_texture(layout.PANO_LDR, 3)
+    mask = ctx.read_texture(layout.PANO_MASK, 1, layout.PANO_LDR)[:, :, 0]
+    estimate = ctx.read_texture(layout.PANO_HDR_ESTIMATE, 3, layout.PANO_LDR)
+    depth = ctx.read_texture(layout.DEPTH, 1, layout.PANO_LDR)[:, :, 0]
     method = METHODS.get(SPEC.method_of(params))
     result = method.function(ldr, estimate, mask, depth, params.camera_height_m, fill_copies_lights(params),
                              **_method_options(params, ctx.preset))

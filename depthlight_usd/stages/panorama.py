@@ -58,6 +58,7 @@ from depthlight_usd.core.sampling import (
     sample_bilinear,
     sample_panorama,
 )
+from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec, model_inputs
 
 METHODS = Registry("panorama", default="classical")
@@ -202,6 +203,10 @@ def fill_classical(photo, seen_pano, mask, fov_deg, tilt_deg, pano_width_px, low
     residual is solved (128 -> 8192 unknowns, a few tens of ms); the residual
     fades over about ``blend_deg`` degrees from the seen region (screened
     Poisson), so far from the photo the fill is the mirror itself."""
+    if not 8 <= int(lowres_width_px) <= 4096:
+        raise InvalidParameterError(f"panorama.lowres_width_px must be 8..4096 (default 128), got {lowres_width_px}")
+    if not (np.isfinite(blend_deg) and 0 < blend_deg <= 180):
+        raise InvalidParameterError(f"panorama.blend_deg must be in (0, 180] degrees (default 25), got {blend_deg}")
     mirror = mirror_fill(photo, fov_deg, tilt_deg, pano_width_px)
     height, width = mask.shape
     low_w = min(int(lowres_width_px), width)

@@ -1,0 +1,108 @@
+"""Shots tampered with between stages, and stage options a careless user
+gives: one line naming the file or option and the fix, exit status 1,
+nothing written; or, where the request is honoured otherwise, a note."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from depthlight_usd.console.main import main
+from depthlight_usd.core import image_io
+
+
+def _digest(folder):
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and ".depthlight" not in p.parts}
+
+
+def _one_line(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("depthlight: error:"), err
+    return err[0]
+
+
+@pytest.mark.parametrize("tamper, expected", [
+    ("small", "textures/depth.exr is 100x50, the shot's panorama"),
+    ("nan", "textures/depth.exr has 100 NaN/Inf values"),
+])
+def test_light_stage_refuses_a_depth_replaced_by_hand(shot_copy, capsys, tamper, expected):
+    depth_path = shot_copy / "textures" / "depth.exr"
+    depth = image_io.read_image(depth_path)[..., 0]
+    if tamper == "small":
+        depth = np.full((50, 100), 3.0, np.float32)
+    else:
+        depth[10:20, 10:20] = np.nan
+    image_io.write_exr(depth_path, depth, force_float=True)
+    before = _digest(shot_copy)
+    assert main(["stage", "light", str(shot_copy), "--force-overwrite"]) == 1
+    line = _one_line(capsys)
+    assert expected in line and f"depthlight stage depth {shot_copy}" in line, line
+    assert _digest(shot_copy) == before
+
+
+def test_switching_method_drops_the_old_methods_options(shot_copy, capsys):
+    assert main(["stage", "light", str(shot_copy), "--set", "light.find_sun=false", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["stage", "light", str(shot_copy), "--method", "none"]) == 0
+    assert "light.find_sun dropped: method 'none' does not take it" in capsys.readouterr().out
+    assert main(["stage", "light", str(shot_copy), "--method", "fit", "--quiet"]) == 0
+
+
+def test_a_fit_width_the_panorama_cannot_tile_is_rounded_down_and_said(shot_copy, capsys):
+    # draft's 512 x 256 panorama: 300 texels wide cannot tile it; the widest grid not above 300 is 256
+    assert main(["stage", "light", str(shot_copy), "--set", "light.work_width_px=300"]) == 0
+    assert "light fit at 256x128: the widest grid not above light.work_width_px=300" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("flag, expected", [
+    ("catcher.min_half_size_m=NaN", "must be a finite number"),
+    ("catcher.support_gap_m=-1", "catcher.support_gap_m must be 0 or more"),
+    ("depth.max_wall_m=0", "depth option max_wall_m must be a positive"),
+    ("hdr.ramp=-1", "hdr option ramp must be positive"),
+])
+def test_bad_stage_numbers_are_refused(shot_copy, capsys, flag, expected):
+    stage = flag.split(".")[0]
+    before = _digest(shot_copy)
+    assert main(["stage", stage, str(shot_copy), "--set", flag]) == 1
+    assert expected in _one_line(capsys)
+    assert _digest(shot_copy) == before
+
+
+def test_debug_log_level_shows_the_traceback_of_an_internal_error(shot_copy, capsys, monkeypatch):
+    from depthlight_usd.console import main as console
+
+    def broken(args):
+        raise ZeroDivisionError("planted")
+
+    monkeypatch.setitem(console.__dict__, "_cmd_status", broken)
+    assert main(["status", str(shot_copy)]) == 1
+    assert "Traceback" not in capsys.readouterr().err
+    assert main(["--log-level", "debug", "status", str(shot_copy)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback (most recent call last)" in err and "ZeroDivisionError: planted" in err
+    assert err.strip().splitlines()[-1].startswith("depthlight: error: internal error ZeroDivisionError")
+
+
+def test_a_damaged_manifest_protects_hand_edits_until_force_overwrite(shot_copy, capsys):
+    """The manifest tells hand edits from the stages' files: damaged, it can no longer, so a
+    stage that would replace outputs stops (one line) until --force-overwrite writes it again."""
+    manifest = shot_copy / ".depthlight" / "outputs.json"
+    manifest.write_text("{bad")
+    before = _digest(shot_copy)
+    assert main(["stage", "light", str(shot_copy)]) == 1
+    assert "outputs.json is damaged" in _one_line(capsys) and _digest(shot_copy) == before
+    assert main(["stage", "light", str(shot_copy), "--force-overwrite", "--quiet"]) == 0
+    assert "textures/pano_hdr.exr" in manifest.read_text()
+
+
+def test_a_layer_damaged_by_hand_is_not_composed_into_the_shot(shot_copy, capsys):
+    layer = shot_copy / "layers" / "emitter.usda"
+    layer.write_bytes(layer.read_bytes()[: layer.stat().st_size // 2])
+    before = _digest(shot_copy)
+    assert main(["stage", "light", str(shot_copy), "--quiet"]) == 1
+    line = _one_line(capsys)
+    assert "layers/emitter.usda cannot be read" in line and "depthlight stage emitter" in line, line
+    assert _digest(shot_copy) == before, "the light stage's output was not committed either"
