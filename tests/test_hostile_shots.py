@@ -52,9 +52,12 @@ def test_switching_method_drops_the_old_methods_options(shot_copy, capsys):
 
 
 def test_a_fit_width_the_panorama_cannot_tile_is_rounded_down_and_said(shot_copy, capsys):
-    # draft's 512 x 256 panorama: 300 texels wide cannot tile it; the widest grid not above 300 is 256
-    assert main(["stage", "light", str(shot_copy), "--set", "light.work_width_px=300"]) == 0
-    assert "light fit at 256x128: the widest grid not above light.work_width_px=300" in capsys.readouterr().out
+    # draft's 512 x 256 panorama: 200 texels wide cannot tile it; the widest grid not above 200 is 128
+    assert main(["stage", "light", str(shot_copy), "--set", "light.work_width_px=200"]) == 0
+    assert "light fit at 128x64: the widest grid not above light.work_width_px=200" in capsys.readouterr().out
+    before = _digest(shot_copy)
+    assert main(["stage", "light", str(shot_copy), "--set", "light.work_width_px=300"]) == 1  # 2 GB at 256
+    assert "light.work_width_px must be 16..256" in _one_line(capsys) and _digest(shot_copy) == before
 
 
 @pytest.mark.parametrize("flag, expected", [

@@ -155,11 +155,15 @@ def _receivers(geometry, ldr_fit, seen_fit, light_fit_mask, max_receivers, groun
     return index
 
 
+#: the widest fit grid: the unseen room's transport is (blocks x texels) float32, 2 GB at 256 x 128
+MAX_WORK_WIDTH_PX = 256
+
+
 def _fit_factor(width, height, work_width_px):
     """Block size of the fit grid: the smallest ``f >= width / work_width_px``
     dividing the panorama into an even number of block rows, so the grid is
     never wider than asked (the transport's cost grows with the square of
-    its texels: 512 texels wide takes 16x the 128's); a panorama no such
+    its texels: 256 texels wide takes 16x the 128's); a panorama no such
     ``f`` divides is fitted at the nearest wider grid that tiles it."""
     def tiles(f):
         return width % f == 0 and height % f == 0 and (height // f) % 2 == 0
@@ -440,9 +444,10 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     """The ``fit`` method (module docstring); arrays at full resolution."""
     start = time.perf_counter()
     height, width = seen_mask.shape
-    if not 16 <= int(work_width_px) <= 512:
-        raise InvalidParameterError(f"light.work_width_px must be 16..512 (a panorama narrower than it is fitted at "
-                                    f"its own width), got {work_width_px}")
+    if not 16 <= int(work_width_px) <= MAX_WORK_WIDTH_PX:
+        raise InvalidParameterError(f"light.work_width_px must be 16..{MAX_WORK_WIDTH_PX} (default 128; the unseen "
+                                    f"room's transport grows with the square of the grid's texels: 256 took 2 GB and "
+                                    f"about a minute, 512 would take 16x that), got {work_width_px}")
     if int(max_receivers) < 16:
         raise InvalidParameterError(f"light.max_receivers must be at least 16, got {max_receivers}")
     factor = _fit_factor(width, height, int(work_width_px))
@@ -480,7 +485,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         if len(receivers) >= min_receivers:
             break
     notes = []
-    if geometry.shape[1] != int(work_width_px):
+    if geometry.shape[1] != int(work_width_px) and width > int(work_width_px):  # narrower ones: their own width
         notes.append(f"light fit at {geometry.shape[1]}x{geometry.shape[0]}: the widest grid not above "
                      f"light.work_width_px={int(work_width_px)} whose blocks tile the {width}x{height} panorama")
     record = {"method": "fit", "work_px": list(geometry.shape[::-1]), "receiver_px": list(grid.shape[::-1]),
