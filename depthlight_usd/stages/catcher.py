@@ -70,7 +70,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.core import conventions, image_io, layout
+from depthlight_usd.core import conventions, layout
 from depthlight_usd.core.sampling import point_cloud
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
@@ -258,9 +258,9 @@ def _compute(ctx):
     points, normals = point_cloud(depth, h)
     groups, unreached = plan_catchers(object_bounds(ctx.path(layout.OBJECTS_LAYER)), points, normals,
                            support_gap_m=support_gap_m, min_half_size_m=min_half_size_m)
-    ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
-    mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
-    radiance = image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3]
+    ldr = ctx.read_texture(layout.PANO_LDR, 3)
+    mask = ctx.read_texture(layout.PANO_MASK, 1, layout.PANO_LDR)[:, :, 0]
+    radiance = ctx.read_texture(layout.PANO_HDR, 3, layout.PANO_LDR)
     stage = ctx.new_layer(layout.CATCHER_LAYER)
     geometry = add_crate_sublayer(stage, ctx.path(layout.CATCHER_GEOMETRY))
     camera_m = conventions.camera_position_m(h)

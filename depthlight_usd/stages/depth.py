@@ -279,8 +279,8 @@ def _parameters(params, preset):
 
 def _compute(ctx):
     params = ctx.params
-    ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
-    mask = image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0]
+    ldr = ctx.read_texture(layout.PANO_LDR, 3)
+    mask = ctx.read_texture(layout.PANO_MASK, 1, layout.PANO_LDR)[:, :, 0]
     method = METHODS.get(params.method("depth"))
     depth = method.function(ldr, mask, params.camera_height_m, depth_file=params.depth_file,
                             **params.stage_options("depth"))

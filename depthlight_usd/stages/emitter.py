@@ -87,7 +87,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthlight_usd.core import conventions, image_io, layout
+from depthlight_usd.core import conventions, layout
 from depthlight_usd.core.colour import acescg_to_rec709, luminance_acescg
 from depthlight_usd.core.registry import Registry
 from depthlight_usd.emission import adaptive as adaptive_mesh

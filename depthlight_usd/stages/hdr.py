@@ -159,7 +159,7 @@ def _compute(ctx):
         notes = ["HDR input used as radiance"]
         radiance = hdr_from_file(ctx.path(params.source_relpath), ctx.preset.pano_width_px, notes)
     else:
-        ldr = image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3]
+        ldr = ctx.read_texture(layout.PANO_LDR, 3)
         method = METHODS.get(params.method("hdr"))
         radiance = method.function(ldr, **params.stage_options("hdr"))
         notes = []

@@ -74,16 +74,16 @@ def _compute(ctx):
     from depthlight_usd.core.sampling import point_cloud
     from depthlight_usd.emission.analysis import summary_line
 
-    depth = image_io.read_image(ctx.path(layout.DEPTH))[:, :, 0]
+    depth = ctx.read_texture(layout.DEPTH, 1, layout.PANO_LDR)[:, :, 0]
     _, normals = point_cloud(depth, ctx.params.camera_height_m)
     plate = load_plate_display(ctx.path(ctx.params.plate_relpath))
     if plate.shape[1] > 1600:
         plate = image_io.resize_area(plate, 1600, max(1, round(plate.shape[0] * 1600 / plate.shape[1])))
     sheet = render_sheet(
         plate,
-        image_io.read_image(ctx.path(layout.PANO_LDR))[:, :, :3],
-        image_io.read_image(ctx.path(layout.PANO_MASK))[:, :, 0],
-        image_io.read_image(ctx.path(layout.PANO_HDR))[:, :, :3],
+        ctx.read_texture(layout.PANO_LDR, 3),
+        ctx.read_texture(layout.PANO_MASK, 1, layout.PANO_LDR)[:, :, 0],
+        ctx.read_texture(layout.PANO_HDR, 3, layout.PANO_LDR),
         depth,
         normals,
         title=summary_line(result) if (result := (read_layer_record(ctx.path(layout.EMITTER_LAYER)) or {}).get("result"))
