@@ -338,7 +338,7 @@ def _user_errors(out: Path, input_path: str | None = None):
     :class:`OutputPathError` line."""
     import re
 
-    work = re.compile(rf"{re.escape(str(out.parent))}/\.{re.escape(out.name)}\.tmp-[^/\s'\"]+")
+    work = re.compile(rf"{re.escape(str(out.parent))}/\.{re.escape(out.name)}\.tmp-[^/\s'\";,:)]+")
     source = None
     if input_path:
         source = str(out / layout.source_relpath(input_path))
@@ -372,13 +372,21 @@ def _shot_lock(out: Path, log: Callable, wait: bool):
         yield
 
 
+def _writers() -> dict:
+    """Shot-relative output -> the stage that writes it."""
+    return {rel: name for name, spec in STAGES.items() for rel in spec.outputs}
+
+
 def _input_digests(paths, shot_dir: Path) -> dict:
     digests = {}
     for rel in paths:
         p = Path(rel)
         full = p if p.is_absolute() else shot_dir / p
         if not full.exists():
-            raise ShotStateError(f"{rel} is missing in {shot_dir}; run the earlier stages first (depthlight run ... --force)")
+            writer = _writers().get(str(rel))
+            fix = (f"run 'depthlight stage {writer} {shot_dir}' to write it again" if writer
+                   else "run the earlier stages first (depthlight run ... --force)")
+            raise ShotStateError(f"{rel} is missing in {shot_dir}; {fix}")
         digests[rel] = file_digest(full) if full.is_file() else "dir"
     return digests
 
@@ -420,7 +428,8 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
     except ShotStateError:
         if not force_overwrite:
             raise
-        edited = []  # replaced as asked; the manifest is written again below
+        edited = []  # replaced as asked
+        _rebuild_manifest(shot_dir, log)
     if not force and previous is not None and previous.get("hash") == record["hash"] and outputs_exist:
         _note_outputs(shot_dir, spec, stage_name, only_missing=True)
         for rel in edited:
@@ -434,12 +443,22 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
     for rel in spec.outputs:
         detach(shot_dir / rel)  # a hard link shared with the committed shot gets its own file first
     ctx = StageContext(shot_dir=shot_dir, params=params, preset=preset, spec=spec, record=record, log=log,
-                       writers={rel: name for name, s in STAGES.items() for rel in s.outputs})
+                       writers=_writers())
     start = time.perf_counter()
     notes = spec.compute(ctx) or []
     seconds = time.perf_counter() - start
     _note_outputs(shot_dir, spec, stage_name, only_missing=False)
     return {"stage": stage_name, "skipped": False, "seconds": seconds, "outputs": list(spec.outputs), "notes": list(notes)}
+
+
+def _rebuild_manifest(shot_dir: Path, log: Callable) -> None:
+    """A damaged manifest, replaced (``--force-overwrite``) by every stage's
+    outputs as they are now: later hand edits are caught again."""
+    files = {rel: {"sha256": file_digest(shot_dir / rel), "stage": name}
+             for name, spec in STAGES.items() for rel in spec.outputs if (shot_dir / rel).is_file()}
+    write_manifest(shot_dir, files)
+    log(f"note: the damaged manifest was written again from the shot's {len(files)} stage outputs as they are now "
+        f"(edits made before this run count as the stages' own)")
 
 
 def _note_outputs(shot_dir: Path, spec, stage_name: str, only_missing: bool) -> None:

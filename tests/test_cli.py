@@ -70,7 +70,7 @@ def _cases(tmp_path, photo):
         "depth not 2:1": ([str(photo), "--camera-height", "1.2", "--depth-file", str(depth)], "is 2:1"),
         "NaN option": ([str(photo), "--camera-height", "1.2", "--set", "hdr.size_exponent=NaN"], "finite number"),
         "zero reference_sr": ([str(photo), "--camera-height", "1.2", "--quality", "draft", "--set",
-                               "hdr.reference_sr=0"], "reference_sr must be positive"),
+                               "hdr.reference_sr=0"], "reference_sr must be in 1e-06..12.5664"),
         "zero lowres width": ([str(photo), "--camera-height", "1.2", "--quality", "draft", "--set",
                                "panorama.lowres_width_px=0"], "lowres_width_px must be 8..4096"),
         "spp zero unrendered": ([str(photo), "--camera-height", "1.2", "--spp", "0"], "spp"),

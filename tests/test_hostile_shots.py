@@ -62,9 +62,11 @@ def test_a_fit_width_the_panorama_cannot_tile_is_rounded_down_and_said(shot_copy
 
 @pytest.mark.parametrize("flag, expected", [
     ("catcher.min_half_size_m=NaN", "must be a finite number"),
-    ("catcher.support_gap_m=-1", "catcher.support_gap_m must be 0 or more"),
+    ("catcher.support_gap_m=-1", "catcher.support_gap_m must be 0..10 metres"),
     ("depth.max_wall_m=0", "depth option max_wall_m must be a positive"),
-    ("hdr.ramp=-1", "hdr option ramp must be positive"),
+    ("depth.edge_contrast=1e300", "edge_contrast must be 1..100"),
+    ("hdr.size_exponent=1e300", "size_exponent must be in 0..4"),
+    ("hdr.ramp=-1", "hdr option ramp must be in 0.001..10"),
 ])
 def test_bad_stage_numbers_are_refused(shot_copy, capsys, flag, expected):
     stage = flag.split(".")[0]
@@ -99,6 +101,43 @@ def test_a_damaged_manifest_protects_hand_edits_until_force_overwrite(shot_copy,
     assert "outputs.json is damaged" in _one_line(capsys) and _digest(shot_copy) == before
     assert main(["stage", "light", str(shot_copy), "--force-overwrite", "--quiet"]) == 0
     assert "textures/pano_hdr.exr" in manifest.read_text()
+    # written again from every stage's files: a later hand edit of another stage's layer is caught
+    layer = shot_copy / "layers" / "emitter.usda"
+    layer.write_text(layer.read_text() + "\n# hand edit\n")
+    capsys.readouterr()
+    assert main(["stage", "emitter", str(shot_copy), "--set", "emitter.face_budget=4000"]) == 1
+    assert "emitter.usda was edited since the emitter stage wrote it" in _one_line(capsys)
+    assert "# hand edit" in layer.read_text()
+
+
+@pytest.mark.parametrize("tamper, expected", [
+    ("one channel", "textures/pano_ldr.exr has 1 channel(s), 3 expected"),
+    ("truncated", "depthlight stage panorama"),
+    ("deleted", "textures/pano_ldr.exr is missing in"),
+])
+def test_a_texture_broken_by_hand_names_the_stage_that_writes_it(shot_copy, capsys, tamper, expected):
+    path = shot_copy / "textures" / "pano_ldr.exr"
+    if tamper == "one channel":
+        image_io.write_exr(path, image_io.read_image(path)[..., 0])
+    elif tamper == "truncated":
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    else:
+        path.unlink()
+    before = _digest(shot_copy)
+    assert main(["stage", "light", str(shot_copy), "--force-overwrite"]) == 1
+    line = _one_line(capsys)
+    assert expected in line and "depthlight stage panorama" in line and "re-export" not in line, line
+    assert f"{shot_copy} run" not in line, "the separator after the shot's path is kept"
+    assert _digest(shot_copy) == before
+
+
+def test_a_texture_of_the_wrong_size_is_the_one_named(shot_copy, capsys):
+    """The shot's size is its preset's: the replaced file is named, whichever the stage reads first."""
+    path = shot_copy / "textures" / "pano_hdr.exr"
+    image_io.write_exr(path, image_io.read_image(path)[::2, ::2, :3], force_float=True)
+    assert main(["stage", "emitter", str(shot_copy), "--force-overwrite"]) == 1
+    line = _one_line(capsys)
+    assert "textures/pano_hdr.exr is 256x128, the shot's panorama 512x256" in line and "stage light" in line, line
 
 
 def test_a_layer_damaged_by_hand_is_not_composed_into_the_shot(shot_copy, capsys):

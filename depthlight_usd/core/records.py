@@ -91,8 +91,9 @@ def read_manifest(shot_dir, strict: bool = False) -> dict:
     path = Path(shot_dir) / MANIFEST
     try:
         files = json.loads(path.read_text()).get("files", {})
-        if not isinstance(files, dict) or not all(isinstance(v, dict) for v in files.values()):
-            raise ValueError("files is not a table of tables")
+        if not isinstance(files, dict) or not all(isinstance(v, dict) and isinstance(v.get("sha256"), str)
+                                                  for v in files.values()):
+            raise ValueError("an entry without its sha256")
         return dict(files)
     except FileNotFoundError:
         return {}

@@ -147,25 +147,31 @@ class StageContext:
     def _record_for(self, rel: str):
         return self.record if rel == self.primary else None
 
-    def read_texture(self, rel: str, channels: int, panorama: str | None = None) -> np.ndarray:
+    def read_texture(self, rel: str, channels: int, panorama: bool = True) -> np.ndarray:
         """The first ``channels`` channels of a shot texture an earlier stage
-        wrote, refused in one line (:class:`InputFileError`) when it holds
-        NaN/Inf or, with ``panorama`` (another texture's path), is not that
-        texture's size: a file edited or replaced by hand. The line names the
-        stage to run again."""
+        wrote, refused in one line (:class:`InputFileError`) when it cannot be
+        read, has fewer channels, holds NaN/Inf or (``panorama``) is not the
+        preset's panorama size: a file damaged, edited or replaced by hand.
+        The line names the stage that writes it, to run again."""
         path = self.path(rel)
         writer = self.writers.get(rel)
         fix = (f"run 'depthlight stage {writer} {self.shot_dir} --force-overwrite' to write it again" if writer
                else "write it again with the stage that made it")
-        pixels = image_io.read_image(path, what=f"shot texture {rel}")
-        bad = int((~np.isfinite(pixels)).sum())
+        try:
+            pixels = image_io.read_image(path, what=rel)
+        except InputFileError as err:
+            said = str(err).split(" (")[0]   # without the advice meant for a user's own file
+            raise InputFileError(f"{said}; {fix}") from None
+        if pixels.shape[2] < channels:
+            raise InputFileError(f"{rel} has {pixels.shape[2]} channel(s), {channels} expected (replaced by hand?); "
+                                 f"{fix}")
+        bad = int((~np.isfinite(pixels[:, :, :channels])).sum())
         if bad:
             raise InputFileError(f"{rel} has {bad} NaN/Inf values (edited by hand?); {fix}")
-        if panorama is not None:
-            width, height = image_io.image_size(self.path(panorama))
-            if pixels.shape[:2] != (height, width):
-                raise InputFileError(f"{rel} is {pixels.shape[1]}x{pixels.shape[0]}, the shot's panorama ({panorama}) "
-                                     f"{width}x{height} (replaced by hand?); {fix}")
+        expected = (self.preset.pano_height_px, self.preset.pano_width_px)
+        if panorama and pixels.shape[:2] != expected:
+            raise InputFileError(f"{rel} is {pixels.shape[1]}x{pixels.shape[0]}, the shot's panorama "
+                                 f"{expected[1]}x{expected[0]} ({self.preset.name}; replaced by hand?); {fix}")
         return pixels[:, :, :channels]
 
     def write_exr(self, rel: str, pixels: np.ndarray, **kwargs) -> Path:

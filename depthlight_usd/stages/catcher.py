@@ -249,18 +249,19 @@ def _compute(ctx):
     options = ctx.params.stage_options("catcher")
     support_gap_m = float(options.get("support_gap_m", 0.05))
     min_half_size_m = float(options.get("min_half_size_m", 1.0))
-    if support_gap_m < 0:
-        raise InvalidParameterError(f"catcher.support_gap_m must be 0 or more metres (default 0.05), got {support_gap_m}")
-    if min_half_size_m <= 0:
-        raise InvalidParameterError(f"catcher.min_half_size_m must be positive metres (default 1.0), got {min_half_size_m}")
+    if not 0 <= support_gap_m <= 10.0:
+        raise InvalidParameterError(f"catcher.support_gap_m must be 0..10 metres (default 0.05), got {support_gap_m}")
+    if not 0 < min_half_size_m <= 1000.0:
+        raise InvalidParameterError(f"catcher.min_half_size_m must be positive metres up to 1000 (default 1.0), got "
+                                    f"{min_half_size_m}")
     h = ctx.params.camera_height_m
-    depth = ctx.read_texture(layout.DEPTH, 1, layout.PANO_LDR)[:, :, 0]
+    depth = ctx.read_texture(layout.DEPTH, 1)[:, :, 0]
     points, normals = point_cloud(depth, h)
     groups, unreached = plan_catchers(object_bounds(ctx.path(layout.OBJECTS_LAYER)), points, normals,
                            support_gap_m=support_gap_m, min_half_size_m=min_half_size_m)
     ldr = ctx.read_texture(layout.PANO_LDR, 3)
-    mask = ctx.read_texture(layout.PANO_MASK, 1, layout.PANO_LDR)[:, :, 0]
-    radiance = ctx.read_texture(layout.PANO_HDR, 3, layout.PANO_LDR)
+    mask = ctx.read_texture(layout.PANO_MASK, 1)[:, :, 0]
+    radiance = ctx.read_texture(layout.PANO_HDR, 3)
     stage = ctx.new_layer(layout.CATCHER_LAYER)
     geometry = add_crate_sublayer(stage, ctx.path(layout.CATCHER_GEOMETRY))
     camera_m = conventions.camera_position_m(h)

@@ -201,8 +201,13 @@ def layout_depth(wall_m_per_column: np.ndarray, height_px: int, camera_height_m:
 def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | None = None, wall_distance_m: float = 3.0,
                far_m: float = FAR_M, edge_contrast: float = 3.0, max_wall_m: float = 30.0, depth_file=None):
     """See the module docstring. Returns ``(H, W)`` metres."""
-    for name, value in (("ceiling_height_m", ceiling_height_m), ("wall_distance_m", wall_distance_m), ("far_m", far_m),
-                        ("max_wall_m", max_wall_m), ("edge_contrast", edge_contrast)):
+    if not (np.isfinite(edge_contrast) and 1.0 <= edge_contrast <= 100.0):
+        raise InvalidParameterError(f"depth option edge_contrast must be 1..100 (times a column's median gradient; "
+                                    f"default 3), got {edge_contrast}")
+    if not (np.isfinite(max_wall_m) and 0 < max_wall_m <= 1000.0):
+        raise InvalidParameterError(f"depth option max_wall_m must be a positive number of metres up to 1000, got "
+                                    f"{max_wall_m}")
+    for name, value in (("ceiling_height_m", ceiling_height_m), ("wall_distance_m", wall_distance_m), ("far_m", far_m)):
         if value is not None and not (np.isfinite(value) and value > 0):
             raise InvalidParameterError(f"depth option {name} must be a positive number of metres, got {value}")
     height, width = mask.shape
@@ -280,7 +285,7 @@ def _parameters(params, preset):
 def _compute(ctx):
     params = ctx.params
     ldr = ctx.read_texture(layout.PANO_LDR, 3)
-    mask = ctx.read_texture(layout.PANO_MASK, 1, layout.PANO_LDR)[:, :, 0]
+    mask = ctx.read_texture(layout.PANO_MASK, 1)[:, :, 0]
     method = METHODS.get(params.method("depth"))
     depth = method.function(ldr, mask, params.camera_height_m, depth_file=params.depth_file,
                             **params.stage_options("depth"))

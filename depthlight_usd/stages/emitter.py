@@ -418,7 +418,7 @@ def _write_emission(ctx, emission_acescg) -> None:
 def _compute(ctx):
     options = ctx.params.stage_options("emitter")
     radiance = ctx.read_texture(layout.PANO_HDR, 3)
-    depth = ctx.read_texture(layout.DEPTH, 1, layout.PANO_HDR)[:, :, 0]
+    depth = ctx.read_texture(layout.DEPTH, 1)[:, :, 0]
     budget = int(options.get("face_budget", ctx.preset.mesh_faces))
     method_options = {k: v for k, v in options.items() if k not in STAGE_OPTIONS}
     mesh, emission, sun, result = represent(

@@ -84,12 +84,14 @@ def inverse_tone_map(pano_ldr_acescg: np.ndarray, *, clip_threshold: float = 0.9
     ramp : float
         Fraction of the region radius over which the gain rises from 1.
     """
-    for name, value in (("clip_threshold", clip_threshold), ("light_gain", light_gain), ("max_gain", max_gain),
-                        ("reference_sr", reference_sr), ("ramp", ramp)):
+    for name, value in (("clip_threshold", clip_threshold), ("light_gain", light_gain), ("max_gain", max_gain)):
         if not (np.isfinite(value) and value > 0):
             raise InvalidParameterError(f"hdr option {name} must be positive, got {value}")
-    if not (np.isfinite(size_exponent) and size_exponent >= 0):
-        raise InvalidParameterError(f"hdr option size_exponent must be 0 or more (0.5 by default), got {size_exponent}")
+    # the gain law's own range: a region's solid angle is 1e-6..4 pi sr, the ramp a share of its radius
+    for name, value, lo, hi in (("reference_sr", reference_sr, 1e-6, 4 * np.pi), ("ramp", ramp, 1e-3, 10.0),
+                                ("size_exponent", size_exponent, 0.0, 4.0)):
+        if not (np.isfinite(value) and lo <= value <= hi and (value > 0 or name == "size_exponent")):
+            raise InvalidParameterError(f"hdr option {name} must be in {lo:g}..{hi:g}, got {value}")
     rgb709 = acescg_to_rec709(pano_ldr_acescg)
     encoded_max = srgb_encode(rgb709).max(axis=-1)
     clipped = encoded_max >= clip_threshold

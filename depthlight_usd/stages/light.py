@@ -717,9 +717,9 @@ def _parameters(params, preset):
 def _compute(ctx):
     params = ctx.params
     ldr = ctx.read_texture(layout.PANO_LDR, 3)
-    mask = ctx.read_texture(layout.PANO_MASK, 1, layout.PANO_LDR)[:, :, 0]
-    estimate = ctx.read_texture(layout.PANO_HDR_ESTIMATE, 3, layout.PANO_LDR)
-    depth = ctx.read_texture(layout.DEPTH, 1, layout.PANO_LDR)[:, :, 0]
+    mask = ctx.read_texture(layout.PANO_MASK, 1)[:, :, 0]
+    estimate = ctx.read_texture(layout.PANO_HDR_ESTIMATE, 3)
+    depth = ctx.read_texture(layout.DEPTH, 1)[:, :, 0]
     method = METHODS.get(SPEC.method_of(params))
     result = method.function(ldr, estimate, mask, depth, params.camera_height_m, fill_copies_lights(params),
                              **_method_options(params, ctx.preset))

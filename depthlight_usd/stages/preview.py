@@ -74,7 +74,7 @@ def _compute(ctx):
     from depthlight_usd.core.sampling import point_cloud
     from depthlight_usd.emission.analysis import summary_line
 
-    depth = ctx.read_texture(layout.DEPTH, 1, layout.PANO_LDR)[:, :, 0]
+    depth = ctx.read_texture(layout.DEPTH, 1)[:, :, 0]
     _, normals = point_cloud(depth, ctx.params.camera_height_m)
     plate = load_plate_display(ctx.path(ctx.params.plate_relpath))
     if plate.shape[1] > 1600:
@@ -82,8 +82,8 @@ def _compute(ctx):
     sheet = render_sheet(
         plate,
         ctx.read_texture(layout.PANO_LDR, 3),
-        ctx.read_texture(layout.PANO_MASK, 1, layout.PANO_LDR)[:, :, 0],
-        ctx.read_texture(layout.PANO_HDR, 3, layout.PANO_LDR),
+        ctx.read_texture(layout.PANO_MASK, 1)[:, :, 0],
+        ctx.read_texture(layout.PANO_HDR, 3),
         depth,
         normals,
         title=summary_line(result) if (result := (read_layer_record(ctx.path(layout.EMITTER_LAYER)) or {}).get("result"))
