@@ -288,6 +288,8 @@ def check_stage_options(params: ShotParams) -> None:
             raise InvalidParameterError(f"unknown stage {stage_name!r} in --set {stage_name}.…; stages: "
                                         f"{', '.join(ALL_STAGES)}")
         spec.check_options(params, options)
+        if stage_name == "render":  # its values too: a shot must not keep a render that can never run
+            render_stage.check_render_options(options)
 
 
 def _prim_name(text: str) -> str:

@@ -148,3 +148,63 @@ def test_a_layer_damaged_by_hand_is_not_composed_into_the_shot(shot_copy, capsys
     line = _one_line(capsys)
     assert "layers/emitter.usda cannot be read" in line and "depthlight stage emitter" in line, line
     assert _digest(shot_copy) == before, "the light stage's output was not committed either"
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["render", "{shot}", "--seed", "-1"], "render seed (--seed) must be 0..4294967295"),
+    (["render", "{shot}", "--spp", "100000000000"], "render spp (--spp) must be 1..1000000"),
+    (["render", "{shot}", "--workers", "2"], "--workers goes with --frames"),
+    (["eval", "--seeds=-1", "--out", "{tmp}/ev"], "give each room's seed once, 0 or more"),
+    (["eval", "--seeds", "1,1", "--out", "{tmp}/ev"], "give each room's seed once"),
+    (["eval", "--suite", "hdri", "--seeds", "1", "--out", "{tmp}/ev"], "--seeds and --scene go with --suite scenes"),
+    (["bench", "--stages", "--repeats", "0"], "--repeats must be 1..100"),
+    (["package", "{tmp}/garbage"], "cannot be read as a USD layer"),
+])
+def test_other_commands_refuse_bad_values_in_one_line(shot_copy, tmp_path, capsys, args, expected):
+    garbage = tmp_path / "garbage"
+    garbage.mkdir()
+    (garbage / "shot.usda").write_bytes(b"garbage\0")
+    before = _digest(shot_copy)
+    assert main([a.format(shot=shot_copy, tmp=tmp_path) for a in args]) == 1
+    assert expected in _one_line(capsys)
+    assert _digest(shot_copy) == before and not (tmp_path / "ev").exists()
+
+
+def test_a_bad_render_table_in_a_config_is_refused_before_any_stage(photo_file, tmp_path, capsys):
+    config = tmp_path / "studio.toml"
+    config.write_text("[render]\nspp = -3\n")
+    out = tmp_path / "shot"
+    assert main(["run", str(photo_file), "--camera-height", "1.2", "--quality", "draft", "--config", str(config),
+                 "--out", str(out)]) == 1
+    assert "render spp (--spp) must be 1..1000000, got -3" in _one_line(capsys)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("table, expected", [
+    ('camera_height_m = "tall"', "camera_height_m must be a number, got 'tall'"),
+    ("camera_height_m = 1.2\nframes = 5", 'frames must be a string'),
+])
+def test_batch_values_of_the_wrong_type_are_named(tmp_path, capsys, table, expected):
+    from helpers import SAMPLES
+
+    batch = tmp_path / "b.toml"
+    batch.write_text(f'[[shot]]\ninput = "{SAMPLES / "classroom.jpg"}"\nout = "x"\n{table}\n')
+    assert main(["batch", str(batch), "--workers", "0"]) == 1
+    assert expected in _one_line(capsys)
+    assert main(["batch", str(batch), "--scheduler", "notaurl"]) == 1
+    capsys.readouterr()
+
+
+def test_the_opencue_job_is_not_written_over_a_file_or_into_a_missing_folder(tmp_path, capsys):
+    from helpers import SAMPLES
+
+    batch = tmp_path / "b.toml"
+    batch.write_text(f'[[shot]]\ninput = "{SAMPLES / "classroom.jpg"}"\nout = "x"\ncamera_height_m = 1.2\n')
+    assert main(["batch", str(batch), "--export-opencue", str(tmp_path / "nope" / "job.xml")]) == 1
+    assert "does not exist" in _one_line(capsys) and not (tmp_path / "nope").exists()
+    job = tmp_path / "job.xml"
+    job.write_text("keep")
+    assert main(["batch", str(batch), "--export-opencue", str(job)]) == 1
+    assert "pass --force to replace it" in _one_line(capsys) and job.read_text() == "keep"
+    assert main(["batch", str(batch), "--export-opencue", str(job), "--force"]) == 0
+    assert "<job" in job.read_text()

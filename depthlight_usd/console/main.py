@@ -381,6 +381,11 @@ def _cmd_render(args) -> int:
     shot = _shot_dir(args.shot)
     if args.frames is not None:
         return _render_frames(args, shot)
+    farm = [flag for flag, given in (("--scheduler", args.scheduler), ("--workers", args.workers),
+                                     ("--chunk", args.chunk != 4)) if given]
+    if farm:
+        return _fail(f"{', '.join(farm)} go{'es' if len(farm) == 1 else ''} with --frames (a plate sequence's frames "
+                     f"on Dask); a still renders in this process")
     result = run_stage("render", shot, options=_render_options(args), force=args.force, log=LOGGER.info,
                        wait=not args.no_wait, force_overwrite=args.force_overwrite)
     _print_outputs(shot, ["render/aovs.exr", "render/objects.png", "render/shadow.png"])
@@ -403,6 +408,12 @@ def _farm_client(args):
 
     if args.chunk < 1:
         raise InvalidParameterError(f"--chunk must be at least 1 frame per task, got {args.chunk}")
+    if args.workers < 0:
+        raise InvalidParameterError(f"--workers must be at least 1 for a local cluster, or 0 for this process, got "
+                                    f"{args.workers}")
+    if args.scheduler and not re.fullmatch(r"(tcp|tls|ws|wss)://[^\s/:]+:\d{1,5}/?", args.scheduler):
+        raise InvalidParameterError(f"--scheduler must be a Dask scheduler address, tcp://HOST:PORT (e.g. "
+                                    f"tcp://farm01:8786), got {args.scheduler!r}")
     if args.scheduler or args.workers:
         return dask_client(args.scheduler, args.workers or 2)
     return None
@@ -497,6 +508,10 @@ def _cmd_methods(args) -> int:
 
 def _cmd_bench(args) -> int:
     presets = args.preset or ["draft", "preview", "final"]
+    for flag, value, lo, hi in (("--repeats", args.repeats, 1, 100), ("--width", args.width_px, 16, 16384),
+                                ("--spp", args.spp, 1, 1_000_000)):
+        if value is not None and not lo <= value <= hi:
+            return _fail(f"{flag} must be {lo}..{hi}, got {value}")
     if args.render:
         from depthlight_usd.bench.render import bench_render
 
@@ -545,6 +560,9 @@ def _cmd_eval(args) -> int:
     if args.suite == "hdri":
         if args.emitter:
             return _fail("--emitter goes with --suite scenes (the hdri suite lights probes with the panorama alone)")
+        if args.seeds or args.scene:
+            return _fail("--seeds and --scene go with --suite scenes (the hdri suite crops panoramas: --panorama, "
+                         "--size)")
         from depthlight_usd.eval.hdri import eval_hdri
 
         eval_hdri(args.out, size=args.size, panoramas=args.panorama, config=args.config, log=LOGGER.info)
@@ -555,6 +573,8 @@ def _cmd_eval(args) -> int:
         seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else None
     except ValueError:
         return _fail(f"--seeds {args.seeds!r}: give whole numbers separated by commas, e.g. --seeds 1,2,3")
+    if seeds is not None and (min(seeds) < 0 or len(set(seeds)) != len(seeds)):
+        return _fail(f"--seeds {args.seeds!r}: give each room's seed once, 0 or more, e.g. --seeds 1,2,3")
     if args.scene and seeds is None:
         seeds = []  # only the scenes asked for
     eval_scenes(args.out, size=args.size, seeds=seeds, xml_scenes=args.scene or (), config=args.config,
@@ -615,6 +635,7 @@ def _add_batch_parser(sub) -> argparse.ArgumentParser:
                         "and run nothing")
     b.add_argument("--show", default="depthlight", help="--export-opencue: the show (default depthlight)")
     b.add_argument("--user", help="--export-opencue: the user (default $USER)")
+    b.add_argument("--force", action="store_true", help="--export-opencue: replace an existing job file")
     return b
 
 
@@ -625,7 +646,8 @@ def _cmd_batch(args) -> int:
     if args.export_opencue:
         from depthlight_usd.farm.opencue import write_job
 
-        path = write_job(batch, args.export_opencue, show=args.show, user=args.user, chunk=args.chunk)
+        path = write_job(batch, args.export_opencue, force=args.force, show=args.show, user=args.user,
+                         chunk=args.chunk)
         print(f"wrote {path} ({len(batch.jobs)} shots; submit it with cuecmd or CueGUI)")
         return 0
     client = _farm_client(args)

@@ -220,7 +220,12 @@ def _resolve(size: str, panoramas, outdoor):
     if size not in SIZES:
         raise InvalidParameterError(f"unknown suite size {size!r}: use {', '.join(SIZES)}")
     chosen = list(panoramas) if panoramas else pick_panoramas(default_panoramas(), size, outdoor)
-    return SIZES[size], _check_panoramas(chosen)
+    chosen = _check_panoramas(chosen)
+    unknown = [name for name in outdoor if not any(is_outdoor(p, (name,)) for p in chosen)]
+    if unknown and tuple(outdoor) != OUTDOOR:  # a name the user gave that names none of the panoramas
+        raise InvalidParameterError(f"--outdoor {', '.join(unknown)} names none of the panoramas "
+                                    f"({', '.join(Path(p).stem for p in chosen)}); give their file stems")
+    return SIZES[size], chosen
 
 
 def eval_hdr(out, *, size: str = "small", panoramas=None, outdoor=None, log=logs.info) -> dict:

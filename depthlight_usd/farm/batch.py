@@ -49,6 +49,14 @@ SHOT_KEYS = {"name": None, "input": None, "out": None, "objects": None, "frames"
              "camera_height_m": "camera_height_m", "fov_deg": "fov_deg", "tilt_deg": "tilt_deg",
              "quality": "quality", "methods": "methods", "options": "options", "config": "config"}
 
+#: each key's TOML type (a batch file's value of another type is refused, naming the key)
+SHOT_KEY_TYPES = {"name": str, "input": str, "out": str, "objects": list, "frames": str, "camera": str,
+                  "frame_step": int, "fps": (int, float), "reference_frame": int, "camera_height_m": (int, float),
+                  "fov_deg": (int, float), "tilt_deg": (int, float), "quality": str, "methods": dict,
+                  "options": dict, "config": str}
+_TYPE_WORDS = {str: 'a string ("...")', list: "a list", int: "a whole number", dict: "a table",
+               (int, float): "a number"}
+
 
 @dataclass
 class ShotJob:
@@ -148,6 +156,12 @@ def load_batch(path) -> Batch:
         for key in ("input", "out"):
             if key not in entry:
                 raise InputFileError(f"batch file {path}, shot {index}: missing {key} = \"...\"")
+        for key, value in entry.items():
+            expected = SHOT_KEY_TYPES[key]
+            if isinstance(value, bool) or not isinstance(value, expected):
+                example = ' (e.g. frames = "1001-1096")' if key == "frames" else ""
+                raise InputFileError(f"batch file {path}, shot {index}: {key} must be {_TYPE_WORDS[expected]}, got "
+                                     f"{value!r}{example}")
         run = {SHOT_KEYS[k]: v for k, v in entry.items() if SHOT_KEYS[k] is not None}
         if "camera_track" in run:
             run["camera_track"] = _path(base, run["camera_track"])

@@ -129,9 +129,20 @@ def _layer(layers, name: str, kind: str, cmd: str, frame_range: str, chunk: int)
     ET.SubElement(layer, "chunk").text = str(int(chunk))
 
 
-def write_job(batch: Batch, path, **kwargs) -> Path:
-    """Write :func:`job_spec` to ``path``."""
+def write_job(batch: Batch, path, force: bool = False, **kwargs) -> Path:
+    """Write :func:`job_spec` to ``path`` (beside it, then renamed: never
+    half written); an existing file is replaced only with ``force``, a
+    folder that does not exist is not made."""
+    from depthlight_usd.errors import OutputPathError
+
     path = Path(path).expanduser()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(job_spec(batch, **kwargs))
+    if not path.parent.is_dir():
+        raise OutputPathError(f"cannot write {path}: the folder {path.parent} does not exist (create it first)")
+    if path.is_dir():
+        raise OutputPathError(f"cannot write {path}: it is a folder; give a file name, e.g. {path / 'job.xml'}")
+    if path.exists() and not force:
+        raise OutputPathError(f"{path} exists; pass --force to replace it")
+    part = path.with_name(f".{path.name}.part")
+    part.write_text(job_spec(batch, **kwargs))
+    part.replace(path)
     return path

@@ -43,9 +43,41 @@ OPTIONS = {"quality": str, "spp": int, "max_depth": int, "width_px": int, "varia
            "sampler": str, "seed": int, "crop": bool, "light": str}
 
 
+#: bounds of the render's numbers: Mitsuba's sampler seed is an unsigned 32-bit integer; a million spp
+#: is weeks at preview on this kind of machine, a path depth of 1024 far beyond what converges
+SEED_RANGE, MAX_SPP, MAX_PATH_DEPTH = (0, 2 ** 32 - 1), 1_000_000, 1024
+
+
+def check_render_options(options: dict) -> None:
+    """The render options' values (their types are the stage's check): one
+    line naming the option and its range, before anything runs."""
+    from depthlight_usd.core.presets import get_preset
+    from depthlight_usd.render import lights
+    from depthlight_usd.render.mitsuba_scene import LIGHT_REPRESENTATIONS
+    from depthlight_usd.render.variant import VARIANTS
+
+    if "quality" in options:
+        get_preset(options["quality"])
+    ranges = {"spp": (1, MAX_SPP), "max_depth": (1, MAX_PATH_DEPTH), "width_px": (1, 16384), "seed": SEED_RANGE}
+    for key, (lo, hi) in ranges.items():
+        if key in options and not lo <= int(options[key]) <= hi:
+            flag = {"width_px": "width", "max_depth": "max-depth"}.get(key, key)
+            raise InvalidParameterError(f"render {key} (--{flag}) must be {lo}..{hi}, got {options[key]}")
+    if options.get("variant") is not None and options["variant"] not in VARIANTS:
+        raise InvalidParameterError(f"unknown --variant {options['variant']!r}; choose one of {', '.join(VARIANTS)}")
+    if options.get("sampling") is not None:
+        lights.METHODS.get(options["sampling"])
+    if options.get("sampler") not in (None, "multijitter", "independent"):
+        raise InvalidParameterError(f"unknown --sampler {options['sampler']!r}; choose multijitter or independent")
+    if options.get("light") not in (None, *LIGHT_REPRESENTATIONS):
+        raise InvalidParameterError(f"unknown --light {options['light']!r}; choose one of "
+                                    f"{', '.join(LIGHT_REPRESENTATIONS)}")
+
+
 def render_options(params) -> dict:
     options = params.stage_options("render")
     SPEC.check_options(params, options)
+    check_render_options(options)
     return options
 
 

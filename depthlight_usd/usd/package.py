@@ -21,6 +21,7 @@ from pathlib import Path
 
 from depthlight_usd.core import layout, logs
 from depthlight_usd.core.lock import ShotLock
+from depthlight_usd.core.stderr import native_stderr_silenced
 from depthlight_usd.errors import OutputPathError, ShotStateError
 
 
@@ -45,9 +46,16 @@ def package_shot(shot, out=None, *, force: bool = False) -> Path:
     force : bool
         Replace an existing package (otherwise refused).
     """
-    from pxr import Sdf, UsdUtils
+    from pxr import Sdf, Tf, UsdUtils
 
     root = shot_usda(shot)
+    try:
+        with native_stderr_silenced():
+            readable = Sdf.Layer.OpenAsAnonymous(str(root)) is not None
+    except Tf.ErrorException:
+        readable = False
+    if not readable:
+        raise ShotStateError(f"{root} cannot be read as a USD layer; fix it or re-create the shot with 'depthlight run'")
     target = Path(out).expanduser() if out is not None else root.parent / layout.USDZ
     if target.suffix.lower() != ".usdz":
         raise OutputPathError(f"package path {target} must end in .usdz")
@@ -62,13 +70,16 @@ def package_shot(shot, out=None, *, force: bool = False) -> Path:
     shot_dir = root.parent.resolve()
     lock = ShotLock(shot_dir, log=logs.info) if os.access(shot_dir.parent, os.W_OK) else contextlib.nullcontext()
     with lock:
-        _layers, _assets, unresolved = UsdUtils.ComputeAllDependencies(str(root))
+        with native_stderr_silenced():  # USD warns on stderr of each unresolved file: they are said below
+            _layers, _assets, unresolved = UsdUtils.ComputeAllDependencies(str(root))
         if unresolved:
             missing = ", ".join(sorted(str(p) for p in unresolved)[:3])
             raise ShotStateError(f"{root} names files that do not exist ({missing}); re-run the stages that write them")
         temporary = target.with_name(f".{target.stem}.{os.getpid()}.partial.usdz")
         try:
-            if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root)), str(temporary)):
+            with native_stderr_silenced():
+                packaged = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root)), str(temporary))
+            if not packaged:
                 raise OutputPathError(f"{target} could not be written (USD refused to package {root})")
             os.replace(temporary, target)
         finally:
