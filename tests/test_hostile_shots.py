@@ -205,6 +205,6 @@ def test_the_opencue_job_is_not_written_over_a_file_or_into_a_missing_folder(tmp
     job = tmp_path / "job.xml"
     job.write_text("keep")
     assert main(["batch", str(batch), "--export-opencue", str(job)]) == 1
-    assert "pass --force to replace it" in _one_line(capsys) and job.read_text() == "keep"
+    assert "add --force to replace it" in _one_line(capsys) and job.read_text() == "keep"
     assert main(["batch", str(batch), "--export-opencue", str(job), "--force"]) == 0
     assert "<job" in job.read_text()

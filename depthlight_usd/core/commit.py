@@ -351,3 +351,20 @@ class WorkFolder:
     def abort(self) -> None:
         shutil.rmtree(self.path, ignore_errors=True)
         interrupts.set_work(None, self.out)
+
+
+def check_output_file(path: Path, *, force: bool, suffix: str | None = None) -> None:
+    """A file a command is about to write (a package, a job spec): refused in
+    one line (:class:`OutputPathError`) when its folder does not exist or is
+    not writable, it is a folder, it lacks ``suffix``, or it exists and
+    ``force`` is not given."""
+    if suffix is not None and path.suffix.lower() != suffix:
+        raise OutputPathError(f"{path} must end in {suffix}")
+    if not path.parent.is_dir():
+        raise OutputPathError(f"folder {path.parent} does not exist; create it or give another path")
+    if path.is_dir():
+        raise OutputPathError(f"{path} is a folder; give a file name{f' ending in {suffix}' if suffix else ''}")
+    if path.exists() and not force:
+        raise OutputPathError(f"{path} exists; add --force to replace it")
+    if not os.access(path.parent, os.W_OK):
+        raise OutputPathError(f"folder {path.parent} is not writable; give another path")

@@ -133,15 +133,10 @@ def write_job(batch: Batch, path, force: bool = False, **kwargs) -> Path:
     """Write :func:`job_spec` to ``path`` (beside it, then renamed: never
     half written); an existing file is replaced only with ``force``, a
     folder that does not exist is not made."""
-    from depthlight_usd.errors import OutputPathError
+    from depthlight_usd.core.commit import check_output_file
 
     path = Path(path).expanduser()
-    if not path.parent.is_dir():
-        raise OutputPathError(f"cannot write {path}: the folder {path.parent} does not exist (create it first)")
-    if path.is_dir():
-        raise OutputPathError(f"cannot write {path}: it is a folder; give a file name, e.g. {path / 'job.xml'}")
-    if path.exists() and not force:
-        raise OutputPathError(f"{path} exists; pass --force to replace it")
+    check_output_file(path, force=force)
     part = path.with_name(f".{path.name}.part")
     part.write_text(job_spec(batch, **kwargs))
     part.replace(path)

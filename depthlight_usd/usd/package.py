@@ -20,6 +20,7 @@ import os
 from pathlib import Path
 
 from depthlight_usd.core import layout, logs
+from depthlight_usd.core.commit import check_output_file
 from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.core.stderr import native_stderr_silenced
 from depthlight_usd.errors import OutputPathError, ShotStateError
@@ -57,16 +58,7 @@ def package_shot(shot, out=None, *, force: bool = False) -> Path:
     if not readable:
         raise ShotStateError(f"{root} cannot be read as a USD layer; fix it or re-create the shot with 'depthlight run'")
     target = Path(out).expanduser() if out is not None else root.parent / layout.USDZ
-    if target.suffix.lower() != ".usdz":
-        raise OutputPathError(f"package path {target} must end in .usdz")
-    if not target.parent.is_dir():
-        raise OutputPathError(f"folder {target.parent} does not exist; create it or give another --out")
-    if target.is_dir():
-        raise OutputPathError(f"{target} is a folder; give a file name ending in .usdz")
-    if target.exists() and not force:
-        raise OutputPathError(f"{target} exists; add --force to replace it")
-    if not os.access(target.parent, os.W_OK):
-        raise OutputPathError(f"folder {target.parent} is not writable; give another --out")
+    check_output_file(target, force=force, suffix=".usdz")
     shot_dir = root.parent.resolve()
     lock = ShotLock(shot_dir, log=logs.info) if os.access(shot_dir.parent, os.W_OK) else contextlib.nullcontext()
     with lock:
