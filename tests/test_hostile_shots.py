@@ -159,11 +159,13 @@ def test_a_layer_damaged_by_hand_is_not_composed_into_the_shot(shot_copy, capsys
     (["eval", "--suite", "hdri", "--seeds", "1", "--out", "{tmp}/ev"], "--seeds and --scene go with --suite scenes"),
     (["bench", "--stages", "--repeats", "0"], "--repeats must be 1..100"),
     (["package", "{tmp}/garbage"], "cannot be read as a USD layer"),
+    (["eval", "--config", "{tmp}/garbage/bad.toml", "--out", "{tmp}/ev"], "is not valid TOML"),
 ])
 def test_other_commands_refuse_bad_values_in_one_line(shot_copy, tmp_path, capsys, args, expected):
     garbage = tmp_path / "garbage"
     garbage.mkdir()
     (garbage / "shot.usda").write_bytes(b"garbage\0")
+    (garbage / "bad.toml").write_text("this is [not toml\n")
     before = _digest(shot_copy)
     assert main([a.format(shot=shot_copy, tmp=tmp_path) for a in args]) == 1
     assert expected in _one_line(capsys)

@@ -546,6 +546,10 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_eval(args) -> int:
+    if args.config:  # a broken config is said before any case runs, not by the first case that reads it
+        from depthlight_usd.core.config import load_config
+
+        load_config(args.config)
     if args.suite != "hdr" and (args.calibrate or args.outdoor):
         return _fail("--calibrate and --outdoor go with --suite hdr")
     if args.suite == "hdr":
