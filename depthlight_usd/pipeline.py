@@ -47,6 +47,7 @@ from depthlight_usd.framework.stage import StageContext, stored_record
 from depthlight_usd.render import stage as render_stage
 from depthlight_usd.sequence.frames import is_pattern
 from depthlight_usd.stages import SPECS
+from depthlight_usd.usd.layers import composition_problem, open_shot_layer
 
 #: every stage by name: the estimation stages, then the render delegate and the compositor
 STAGES = {**SPECS, "render": render_stage.SPEC, "comp": comp_stage.SPEC}
@@ -248,27 +249,6 @@ def _check_image_size(path: Path, kind: str) -> None:
 def is_latlong(width: int, height: int) -> bool:
     """A lat-long panorama's 2:1, to 1 % (an odd row or column of a resize)."""
     return abs(width / height - 2.0) < 0.02
-
-
-def composition_problem(usd_path: Path) -> str | None:
-    """USD's first composition error of the stage at ``usd_path`` (a syntax
-    error, a missing sublayer, reference or payload, a cycle) as one line,
-    or None when it composes cleanly."""
-    from pxr import Tf, Usd
-
-    with native_stderr_silenced():
-        try:
-            stage = Usd.Stage.Open(str(usd_path))
-        except Tf.ErrorException as exc:
-            lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-            said = next((line.split(" : ", 1)[-1] for line in lines if " : " in line), lines[0] if lines else "")
-            return said.strip("'").strip() or "it cannot be parsed"
-        errors = stage.GetCompositionErrors() if stage is not None else []
-    if stage is None:
-        return "it cannot be opened"
-    if errors:
-        return " ".join(str(errors[0]).split())
-    return None
 
 
 def check_stage_options(params: ShotParams) -> None:
@@ -711,18 +691,10 @@ def _keep_recorded_options(params: ShotParams, out: Path, *, render: bool, comp:
 def load_params(shot_dir: Path, required: bool = True) -> ShotParams | None:
     """The parameters recorded in ``shot_dir/shot.usda``; None when it has
     none and ``required`` is false (a shot another tool wrote)."""
-    from pxr import Sdf, Tf
-
     shot = Path(shot_dir) / SHOT_LAYER
     if not shot.is_file():
         raise ShotStateError(f"{shot_dir} is not a DepthLight shot (no {SHOT_LAYER}); create it with 'depthlight run'")
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(str(shot))
-    except Tf.ErrorException:
-        layer = None
-    if layer is None:
-        raise ShotStateError(f"{shot} cannot be read as a USD layer; fix it or re-create the shot with 'depthlight run'")
-    data = layer.customLayerData.get("depthlight", {})
+    data = open_shot_layer(shot).customLayerData.get("depthlight", {})
     if "shotParams" not in data:
         if not required:
             return None

@@ -299,10 +299,10 @@ def _cmd_run(args) -> int:
     from depthlight_usd.pipeline import ObjectSpec, run_shot
 
     if not args.render:
-        given = [k for k in ("spp", "max_depth", "width_px", "variant", "sampling", "sampler", "light", "seed")
-                 if getattr(args, k, None) is not None] + (["full_frame"] if getattr(args, "full_frame", False) else [])
+        given = [k for k in _render_options(args) if k != "quality"]  # --quality is the run's own
         if given:
-            flags = ", ".join("--" + {"width_px": "width"}.get(k, k).replace("_", "-") for k in given)
+            flags = ", ".join("--" + {"width_px": "width", "crop": "full-frame"}.get(k, k).replace("_", "-")
+                              for k in given)
             raise InvalidParameterError(f"{flags} only appl{'ies' if len(given) == 1 else 'y'} with --render: add --render, or render later with "
                                         f"'depthlight render SHOT {flags.split(', ')[0]} ...'")
 
@@ -382,7 +382,7 @@ def _cmd_render(args) -> int:
     if args.frames is not None:
         return _render_frames(args, shot)
     farm = [flag for flag, given in (("--scheduler", args.scheduler), ("--workers", args.workers),
-                                     ("--chunk", args.chunk != 4)) if given]
+                                     ("--chunk", args.chunk != CHUNK_FRAMES)) if given]
     if farm:
         return _fail(f"{', '.join(farm)} go{'es' if len(farm) == 1 else ''} with --frames (a plate sequence's frames "
                      f"on Dask); a still renders in this process")
@@ -438,13 +438,17 @@ def _render_frames(args, shot: Path) -> int:
     return 0
 
 
+#: ``--chunk``'s default (farm.batch.DEFAULT_CHUNK, not imported here: the parser stays light)
+CHUNK_FRAMES = 4
+
+
 def _add_farm_flags(p, batch: bool) -> None:
     """Where the frames run: serial here, a LocalCluster, or a studio's Dask scheduler."""
     p.add_argument("--scheduler", metavar="tcp://HOST:8786", help="a Dask scheduler to run the frames on")
     p.add_argument("--workers", type=int, default=2 if batch else 0,
                    help="worker processes of a local Dask cluster (" + ("default 2; " if batch else "default 0: ")
                         + "0 runs every task in this process)")
-    p.add_argument("--chunk", type=int, default=4, help="frames per task (default 4)")
+    p.add_argument("--chunk", type=int, default=CHUNK_FRAMES, help=f"frames per task (default {CHUNK_FRAMES})")
 
 
 def _cmd_comp(args) -> int:

@@ -45,7 +45,7 @@ OPTIONS = {"quality": str, "spp": int, "max_depth": int, "width_px": int, "varia
 
 #: bounds of the render's numbers: Mitsuba's sampler seed is an unsigned 32-bit integer; a million spp
 #: is weeks at preview on this kind of machine, a path depth of 1024 far beyond what converges
-SEED_RANGE, MAX_SPP, MAX_PATH_DEPTH = (0, 2 ** 32 - 1), 1_000_000, 1024
+SEED_RANGE, MAX_SPP, MAX_PATH_DEPTH, MAX_WIDTH_PX = (0, 2 ** 32 - 1), 1_000_000, 1024, 16384
 
 
 def check_render_options(options: dict) -> None:
@@ -58,7 +58,7 @@ def check_render_options(options: dict) -> None:
 
     if "quality" in options:
         get_preset(options["quality"])
-    ranges = {"spp": (1, MAX_SPP), "max_depth": (1, MAX_PATH_DEPTH), "width_px": (1, 16384), "seed": SEED_RANGE}
+    ranges = {"spp": (1, MAX_SPP), "max_depth": (1, MAX_PATH_DEPTH), "width_px": (1, MAX_WIDTH_PX), "seed": SEED_RANGE}
     for key, (lo, hi) in ranges.items():
         if key in options and not lo <= int(options[key]) <= hi:
             flag = {"width_px": "width", "max_depth": "max-depth"}.get(key, key)
@@ -95,11 +95,7 @@ def render_settings(params, shot) -> dict:
     preset = get_preset(options.get("quality", params.quality))
     width = int(options.get("width_px", preset.render_width_px))
     spp = int(options.get("spp", preset.spp))
-    max_depth = int(options.get("max_depth", preset.max_depth))
-    if not (1 <= width <= 16384):
-        raise InvalidParameterError(f"render width must be 1..16384 pixels, got {width}")
-    if spp < 1 or max_depth < 1:
-        raise InvalidParameterError(f"render spp and max_depth must be at least 1, got {spp} and {max_depth}")
+    max_depth = int(options.get("max_depth", preset.max_depth))  # all in range: render_options checked them
     aspect = shot_aspect(shot)
     return {"quality": preset.name, "spp": spp, "max_depth": max_depth,
             "resolution": (width, max(1, round(width / aspect)))}

@@ -17,13 +17,11 @@ docs/conventions.md (``objects.R/G/B/A``, ``shadow.R/G/B``, ``catcher.R/G/B``,
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from depthlight_usd.core import image_io, layout
-from depthlight_usd.core.stderr import native_stderr_silenced
 from depthlight_usd.errors import ShotStateError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.usd.authoring import set_frame_range
+from depthlight_usd.usd.layers import composition_problem
 
 
 def author_render_settings(stage, resolution, preset, product_path: str = layout.AOVS):
@@ -63,27 +61,6 @@ def _parameters(params, preset):
     return {"shotParams": params.to_json(), "preset": preset.to_dict()}
 
 
-def _unreadable_layer(path):
-    """The first layer under ``path`` (itself, then its sublayers, depth
-    first) that USD cannot open, as ``(path, why)``, or None."""
-    from pxr import Sdf, Tf
-
-    with native_stderr_silenced():
-        try:
-            layer = Sdf.Layer.FindOrOpen(str(path))
-            why = None if layer is not None else "not a USD layer"
-        except Tf.ErrorException as err:
-            said = " ".join(str(err).split())
-            layer, why = None, said.rsplit(" : ", 1)[-1].strip("'")[:160]   # USD's own words, not its source line
-    if layer is None:
-        return path, why
-    for sub in layer.subLayerPaths:
-        found = _unreadable_layer(Path(path).parent / sub)
-        if found:
-            return found
-    return None
-
-
 def _compute(ctx):
     from pxr import UsdGeom
 
@@ -92,11 +69,11 @@ def _compute(ctx):
     for rel in _inputs(ctx.params, ctx.shot_dir):  # a layer damaged by hand must not be composed into the shot
         if not ctx.path(rel).exists():
             continue
-        found = _unreadable_layer(ctx.path(rel))
-        if found:
+        problem = composition_problem(ctx.path(rel))
+        if problem:
             writer = ctx.writers.get(rel, "that made it")
-            raise ShotStateError(f"{found[0]} cannot be read ({found[1]}); nothing was changed: run 'depthlight stage "
-                                 f"{writer} {ctx.shot_dir} --force-overwrite' to write it again")
+            raise ShotStateError(f"{ctx.path(rel)} cannot be read ({problem}); nothing was changed: run 'depthlight "
+                                 f"stage {writer} {ctx.shot_dir} --force-overwrite' to write it again")
     preset = ctx.preset
     width, height = image_io.image_size(ctx.path(ctx.params.plate_relpath))
     resolution = (preset.render_width_px, max(1, round(preset.render_width_px * height / width)))

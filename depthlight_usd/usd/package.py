@@ -23,6 +23,7 @@ from depthlight_usd.core import layout, logs
 from depthlight_usd.core.commit import check_output_file
 from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.core.stderr import native_stderr_silenced
+from depthlight_usd.usd.layers import open_shot_layer
 from depthlight_usd.errors import OutputPathError, ShotStateError
 
 
@@ -47,16 +48,10 @@ def package_shot(shot, out=None, *, force: bool = False) -> Path:
     force : bool
         Replace an existing package (otherwise refused).
     """
-    from pxr import Sdf, Tf, UsdUtils
+    from pxr import Sdf, UsdUtils
 
     root = shot_usda(shot)
-    try:
-        with native_stderr_silenced():
-            readable = Sdf.Layer.OpenAsAnonymous(str(root)) is not None
-    except Tf.ErrorException:
-        readable = False
-    if not readable:
-        raise ShotStateError(f"{root} cannot be read as a USD layer; fix it or re-create the shot with 'depthlight run'")
+    open_shot_layer(root)
     target = Path(out).expanduser() if out is not None else root.parent / layout.USDZ
     check_output_file(target, force=force, suffix=".usdz")
     shot_dir = root.parent.resolve()
