@@ -210,3 +210,80 @@ def test_the_opencue_job_is_not_written_over_a_file_or_into_a_missing_folder(tmp
     assert "add --force to replace it" in _one_line(capsys) and job.read_text() == "keep"
     assert main(["batch", str(batch), "--export-opencue", str(job), "--force"]) == 0
     assert "<job" in job.read_text()
+
+
+def test_an_edit_of_pano_hdr_in_place_is_the_light_stages_file_alone(shot_copy, capsys):
+    """pano_emission.exr is the emitter's own file (it was a hard link to pano_hdr.exr, so an edit
+    of one in place showed as an edit of both): the light stage's output reads edited, the
+    emitter's stale."""
+    from depthlight_usd.pipeline import shot_status
+
+    assert main(["stage", "emitter", str(shot_copy), "--quiet"]) == 0  # writes pano_emission.exr anew
+    hdr = shot_copy / "textures" / "pano_hdr.exr"
+    pixels = image_io.read_image(hdr) * 1.5
+    edited = shot_copy / "edited.exr"
+    image_io.write_exr(edited, pixels, force_float=True)
+    with open(hdr, "r+b") as f:  # in place: the same inode, as an editor saving over a file does
+        f.write(edited.read_bytes())
+        f.truncate()
+    edited.unlink()
+    rows = {row["stage"]: row for row in shot_status(shot_copy)["stages"]}
+    assert rows["light"]["state"] == "edited" and rows["light"]["files"] == ["textures/pano_hdr.exr"]
+    assert rows["emitter"]["state"] == "stale" and "textures/pano_hdr.exr" in rows["emitter"]["files"]
+
+
+def _author_render_setting(shot, name, value):
+    from pxr import Gf, Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(shot / "layers" / "render.usda"))
+    attr = layer.GetAttributeAtPath(f"/Render/Settings.{name}")
+    attr.default = Gf.Vec2i(*value) if name == "resolution" else value
+    layer.Save()
+
+
+def test_render_settings_a_dcc_user_edits_are_used_and_checked(shot_copy, capsys):
+    """/Render/Settings as a usdview or Houdini user leaves it: its spp and resolution drive a
+    render without flags; out of range, one line naming the attribute and its layer, nothing
+    written; --quality (a preset) overrides what is authored."""
+    _author_render_setting(shot_copy, "depthlight:spp", 3)
+    _author_render_setting(shot_copy, "resolution", (48, 32))
+    assert main(["render", str(shot_copy), "--quiet"]) == 0
+    aovs = shot_copy / "render" / "aovs.exr"
+    assert image_io.image_size(aovs) == (48, 32)
+    import OpenImageIO as oiio
+
+    assert oiio.ImageInput.open(str(aovs)).spec().get_int_attribute("depthlight:spp") == 3
+    _author_render_setting(shot_copy, "resolution", (1_000_000_000, 1_000_000_000))
+    before = _digest(shot_copy)
+    capsys.readouterr()
+    assert main(["render", str(shot_copy), "--force"]) == 1
+    line = _one_line(capsys)
+    assert "/Render/Settings resolution = (1000000000, 1000000000) (authored in render.usda)" in line, line
+    assert "--width or --quality" in line and _digest(shot_copy) == before
+    _author_render_setting(shot_copy, "depthlight:spp", -4)
+    _author_render_setting(shot_copy, "resolution", (48, 32))
+    assert main(["render", str(shot_copy), "--force"]) == 1
+    assert "depthlight:spp = -4" in _one_line(capsys)
+
+
+def test_package_refuses_a_usd_file_that_is_not_a_shot(tmp_path, capsys):
+    from pxr import Usd, UsdGeom
+
+    plain = tmp_path / "plain" / "shot.usda"
+    plain.parent.mkdir()
+    stage = Usd.Stage.CreateNew(str(plain))
+    UsdGeom.Sphere.Define(stage, "/Ball")
+    stage.Save()
+    assert main(["package", str(plain)]) == 1
+    line = _one_line(capsys)
+    assert "is not a shot: it has no camera at /World/Camera" in line, line
+    assert sorted(p.name for p in plain.parent.iterdir()) == ["shot.usda"]
+
+
+@pytest.mark.parametrize("suite", ["hdri", "hdr"])
+def test_eval_refuses_a_panorama_that_is_not_radiance_before_making_its_folder(tmp_path, capsys, suite):
+    photo = tmp_path / "pano.png"
+    image_io.write_png(photo, np.zeros((32, 64, 3), np.float32))
+    out = tmp_path / "report"
+    assert main(["eval", "--suite", suite, "--panorama", str(photo), "--out", str(out)]) == 1
+    assert "holds display values, not radiance" in _one_line(capsys) and not out.exists()

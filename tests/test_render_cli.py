@@ -226,3 +226,34 @@ def test_comp_refuses_damaged_aovs_and_keeps_its_comp(rendered_shot, tmp_path, c
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and expected in err[0] and "run 'depthlight render' again" in err[0], err
     assert (shot / "comp" / "comp.exr").read_bytes() == comp
+
+
+def test_comp_of_aovs_resized_by_hand(rendered_shot, tmp_path, capsys):
+    """AOVs resized to another aspect would stretch the plate: one line, exit 1, the comp kept. At
+    the shot's aspect they are composited as they are, and the comp says they are not the render's."""
+    import shutil
+
+    import OpenImageIO as oiio
+
+    shot = tmp_path / "shot"
+    shutil.copytree(rendered_shot, shot)
+    aovs = shot / "render" / "aovs.exr"
+    width, height = image_io.image_size(aovs)
+    comp = (shot / "comp" / "comp.exr").read_bytes()
+
+    def resize(w, h):
+        src = oiio.ImageBuf(str(aovs))
+        out = oiio.ImageBufAlgo.resize(src, roi=oiio.ROI(0, w, 0, h, 0, 1, 0, src.nchannels))
+        assert out.write(str(tmp_path / "resized.exr")), out.geterror()
+        shutil.move(tmp_path / "resized.exr", aovs)
+
+    resize(width, height // 2)
+    capsys.readouterr()
+    assert main(["comp", str(shot), "--force"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the shot renders at aspect" in err[0] and "depthlight render" in err[0], err
+    assert (shot / "comp" / "comp.exr").read_bytes() == comp
+    resize(width // 2, round(width // 2 * height / width))
+    assert main(["comp", str(shot), "--force"]) == 0
+    assert "is not the file 'depthlight render' wrote" in capsys.readouterr().out
+    assert image_io.image_size(shot / "comp" / "comp.exr") == (width // 2, round(width // 2 * height / width))

@@ -303,14 +303,16 @@ def test_catcher_arrays_live_in_a_crate_layer(sample_shot):
 
 
 def test_emitter_records_its_representation_and_emits_the_hdr_as_it_is(sample_shot):
-    # the default representation (all mesh): nothing taken out, so the emission texture is pano_hdr.exr
-    # itself (a hard link, no second copy of the pixels), and the record's result says what was modelled
+    # the default representation (all mesh): nothing taken out, so the emission texture is a copy of
+    # pano_hdr.exr (its own file: an edit of one is not an edit of the other), and the record's result
+    # says what was modelled
     import os
 
     from depthlight_usd.core.records import read_layer_record
     from depthlight_usd.emission.analysis import summary_line
 
-    assert os.path.samefile(sample_shot / "textures" / "pano_emission.exr", sample_shot / "textures" / "pano_hdr.exr")
+    emission, hdr = sample_shot / "textures" / "pano_emission.exr", sample_shot / "textures" / "pano_hdr.exr"
+    assert emission.read_bytes() == hdr.read_bytes() and not os.path.samefile(emission, hdr)
     result = read_layer_record(sample_shot / "layers" / "emitter.usda")["result"]
     assert result["representation"] == "mesh" and result["method"] == "uniform" and result["sun"] is None
     assert result["far_share"] == 0 and result["near_share"] == pytest.approx(1.0, abs=1e-6)

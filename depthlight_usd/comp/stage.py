@@ -13,7 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from depthlight_usd.core import image_io, layout
-from depthlight_usd.errors import InvalidParameterError
+from depthlight_usd.core.records import edited_files
+from depthlight_usd.errors import InvalidParameterError, RenderError
 from depthlight_usd.framework.stage import StageSpec
 
 #: the options ``--set comp.KEY=VALUE`` (or ``depthlight comp`` flags) may set, with their types
@@ -38,11 +39,17 @@ def composite_shot(shot_dir, params, aovs_rel: str, frame=None) -> tuple:
     """``(comp, plate)`` (ACEScg, render resolution) of the AOVs
     ``aovs_rel`` over the camera's plate at ``frame`` (None: a still)."""
     from depthlight_usd.comp.composite import composite, plate_acescg, read_aovs
-    from depthlight_usd.usd.scene import describe_camera, open_shot
+    from depthlight_usd.usd.scene import describe_camera, open_shot, shot_aspect
 
     aovs = read_aovs(Path(shot_dir) / aovs_rel)
     height, width = aovs["objects"].shape[:2]
-    camera = describe_camera(open_shot(Path(shot_dir) / layout.SHOT), layout.CAMERA_PATH, (width, height), frame)
+    stage = open_shot(Path(shot_dir) / layout.SHOT)
+    aspect = shot_aspect(stage)
+    if abs(width / aspect - height) > 1.0:  # the render's height is round(width / aspect): within a pixel
+        raise RenderError(f"{aovs_rel} is {width}x{height} (aspect {width / height:.4g}) but the shot renders at "
+                          f"aspect {aspect:.4g}: it was resized by hand or rendered for another camera; run "
+                          f"'depthlight render' again")
+    camera = describe_camera(stage, layout.CAMERA_PATH, (width, height), frame)
     if camera.plate is None:
         raise InvalidParameterError("the camera has no depthlight:plate; re-run 'depthlight stage camera'")
     plate = plate_acescg(camera.plate, width, height)
@@ -74,7 +81,9 @@ def _compute(ctx):
     ctx.write_png(layout.COMP_PNG, image_io.display_srgb(comp, options.get("view", "Un-tone-mapped")))
     write_nuke_script(ctx.path(layout.NUKE), width, height, bleeding=bleeding)
     form = "additive (plate + catcher)" if bleeding else "ratio (plate x shadow)"
-    return [f"{width}x{height}, {form}"]
+    edited = [f"{layout.AOVS} is not the file 'depthlight render' wrote (edited by hand or by another tool): "
+              f"composited as it is"] if edited_files(ctx.shot_dir, [layout.AOVS]) else []
+    return [f"{width}x{height}, {form}", *edited]
 
 
 SPEC = StageSpec(

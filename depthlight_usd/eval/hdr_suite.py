@@ -201,17 +201,6 @@ def run_panorama(pano_path, width_px: int, work: Path, outdoor=OUTDOOR) -> dict:
     return result
 
 
-def _check_panoramas(panoramas) -> list:
-    from depthlight_usd.errors import InputFileError
-
-    if not panoramas:
-        raise InputFileError(f"no HDR panoramas: none in {SHARED_HDRI} (give --panorama FILE, repeatable)")
-    for pano in panoramas:
-        if not Path(pano).is_file():
-            raise InputFileError(f"HDR panorama not found: {pano} (give --panorama an existing .hdr/.exr file)")
-    return [Path(p) for p in panoramas]
-
-
 def _resolve(size: str, panoramas, outdoor):
     """``(settings, panoramas)``: the given ones as they are, else the size's
     pick of the defaults; a user's mistake raises before any work."""
@@ -220,7 +209,7 @@ def _resolve(size: str, panoramas, outdoor):
     if size not in SIZES:
         raise InvalidParameterError(f"unknown suite size {size!r}: use {', '.join(SIZES)}")
     chosen = list(panoramas) if panoramas else pick_panoramas(default_panoramas(), size, outdoor)
-    chosen = _check_panoramas(chosen)
+    chosen = hdri.check_panoramas(chosen)
     unknown = [name for name in outdoor if not any(is_outdoor(p, (name,)) for p in chosen)]
     if unknown and tuple(outdoor) != OUTDOOR:  # a name the user gave that names none of the panoramas
         raise InvalidParameterError(f"--outdoor {', '.join(unknown)} names none of the panoramas "

@@ -95,6 +95,29 @@ def estimate_panorama(params, photo_path, pano_px: int, oracle_ldr_rec709=None, 
     return np.maximum(acescg_to_rec709(hdr), 0.0)
 
 
+def check_panoramas(panoramas) -> list:
+    """The suites' panorama files as paths, each an existing, readable,
+    floating-point (radiance) image in the 2:1 lat-long layout; a user's
+    mistake raises in one line before any folder is made or any work done."""
+    from depthlight_usd.core import image_io
+    from depthlight_usd.errors import InputFileError
+
+    if not panoramas:
+        raise InputFileError(f"no HDR panoramas: none in {SHARED_HDRI} (give --panorama FILE, repeatable)")
+    out = [Path(p) for p in panoramas]
+    for pano in out:
+        if not pano.is_file():
+            raise InputFileError(f"HDR panorama not found: {pano} (give --panorama an existing .hdr/.exr file)")
+        width, height = image_io.image_size(pano)  # an unreadable file: one line naming it
+        if not image_io.holds_radiance(pano):
+            raise InputFileError(f"{pano} holds display values, not radiance (give --panorama a float .hdr/.exr "
+                                 f"360 panorama)")
+        if width != 2 * height:
+            raise InputFileError(f"{pano} is {width}x{height}, not a 2:1 lat-long panorama (give --panorama a 360 "
+                                 f"lat-long .hdr/.exr)")
+    return out
+
+
 def load_panorama(pano_path: Path, width_px: int) -> np.ndarray:
     """An HDR panorama file as linear Rec.709 at ``width_px x width_px / 2``."""
     from depthlight_usd.core import image_io
@@ -143,17 +166,12 @@ def eval_hdri(out, *, size: str = "small", panoramas=None, config=None, log=logs
     ``summary.md``, ``crops/`` (photos, probe sheets: truth, then one row per
     method). ``config``: a studio config run as the method ``configured``."""
     from depthlight_usd.core.config import load_config
-    from depthlight_usd.errors import InputFileError, InvalidParameterError
+    from depthlight_usd.errors import InvalidParameterError
 
     if size not in SIZES:
         raise InvalidParameterError(f"unknown suite size {size!r}: use {', '.join(SIZES)}")
     settings = SIZES[size]
-    panoramas = [Path(p) for p in (panoramas or default_panoramas())]
-    if not panoramas:
-        raise InputFileError(f"no HDR panoramas: none in {SHARED_HDRI} (give --panorama FILE, repeatable)")
-    for pano in panoramas:
-        if not pano.is_file():
-            raise InputFileError(f"HDR panorama not found: {pano} (give --panorama an existing .hdr/.exr file)")
+    panoramas = check_panoramas(panoramas or default_panoramas())
     methods = METHODS + (("configured",) if config else ())
     cfg = load_config(config) if config else None
     if cfg:

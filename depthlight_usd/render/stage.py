@@ -32,6 +32,7 @@ from depthlight_usd.core.presets import get_preset
 from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.usd.scene import (
+    authored_render_settings,
     describe_shot,
     open_shot,
     shot_aspect,
@@ -46,6 +47,8 @@ OPTIONS = {"quality": str, "spp": int, "max_depth": int, "width_px": int, "varia
 #: bounds of the render's numbers: Mitsuba's sampler seed is an unsigned 32-bit integer; a million spp
 #: is weeks at preview on this kind of machine, a path depth of 1024 far beyond what converges
 SEED_RANGE, MAX_SPP, MAX_PATH_DEPTH, MAX_WIDTH_PX = (0, 2 ** 32 - 1), 1_000_000, 1024, 16384
+#: an authored resolution's width / height bound (16: far beyond any film back, 2.39:1 scope or 360 strip)
+MAX_ASPECT = 16
 
 
 def check_render_options(options: dict) -> None:
@@ -87,18 +90,48 @@ def pack_aovs(aovs: dict) -> np.ndarray:
                            for name in layout.AOV_CHANNELS], axis=-1)
 
 
+def _checked_authored(shot) -> dict:
+    """The shot's ``/Render/Settings`` values, each in the range a flag
+    would be (a hand edit in usdview or Houdini is read, not trusted): one
+    line naming the attribute, the layer that authors it and the fix."""
+    ranges = {"spp": (1, MAX_SPP), "max_depth": (1, MAX_PATH_DEPTH)}
+    out = {}
+    for key, authored in authored_render_settings(shot).items():
+        if key == "camera":
+            continue
+        value, layer = authored
+        name = {"resolution": "resolution", "spp": "depthlight:spp", "max_depth": "depthlight:maxDepth"}[key]
+        flag = {"resolution": "--width", "spp": "--spp", "max_depth": "--max-depth"}[key]
+        bad = (not all(1 <= v <= MAX_WIDTH_PX for v in value) or not 1 / MAX_ASPECT <= value[0] / value[1] <= MAX_ASPECT
+               if key == "resolution" else not ranges[key][0] <= value <= ranges[key][1])
+        if bad:
+            allowed = (f"1..{MAX_WIDTH_PX} px a side, width / height within 1/{MAX_ASPECT}..{MAX_ASPECT}"
+                       if key == "resolution" else f"{ranges[key][0]}..{ranges[key][1]}")
+            raise InvalidParameterError(
+                f"/Render/Settings {name} = {value} (authored in {Path(layer).name}) is out of range ({allowed}); "
+                f"fix it in that layer, or override it with {flag} or --quality")
+        out[key] = value
+    return out
+
+
 def render_settings(params, shot) -> dict:
-    """spp, max_depth and resolution this render uses: the options, else the
-    preset's; the height follows the aspect of the shot's ``/Render/Settings``
-    resolution (else of the camera's apertures)."""
+    """spp, max_depth and resolution this render uses: the options (a
+    ``quality`` option: that preset's), else what the shot's
+    ``/Render/Settings`` authors (``resolution``, ``depthlight:spp``,
+    ``depthlight:maxDepth``: the shot stage writes the run's preset there,
+    a DCC user may change them), else the shot's preset. A width option
+    keeps the authored aspect (else the camera apertures')."""
     options = render_options(params)
     preset = get_preset(options.get("quality", params.quality))
-    width = int(options.get("width_px", preset.render_width_px))
-    spp = int(options.get("spp", preset.spp))
-    max_depth = int(options.get("max_depth", preset.max_depth))  # all in range: render_options checked them
-    aspect = shot_aspect(shot)
-    return {"quality": preset.name, "spp": spp, "max_depth": max_depth,
-            "resolution": (width, max(1, round(width / aspect)))}
+    authored = {} if "quality" in options else _checked_authored(shot)
+    spp = int(options.get("spp", authored.get("spp", preset.spp)))
+    max_depth = int(options.get("max_depth", authored.get("max_depth", preset.max_depth)))  # options: checked
+    if "width_px" not in options and "resolution" in authored:
+        resolution = authored["resolution"]
+    else:
+        width = int(options.get("width_px", preset.render_width_px))
+        resolution = (width, max(1, round(width / shot_aspect(shot))))
+    return {"quality": preset.name, "spp": spp, "max_depth": max_depth, "resolution": tuple(resolution)}
 
 
 def _inputs(params, shot_dir):

@@ -400,19 +400,17 @@ def represent(depth_m, radiance_acescg, camera_height_m: float, face_budget: int
 
 def _write_emission(ctx, emission_acescg) -> None:
     """``textures/pano_emission.exr``: the texture with the sun taken out, or (None: nothing was
-    taken out) ``textures/pano_hdr.exr`` itself, as a hard link (a copy where links are refused)."""
-    import os
+    taken out) a copy of ``textures/pano_hdr.exr``. A copy, not a hard link: an edit of
+    ``pano_hdr.exr`` in place would also edit the emitter's output, and ``depthlight status``
+    would call both edited."""
     import shutil
 
-    target = ctx.path(layout.PANO_EMISSION)
     if emission_acescg is not None:
         ctx.write_exr(layout.PANO_EMISSION, emission_acescg, force_float=True)
         return
+    target = ctx.path(layout.PANO_EMISSION)
     target.unlink(missing_ok=True)
-    try:
-        os.link(ctx.path(layout.PANO_HDR), target)
-    except OSError:
-        shutil.copyfile(ctx.path(layout.PANO_HDR), target)
+    shutil.copyfile(ctx.path(layout.PANO_HDR), target)
 
 
 def _compute(ctx):

@@ -36,6 +36,21 @@ def shot_usda(shot) -> Path:
     return path
 
 
+def _check_is_shot(root: Path) -> None:
+    """A shot has the camera the render delegate reads (docs/usd.md: the
+    ``/Render/Settings`` camera, else ``/World/Camera``); any other USD file
+    is refused rather than packaged as if it were one."""
+    from pxr import UsdGeom
+
+    from depthlight_usd.usd.scene import CAMERA_PATH, authored_render_settings, open_shot
+
+    stage = open_shot(root)
+    camera_path = authored_render_settings(stage).get("camera", CAMERA_PATH)
+    if not UsdGeom.Camera(stage.GetPrimAtPath(camera_path)):
+        raise ShotStateError(f"{root} is not a shot: it has no camera at {camera_path} (docs/usd.md, 'What the "
+                             f"render delegate reads'); give a shot folder made by 'depthlight run' (or its shot.usda)")
+
+
 def package_shot(shot, out=None, *, force: bool = False) -> Path:
     """Write the shot as one ``.usdz`` (default ``SHOT/shot.usdz``); returns its path.
 
@@ -52,6 +67,7 @@ def package_shot(shot, out=None, *, force: bool = False) -> Path:
 
     root = shot_usda(shot)
     open_shot_layer(root)
+    _check_is_shot(root)
     target = Path(out).expanduser() if out is not None else root.parent / layout.USDZ
     check_output_file(target, force=force, suffix=".usdz")
     shot_dir = root.parent.resolve()

@@ -222,17 +222,44 @@ def shot_dependencies(shot_path, shot_dir, *, with_root: bool = False) -> list:
     return out
 
 
+def authored_render_settings(stage) -> dict:
+    """What ``/Render/Settings`` authors, as ``{key: (value, layer)}`` for
+    ``resolution`` ``(w, h)``, ``spp`` (``depthlight:spp``) and
+    ``max_depth`` (``depthlight:maxDepth``), ``layer`` being the identifier
+    of the strongest layer that authors it (a hand edit is named where it
+    is); plus ``camera``, the settings' camera path. Unauthored keys are
+    absent; nothing is range-checked here."""
+    from pxr import UsdRender
+
+    settings = UsdRender.Settings(stage.GetPrimAtPath(SETTINGS_PATH))
+    if not settings:
+        return {}
+    out = {}
+    targets = settings.GetCameraRel().GetTargets()
+    if targets:
+        out["camera"] = str(targets[0])
+    prim = settings.GetPrim()
+    for key, attr in (("resolution", settings.GetResolutionAttr()), ("spp", prim.GetAttribute("depthlight:spp")),
+                      ("max_depth", prim.GetAttribute("depthlight:maxDepth"))):
+        value = attr.Get() if attr else None
+        if value is None:
+            continue
+        stack = attr.GetPropertyStack()
+        layer = stack[0].layer.identifier if stack else "?"
+        out[key] = ((int(value[0]), int(value[1])) if key == "resolution" else int(value), layer)
+    return out
+
+
 def shot_aspect(stage) -> float:
     """Width over height of the shot's image: the ``/Render/Settings``
     resolution when authored, else the camera's apertures."""
-    from pxr import UsdGeom, UsdRender
+    from pxr import UsdGeom
 
-    settings = UsdRender.Settings(stage.GetPrimAtPath(SETTINGS_PATH))
-    value = settings.GetResolutionAttr().Get() if settings else None
-    if value is not None and min(value) > 0:
-        return float(value[0]) / float(value[1])
-    targets = settings.GetCameraRel().GetTargets() if settings else []
-    camera = UsdGeom.Camera(stage.GetPrimAtPath(str(targets[0]) if targets else CAMERA_PATH))
+    authored = authored_render_settings(stage)
+    if "resolution" in authored and min(authored["resolution"][0]) > 0:
+        width, height = authored["resolution"][0]
+        return float(width) / float(height)
+    camera = UsdGeom.Camera(stage.GetPrimAtPath(authored.get("camera", CAMERA_PATH)))
     if camera:
         h_ap, v_ap = camera.GetHorizontalApertureAttr().Get(), camera.GetVerticalApertureAttr().Get()
         if h_ap and v_ap and h_ap > 0 and v_ap > 0:
@@ -649,20 +676,12 @@ def describe_shot(stage, *, resolution=None, spp=None, max_depth=None, frame=Non
     ``frame``: the camera and the objects at that time code (a plate
     sequence, animated objects; None: the default values).
     """
-    from pxr import UsdRender
-
     notes: list = []
-    settings = UsdRender.Settings(stage.GetPrimAtPath(SETTINGS_PATH))
-    camera_path, res, s_spp, s_depth = CAMERA_PATH, (960, 640), 64, 4
-    if settings:
-        targets = settings.GetCameraRel().GetTargets()
-        camera_path = str(targets[0]) if targets else CAMERA_PATH
-        value = settings.GetResolutionAttr().Get()
-        res = (int(value[0]), int(value[1])) if value is not None else res
-        prim = settings.GetPrim()
-        s_spp = int(prim.GetAttribute("depthlight:spp").Get() or s_spp) if prim.HasAttribute("depthlight:spp") else s_spp
-        if prim.HasAttribute("depthlight:maxDepth"):
-            s_depth = int(prim.GetAttribute("depthlight:maxDepth").Get() or s_depth)
+    authored = authored_render_settings(stage)
+    camera_path = authored.get("camera", CAMERA_PATH)
+    res = authored.get("resolution", ((960, 640), None))[0]
+    s_spp = authored.get("spp", (64, None))[0] or 64
+    s_depth = authored.get("max_depth", (4, None))[0] or 4
     res = tuple(int(x) for x in (resolution or res))
     if min(res) < 1:
         raise RenderError(f"render resolution {res} must be at least 1x1")
