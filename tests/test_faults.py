@@ -660,8 +660,8 @@ def _gone(pid: int, wait_s: float = 5.0) -> bool:
 
 
 def test_an_interrupt_kills_the_running_command_group(shot, tmp_path):
-    pid_file = tmp_path / "grandchild.pid"
-    command = f"sh -c 'sleep 300 & echo $! > {pid_file}; sleep 300; echo {{output}}'"
+    pid_file, input_file = tmp_path / "grandchild.pid", tmp_path / "input.path"
+    command = f"sh -c 'echo {{input}} > {input_file}; sleep 300 & echo $! > {pid_file}; sleep 300; echo {{output}}'"
     proc = _popen(*_run_args(shot, "--force", "--panorama-command", command))
     deadline = time.monotonic() + HANG_S
     while not pid_file.exists() and time.monotonic() < deadline:
@@ -672,6 +672,9 @@ def test_an_interrupt_kills_the_running_command_group(shot, tmp_path):
     assert proc.returncode == 143
     _one_line(err, "interrupted (SIGTERM); nothing was written")
     assert _gone(int(pid_file.read_text()))
+    # the command's files (in the system's temp folder, outside the work) went with it
+    scratch = Path(input_file.read_text().strip()).parent
+    assert scratch.name.startswith("depthlight-outpaint-") and not scratch.exists()
 
 
 # ---------------------------------------------------------------- unclear messages

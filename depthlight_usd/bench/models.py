@@ -21,12 +21,12 @@ separately.
 
 from __future__ import annotations
 
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from depthlight_usd.core import interrupts
 from depthlight_usd.errors import InvalidParameterError
 
 
@@ -139,7 +139,7 @@ def bench_models(photo, *, preset: str = "preview", repeats: int = 2, fov_deg: f
     width = get_preset(preset).pano_width_px
     size = f"{width}x{width // 2}"
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
+    with interrupts.temporary_folder(prefix="depthlight-bench-") as tmp:
         paths = {"panorama": image_model(Path(tmp) / "inpaint.onnx", "inpaint"),
                  "hdr": image_model(Path(tmp) / "hdr.onnx", "hdr"), "depth": depth_model(Path(tmp) / "depth.onnx")}
         models = {}

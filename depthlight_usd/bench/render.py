@@ -16,13 +16,12 @@ method at equal spp, RMSE over fully covered object pixels against a
 
 from __future__ import annotations
 
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from depthlight_usd.core import image_io
+from depthlight_usd.core import image_io, interrupts
 
 SHADOW_REGION_EPS = 0.02
 
@@ -65,7 +64,7 @@ def bench_render(photo, *, presets=("draft", "preview", "final"), width_px: int 
 
     objects = _sample_objects()
     rows = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    with interrupts.temporary_folder(prefix="depthlight-bench-") as tmp:
         ref_spp = get_preset("final").spp * reference_factor
         printer(f"reference: final preset at {ref_spp} spp, {width_px} px wide ...")
         _s, ref_total = _run(photo, Path(tmp) / "reference", "final", {"width_px": width_px, "spp": ref_spp, "seed": 7},

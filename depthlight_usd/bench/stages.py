@@ -8,9 +8,9 @@ panorama, hdr, depth, light) and the total.
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
+from depthlight_usd.core import interrupts
 from depthlight_usd.core.layout import ORDER
 
 ESTIMATION = ("camera", "panorama", "hdr", "depth", "light")
@@ -28,7 +28,7 @@ def bench_stages(photo, *, presets=("draft", "preview", "final"), repeats: int =
     for preset in presets:
         best = {}
         for _ in range(max(1, repeats)):
-            with tempfile.TemporaryDirectory() as tmp:
+            with interrupts.temporary_folder(prefix="depthlight-bench-") as tmp:
                 result = run_shot(photo, out=Path(tmp) / "shot", camera_height_m=camera_height_m, fov_deg=fov_deg,
                                   quality=preset, objects=objects, log=lambda *_: None)
             for s in result["stages"]:

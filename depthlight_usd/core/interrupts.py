@@ -36,7 +36,8 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 class _State:
     """What the watcher must undo: the work folder and its shot, running
-    command groups, whether a commit is in progress."""
+    command groups, scratch folders outside the work, whether a commit is
+    in progress."""
 
     def __init__(self):
         self.lock = threading.Lock()
@@ -45,6 +46,7 @@ class _State:
         self.out: Path | None = None
         self.committed = False
         self.groups: set = set()
+        self.scratch: set = set()
         self.critical = 0
         self.pending: int | None = None
         self.stderr_fd = 2  # a copy of the process's stderr, made at install: fd 2 may point elsewhere a moment
@@ -105,6 +107,8 @@ def _finish(signum: int, written: bool) -> None:
     end the process."""
     name = signal.Signals(signum).name
     kill_groups()
+    for folder in list(_STATE.scratch):  # os._exit runs no context manager's cleanup
+        shutil.rmtree(folder, ignore_errors=True)
     if _STATE.work is not None:
         shutil.rmtree(_STATE.work, ignore_errors=True)
     if written or _STATE.committed:
@@ -151,6 +155,23 @@ def register_group(pgid: int) -> None:
 def unregister_group(pgid: int) -> None:
     with _STATE.lock:
         _STATE.groups.discard(pgid)
+
+
+@contextmanager
+def temporary_folder(prefix: str = "depthlight-"):
+    """A folder in the system's temp folder for the block (``tempfile.TemporaryDirectory``),
+    removed by an interrupt too: ``os._exit`` runs no context manager's cleanup."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        folder = Path(tmp)
+        with _STATE.lock:
+            _STATE.scratch.add(folder)
+        try:
+            yield folder
+        finally:
+            with _STATE.lock:
+                _STATE.scratch.discard(folder)
 
 
 def kill_groups() -> None:

@@ -33,7 +33,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -126,8 +125,7 @@ def run_outpainter(seen_pano_acescg: np.ndarray, mask_seen: np.ndarray, fov_deg:
         raise _fail(f"timeout_s must be a positive number of seconds, got {timeout_s}", "give e.g. timeout_s = 600")
     height, width = mask_seen.shape
     srgb = srgb_encode(np.clip(acescg_to_rec709(seen_pano_acescg), 0.0, 1.0)) * (mask_seen[:, :, None] > 0)
-    with tempfile.TemporaryDirectory(prefix="depthlight-outpaint-") as tmp:
-        folder = Path(tmp)
+    with interrupts.temporary_folder(prefix="depthlight-outpaint-") as folder:
         inp, mask, out = folder / "input.png", folder / "mask.png", folder / "output.png"
         image_io.write_png(inp, srgb)
         image_io.write_png(mask, (mask_seen <= 0).astype(np.float32))
