@@ -259,11 +259,23 @@ def test_render_settings_a_dcc_user_edits_are_used_and_checked(shot_copy, capsys
     assert main(["render", str(shot_copy), "--force"]) == 1
     line = _one_line(capsys)
     assert "/Render/Settings resolution = (1000000000, 1000000000) (authored in render.usda)" in line, line
-    assert "--width or --quality" in line and _digest(shot_copy) == before
+    assert "fix it in that layer: the render's aspect comes from it" in line and _digest(shot_copy) == before
     _author_render_setting(shot_copy, "depthlight:spp", -4)
     _author_render_setting(shot_copy, "resolution", (48, 32))
     assert main(["render", str(shot_copy), "--force"]) == 1
-    assert "depthlight:spp = -4" in _one_line(capsys)
+    assert "depthlight:spp = -4 (authored in render.usda)" in (line := _one_line(capsys)) and "--spp" in line, line
+    # a flag replaces the value it names, unread; a preset replaces spp and depth, keeping the authored aspect
+    # (a flag would also re-run the shot stage, which keeps a hand-edited render.usda unless --force-overwrite)
+    from dataclasses import replace
+
+    from depthlight_usd.pipeline import load_params
+    from depthlight_usd.render.stage import render_settings
+    from depthlight_usd.usd.scene import open_shot
+
+    stage, params = open_shot(shot_copy / "shot.usda"), load_params(shot_copy)
+    assert render_settings(replace(params, options={"render": {"spp": 2}}), stage)["spp"] == 2
+    draft = render_settings(replace(params, options={"render": {"quality": "draft"}}), stage)
+    assert draft["spp"] == 16 and draft["resolution"][0] / draft["resolution"][1] == pytest.approx(1.5, abs=0.01)
 
 
 def test_package_refuses_a_usd_file_that_is_not_a_shot(tmp_path, capsys):

@@ -90,26 +90,31 @@ def pack_aovs(aovs: dict) -> np.ndarray:
                            for name in layout.AOV_CHANNELS], axis=-1)
 
 
-def _checked_authored(shot) -> dict:
+def _checked_authored(shot, overridden) -> dict:
     """The shot's ``/Render/Settings`` values, each in the range a flag
-    would be (a hand edit in usdview or Houdini is read, not trusted): one
-    line naming the attribute, the layer that authors it and the fix."""
+    would be (a hand edit in usdview or Houdini is read, not trusted), but
+    those in ``overridden`` (a flag or ``--quality`` replaces them): one
+    line naming the attribute, the layer that authors it and the fix. The
+    resolution is always checked: the render's aspect comes from it."""
     ranges = {"spp": (1, MAX_SPP), "max_depth": (1, MAX_PATH_DEPTH)}
+    names = {"resolution": ("resolution", "--width"), "spp": ("depthlight:spp", "--spp"),
+             "max_depth": ("depthlight:maxDepth", "--max-depth")}
     out = {}
     for key, authored in authored_render_settings(shot).items():
-        if key == "camera":
+        if key == "camera" or key in overridden:
             continue
         value, layer = authored
-        name = {"resolution": "resolution", "spp": "depthlight:spp", "max_depth": "depthlight:maxDepth"}[key]
-        flag = {"resolution": "--width", "spp": "--spp", "max_depth": "--max-depth"}[key]
-        bad = (not all(1 <= v <= MAX_WIDTH_PX for v in value) or not 1 / MAX_ASPECT <= value[0] / value[1] <= MAX_ASPECT
-               if key == "resolution" else not ranges[key][0] <= value <= ranges[key][1])
+        name, flag = names[key]
+        if key == "resolution":
+            bad = not all(1 <= v <= MAX_WIDTH_PX for v in value) or not 1 / MAX_ASPECT <= value[0] / value[1] <= MAX_ASPECT
+            allowed, fix = (f"1..{MAX_WIDTH_PX} px a side, width / height within 1/{MAX_ASPECT}..{MAX_ASPECT}",
+                            "fix it in that layer: the render's aspect comes from it")
+        else:
+            bad = not ranges[key][0] <= value <= ranges[key][1]
+            allowed, fix = f"{ranges[key][0]}..{ranges[key][1]}", f"fix it in that layer, or override it with {flag}"
         if bad:
-            allowed = (f"1..{MAX_WIDTH_PX} px a side, width / height within 1/{MAX_ASPECT}..{MAX_ASPECT}"
-                       if key == "resolution" else f"{ranges[key][0]}..{ranges[key][1]}")
-            raise InvalidParameterError(
-                f"/Render/Settings {name} = {value} (authored in {Path(layer).name}) is out of range ({allowed}); "
-                f"fix it in that layer, or override it with {flag} or --quality")
+            raise InvalidParameterError(f"/Render/Settings {name} = {value} (authored in {Path(layer).name}) is out of "
+                                        f"range ({allowed}); {fix}")
         out[key] = value
     return out
 
@@ -120,13 +125,14 @@ def render_settings(params, shot) -> dict:
     ``/Render/Settings`` authors (``resolution``, ``depthlight:spp``,
     ``depthlight:maxDepth``: the shot stage writes the run's preset there,
     a DCC user may change them), else the shot's preset. A width option
-    keeps the authored aspect (else the camera apertures')."""
+    or a preset keeps the authored aspect (else the camera apertures')."""
     options = render_options(params)
     preset = get_preset(options.get("quality", params.quality))
-    authored = {} if "quality" in options else _checked_authored(shot)
+    overridden = {"spp", "max_depth"} if "quality" in options else {k for k in ("spp", "max_depth") if k in options}
+    authored = _checked_authored(shot, overridden)
     spp = int(options.get("spp", authored.get("spp", preset.spp)))
     max_depth = int(options.get("max_depth", authored.get("max_depth", preset.max_depth)))  # options: checked
-    if "width_px" not in options and "resolution" in authored:
+    if "width_px" not in options and "quality" not in options and "resolution" in authored:
         resolution = authored["resolution"]
     else:
         width = int(options.get("width_px", preset.render_width_px))
