@@ -299,3 +299,18 @@ def test_eval_refuses_a_panorama_that_is_not_radiance_before_making_its_folder(t
     out = tmp_path / "report"
     assert main(["eval", "--suite", suite, "--panorama", str(photo), "--out", str(out)]) == 1
     assert "holds display values, not radiance" in _one_line(capsys) and not out.exists()
+
+
+def test_render_settings_of_the_wrong_type_are_named(shot_copy, capsys):
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(shot_copy / "layers" / "render.usda"))
+    prim = layer.GetPrimAtPath("/Render/Settings")
+    prim.RemoveProperty(prim.properties["depthlight:spp"])
+    Sdf.AttributeSpec(prim, "depthlight:spp", Sdf.ValueTypeNames.String, Sdf.VariabilityVarying, True).default = "many"
+    layer.Save()
+    before = _digest(shot_copy)
+    assert main(["render", str(shot_copy), "--force"]) == 1
+    line = _one_line(capsys)
+    assert "depthlight:spp = 'many' (authored in render.usda) is not a whole number" in line, line
+    assert _digest(shot_copy) == before

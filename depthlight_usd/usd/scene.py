@@ -246,7 +246,15 @@ def authored_render_settings(stage) -> dict:
             continue
         stack = attr.GetPropertyStack()
         layer = stack[0].layer.identifier if stack else "?"
-        out[key] = ((int(value[0]), int(value[1])) if key == "resolution" else int(value), layer)
+        try:
+            number = (int(value[0]), int(value[1])) if key == "resolution" else int(value)
+            if key == "resolution" and len(value) != 2:
+                raise ValueError
+        except (TypeError, ValueError, IndexError, OverflowError):
+            raise RenderError(f"/Render/Settings {attr.GetName()} = {value!r} (authored in {Path(layer).name}) is not "
+                              f"{'two whole numbers' if key == 'resolution' else 'a whole number'}; fix it in that "
+                              f"layer") from None
+        out[key] = (number, layer)
     return out
 
 
