@@ -23,7 +23,8 @@ from depthlight_usd.comp import stage as comp_stage
 from depthlight_usd.core import interrupts, layout, logs
 from depthlight_usd.core.commit import WorkFolder, detach, needs_recovery, recover
 from depthlight_usd.core.conventions import camera_position_m
-from depthlight_usd.core.image_io import HDR_EXTENSIONS, holds_radiance, image_orientation, image_size
+from depthlight_usd.core.files import absolute_path, check_path_name, check_shot_files, require_regular_file
+from depthlight_usd.core.image_io import HDR_EXTENSIONS, channel_names, holds_radiance, image_orientation, image_size
 from depthlight_usd.core.layout import ALL_STAGES, ORDER, RENDER_ORDER
 from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.core.params import ObjectSpec, ShotParams
@@ -143,6 +144,8 @@ def validate(params: ShotParams) -> ShotParams:
         raise InputFileError(f"input not found: {path} (check the path)")
     if path.is_dir():
         raise InputFileError(f"input is a folder, not an image: {path}")
+    require_regular_file(path, "input")
+    check_path_name(path, "input")
     path = path.resolve()
     try:
         kind = resolve_input_kind(path, params.input_kind)
@@ -150,6 +153,10 @@ def validate(params: ShotParams) -> ShotParams:
         raise InputFileError(
             f"input cannot be read as an image: {path} (give a JPEG, PNG, TIFF, EXR or HDR file)"
         ) from None
+    names = channel_names(path)
+    if not {n.split(".")[-1].upper() for n in names} & {"R", "G", "B", "Y"}:  # an alpha, depth or ID image
+        raise InputFileError(f"input {path} has no colour channel (it holds {', '.join(names)}): give an RGB or grey "
+                             f"image")
     _check_image_size(path, kind)
     if not (isinstance(params.fov_deg, (int, float)) and math.isfinite(params.fov_deg) and 0.0 < params.fov_deg < 180.0):
         raise InvalidParameterError(f"--fov must be between 0 and 180 degrees (exclusive), got {params.fov_deg}")
@@ -165,6 +172,8 @@ def validate(params: ShotParams) -> ShotParams:
     objects = []
     for i, obj in enumerate(params.objects):
         opath = Path(obj.path).expanduser()
+        require_regular_file(opath, "object")
+        check_path_name(opath, "object")
         if not opath.is_file():
             raise InputFileError(f"object file not found: {opath} (check the --object path)")
         if opath.suffix.lower() not in OBJECT_EXTENSIONS:
@@ -194,6 +203,7 @@ def validate(params: ShotParams) -> ShotParams:
     depth_file = None
     if params.depth_file:
         dpath = Path(params.depth_file).expanduser()
+        require_regular_file(dpath, "depth file")
         if not dpath.is_file():
             raise InputFileError(f"depth file not found: {dpath} (give a depth EXR in metres)")
         width, height = image_size(dpath)
@@ -280,7 +290,8 @@ def _prim_name(text: str) -> str:
 def _resolve_out(out) -> tuple[Path, str | None]:
     """The shot folder as an absolute path; a symlink is followed (the shot
     is written at its target, the link stays) and the note says so."""
-    out = Path(out).expanduser().absolute()
+    out = absolute_path(out)  # `render ..` from inside the shot: the shot, not a work folder inside it
+    check_path_name(out, "shot folder")
     if out.is_symlink():
         target = Path(os.path.realpath(out))
         return target, f"note: {out} is a symlink: the shot is written at its target {target} (the link stays)"
@@ -369,7 +380,11 @@ def _input_digests(paths, shot_dir: Path) -> dict:
             fix = (f"run 'depthlight stage {writer} {shot_dir}' to write it again" if writer
                    else "run the earlier stages first (depthlight run ... --force)")
             raise ShotStateError(f"{rel} is missing in {shot_dir}; {fix}")
-        digests[rel] = file_digest(full) if full.is_file() else "dir"
+        if full.is_dir():
+            digests[rel] = "dir"
+            continue
+        require_regular_file(full, "input")  # a FIFO or device would block the stage's reader
+        digests[rel] = file_digest(full)
     return digests
 
 
@@ -641,6 +656,8 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
     if note:
         log(note)
     _check_output(out, force)
+    if out.is_dir():
+        check_shot_files(out)
     params = validate(
         ShotParams(
             input_path=str(input_path), camera_height_m=float(camera_height_m), fov_deg=float(fov_deg),
@@ -726,6 +743,7 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     shot_dir, note = _resolve_out(shot_dir)
     if note:
         log(note)
+    check_shot_files(shot_dir)
     if needs_recovery(shot_dir):
         with _user_errors(shot_dir), _shot_lock(shot_dir, log, wait):
             pass  # an interrupted commit left the shot in the journal's hands: finish it first
@@ -814,6 +832,7 @@ def shot_status(shot_dir) -> dict:
     changed since the stage wrote them), ``missing`` (outputs gone),
     ``not run`` (render / comp never ran). Reads only; takes no lock."""
     shot_dir, _note = _resolve_out(shot_dir)
+    check_shot_files(shot_dir)
     params = load_params(shot_dir, required=False)
     rows = []
     for name in ORDER + RENDER_ORDER:

@@ -918,6 +918,9 @@ def entry() -> None:
     from depthlight_usd.core import interrupts
 
     interrupts.install()
+    for stream in (sys.stdout, sys.stderr):  # a path the locale's encoding cannot show (LC_ALL=C, PYTHONUTF8=0)
+        if hasattr(stream, "reconfigure"):  # prints escaped, not as an internal UnicodeEncodeError
+            stream.reconfigure(errors="backslashreplace")
     sys.exit(main())
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from depthlight_usd.core.colour import ACESCG_INTEROP_ID, AP1_CHROMATICITIES, HALF_MAX
+from depthlight_usd.core.files import require_regular_file
 from depthlight_usd.core.stderr import native_stderr_silenced
 from depthlight_usd.errors import InputFileError, NonFiniteImageError
 
@@ -49,6 +50,7 @@ def read_image(path, *, what: str = "image") -> np.ndarray:
         raise InputFileError(f"{what} not found: {path} (check the path)")
     if path.is_dir():
         raise InputFileError(f"{what} is a folder, not an image file: {path}")
+    require_regular_file(path, what)
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
@@ -108,6 +110,7 @@ def to_rgb(pixels: np.ndarray) -> np.ndarray:
 
 
 def _header(path):
+    require_regular_file(path, "image")
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(path))
     if inp is None:

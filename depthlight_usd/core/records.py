@@ -14,6 +14,7 @@ import hashlib
 import json
 from pathlib import Path
 
+from depthlight_usd.core.files import require_regular_file, special_kind
 from depthlight_usd.errors import ShotStateError
 from depthlight_usd.version import __version__
 
@@ -21,7 +22,8 @@ _CHUNK = 1 << 20
 
 
 def file_digest(path) -> str:
-    """SHA-256 (hex) of a file's bytes."""
+    """SHA-256 (hex) of a file's bytes (a FIFO or device: InputFileError, never a read that blocks)."""
+    require_regular_file(path, "input")
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(_CHUNK), b""):
@@ -122,6 +124,6 @@ def edited_files(shot_dir, rels) -> list:
     for rel in rels:
         full = Path(shot_dir) / rel
         entry = manifest.get(rel)
-        if entry and full.is_file() and file_digest(full) != entry.get("sha256"):
-            edited.append(rel)
+        if entry and full.exists() and (special_kind(full) is not None or file_digest(full) != entry.get("sha256")):
+            edited.append(rel)  # a FIFO or folder in a file's place is an edit too (and is never read)
     return edited

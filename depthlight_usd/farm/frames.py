@@ -61,9 +61,9 @@ def render_inputs(shot_dir, params) -> dict:
     digests = {}
     for rel in files:
         full = Path(rel) if Path(rel).is_absolute() else shot_dir / rel
-        if str(full.resolve()) in plates or not full.is_file():
+        if str(full.resolve()) in plates or full.is_dir() or not full.exists():
             continue
-        digests[rel] = file_digest(full)
+        digests[rel] = file_digest(full)  # a FIFO or device: one line (the render would block reading it)
     return digests
 
 

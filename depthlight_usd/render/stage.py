@@ -113,7 +113,7 @@ def _checked_authored(shot, overridden) -> dict:
             bad = not ranges[key][0] <= value <= ranges[key][1]
             allowed, fix = f"{ranges[key][0]}..{ranges[key][1]}", f"fix it in that layer, or override it with {flag}"
         if bad:
-            raise InvalidParameterError(f"/Render/Settings {name} = {value} (authored in {Path(layer).name}) is out of "
+            raise InvalidParameterError(f"/Render/Settings {name} = {value} (authored in {layer}) is out of "
                                         f"range ({allowed}); {fix}")
         out[key] = value
     return out

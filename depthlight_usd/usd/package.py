@@ -21,15 +21,17 @@ from pathlib import Path
 
 from depthlight_usd.core import layout, logs
 from depthlight_usd.core.commit import check_output_file
+from depthlight_usd.core.files import absolute_path, check_path_name, check_shot_files, special_kind
 from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.core.stderr import native_stderr_silenced
-from depthlight_usd.usd.layers import open_shot_layer
+from depthlight_usd.usd.layers import composition_problem, open_shot_layer
 from depthlight_usd.errors import OutputPathError, ShotStateError
 
 
 def shot_usda(shot) -> Path:
     """``shot.usda`` of a shot folder (or the file itself when given)."""
-    path = Path(shot).expanduser()
+    path = absolute_path(shot)
+    check_path_name(path, "shot")
     path = path / layout.SHOT if path.is_dir() else path
     if path.suffix != ".usda" or not path.is_file():
         raise ShotStateError(f"no shot at {shot}: give a shot folder made by 'depthlight run' (or its shot.usda)")
@@ -66,7 +68,12 @@ def package_shot(shot, out=None, *, force: bool = False) -> Path:
     from pxr import Sdf, UsdUtils
 
     root = shot_usda(shot)
+    check_shot_files(root.parent)
     open_shot_layer(root)
+    problem = composition_problem(root)  # a damaged sublayer, a cycle: one line, as render and comp say it
+    if problem:
+        raise ShotStateError(f"{root} does not compose ({problem}); fix the layer it names, or re-run the stage "
+                             f"that writes it with --force-overwrite")
     _check_is_shot(root)
     target = Path(out).expanduser() if out is not None else root.parent / layout.USDZ
     check_output_file(target, force=force, suffix=".usdz")
@@ -78,6 +85,11 @@ def package_shot(shot, out=None, *, force: bool = False) -> Path:
         if unresolved:
             missing = ", ".join(sorted(str(p) for p in unresolved)[:3])
             raise ShotStateError(f"{root} names files that do not exist ({missing}); re-run the stages that write them")
+        for path in [layer.realPath for layer in _layers if layer.realPath] + [str(a) for a in _assets]:
+            kind = special_kind(path)  # a folder or a FIFO where a texture should be: zip cannot take it, or blocks
+            if kind is not None:
+                raise ShotStateError(f"{root} names {path}, which is {kind}, not a file; point the asset at a file "
+                                     f"or re-run the stage that writes it")
         temporary = target.with_name(f".{target.stem}.{os.getpid()}.partial.usdz")
         try:
             with native_stderr_silenced():

@@ -222,10 +222,17 @@ def shot_dependencies(shot_path, shot_dir, *, with_root: bool = False) -> list:
     return out
 
 
+def authored_in(attr) -> str:
+    """The file name of the strongest layer that authors ``attr`` (where a
+    hand edit is to be fixed), ``?`` when nothing authors it."""
+    stack = attr.GetPropertyStack()
+    return Path(stack[0].layer.identifier).name if stack else "?"
+
+
 def authored_render_settings(stage) -> dict:
     """What ``/Render/Settings`` authors, as ``{key: (value, layer)}`` for
     ``resolution`` ``(w, h)``, ``spp`` (``depthlight:spp``) and
-    ``max_depth`` (``depthlight:maxDepth``), ``layer`` being the identifier
+    ``max_depth`` (``depthlight:maxDepth``), ``layer`` the file name
     of the strongest layer that authors it (a hand edit is named where it
     is); plus ``camera``, the settings' camera path. Unauthored keys are
     absent; nothing is range-checked here."""
@@ -244,14 +251,13 @@ def authored_render_settings(stage) -> dict:
         value = attr.Get() if attr else None
         if value is None:
             continue
-        stack = attr.GetPropertyStack()
-        layer = stack[0].layer.identifier if stack else "?"
+        layer = authored_in(attr)
         try:
             number = (int(value[0]), int(value[1])) if key == "resolution" else int(value)
             if key == "resolution" and len(value) != 2:
                 raise ValueError
         except (TypeError, ValueError, IndexError, OverflowError):
-            raise RenderError(f"/Render/Settings {attr.GetName()} = {value!r} (authored in {Path(layer).name}) is not "
+            raise RenderError(f"/Render/Settings {attr.GetName()} = {value!r} (authored in {layer}) is not "
                               f"{'two whole numbers' if key == 'resolution' else 'a whole number'}; fix it in that "
                               f"layer") from None
         out[key] = (number, layer)
@@ -304,16 +310,32 @@ def describe_camera(stage, camera_path: str, resolution, frame=None) -> Camera:
 
     prim = stage.GetPrimAtPath(camera_path)
     if not prim or not prim.IsA(UsdGeom.Camera):
-        raise RenderError(f"the shot has no camera at {camera_path}; re-run 'depthlight stage camera'")
-    gf_cam = UsdGeom.Camera(prim).GetCamera(time_code(frame))
+        what = "no prim" if not prim else f"a {prim.GetTypeName() or 'typeless'} prim"
+        fix = ("re-run 'depthlight stage camera'" if camera_path == CAMERA_PATH else
+               f"point /Render/Settings' camera relationship at the camera ({CAMERA_PATH})")
+        raise RenderError(f"the shot has {what} at {camera_path}, where its camera should be; {fix}")
+    camera = UsdGeom.Camera(prim)
+    gf_cam = camera.GetCamera(time_code(frame))
     h_ap, v_ap, focal = gf_cam.horizontalAperture, gf_cam.verticalAperture, gf_cam.focalLength
-    if focal <= 0 or h_ap <= 0:
-        raise RenderError(f"camera {camera_path} has focal length {focal} / aperture {h_ap}; both must be positive")
+    near, far = gf_cam.clippingRange.min, gf_cam.clippingRange.max
+    to_world = _matrix(gf_cam.transform)
+    checks = ((camera.GetFocalLengthAttr(), focal, np.isfinite(focal) and focal > 0, "a positive number"),
+              (camera.GetHorizontalApertureAttr(), h_ap, np.isfinite(h_ap) and h_ap > 0, "a positive number"),
+              (camera.GetProjectionAttr(), camera.GetProjectionAttr().Get(time_code(frame)),
+               gf_cam.projection == gf_cam.Perspective, "perspective (the delegate renders a pinhole camera)"),
+              (camera.GetClippingRangeAttr(), (near, far), np.isfinite([near, far]).all() and 0 <= near < far,
+               "near >= 0 below a finite far"))
+    for attr, value, ok, wanted in checks:
+        if not ok:
+            raise RenderError(f"camera {camera_path} {attr.GetName()} = {value} (authored in {authored_in(attr)}) "
+                              f"must be {wanted}; fix it in that layer or re-run 'depthlight stage camera "
+                              f"--force-overwrite'")
+    if not np.isfinite(to_world).all() or abs(np.linalg.det(to_world[:3, :3])) < 1e-12:
+        raise RenderError(f"camera {camera_path}'s transform is not finite and invertible ({to_world[3, :3].tolist()} "
+                          f"...); fix its xformOps or re-run 'depthlight stage camera --force-overwrite'")
     # the film's aspect is the render's: fit the vertical aperture to it
     width, height = resolution
     gf_cam.verticalAperture = h_ap * height / width
-    near, far = gf_cam.clippingRange.min, gf_cam.clippingRange.max
-    to_world = _matrix(gf_cam.transform)
     world_to_camera = np.linalg.inv(to_world)
     projection = _matrix(gf_cam.frustum.ComputeProjectionMatrix())
     plate = None
