@@ -48,7 +48,7 @@ from depthlight_usd.framework.stage import StageContext, stored_record
 from depthlight_usd.render import stage as render_stage
 from depthlight_usd.sequence.frames import is_pattern
 from depthlight_usd.stages import SPECS
-from depthlight_usd.usd.layers import composition_problem, open_shot_layer
+from depthlight_usd.usd.layers import composition_problem, input_digest, open_shot_layer
 
 #: every stage by name: the estimation stages, then the render delegate and the compositor
 STAGES = {**SPECS, "render": render_stage.SPEC, "comp": comp_stage.SPEC}
@@ -317,7 +317,9 @@ def _check_output(out: Path, force: bool) -> None:
 _OS_HINTS = {
     errno.ENOSPC: "the disk is full: free some space or choose another --out",
     errno.EDQUOT: "the disk quota is used up: free some space or choose another --out",
-    errno.EROFS: "the file system is read-only: choose another --out",
+    errno.EROFS: "the file system is read-only: write the shot elsewhere (run's --out, or a copy of the shot)",
+    # a shot's folder is replaced by a rename on commit, which a mount point (a bind mount of the shot) refuses
+    errno.EBUSY: "the shot's folder is a mount point or in use: mount its parent instead, or work on a copy",
     errno.EACCES: "permission denied: choose a folder you may write or fix its permissions",
     errno.EPERM: "operation not permitted: choose a folder you may write or fix its permissions",
 }
@@ -384,7 +386,7 @@ def _input_digests(paths, shot_dir: Path) -> dict:
             digests[rel] = "dir"
             continue
         require_regular_file(full, "input")  # a FIFO or device would block the stage's reader
-        digests[rel] = file_digest(full)
+        digests[rel] = input_digest(full, rel)
     return digests
 
 
@@ -433,14 +435,16 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
             logs.LOGGER.warning(f"warning: {rel} was edited since the {stage_name} stage wrote it: kept (see "
                                 f"'depthlight status')")
         return {"stage": stage_name, "skipped": True, "seconds": 0.0, "outputs": list(spec.outputs), "notes": []}
-    if edited and not force_overwrite:
-        raise ShotStateError(f"{shot_dir / edited[0]} was edited since the {stage_name} stage wrote it, and this run "
+    blocking = [rel for rel in edited if rel not in spec.keeps_edits]
+    if blocking and not force_overwrite:
+        raise ShotStateError(f"{shot_dir / blocking[0]} was edited since the {stage_name} stage wrote it, and this run "
                              f"would replace it; nothing was written: keep the edit (leave the {stage_name} stage's "
                              f"parameters as they were) or pass --force-overwrite to replace it")
+    kept = () if force_overwrite else tuple(rel for rel in edited if rel in spec.keeps_edits)
     for rel in spec.outputs:
         detach(shot_dir / rel)  # a hard link shared with the committed shot gets its own file first
     ctx = StageContext(shot_dir=shot_dir, params=params, preset=preset, spec=spec, record=record, log=log,
-                       writers=_writers())
+                       writers=_writers(), edited=kept)
     start = time.perf_counter()
     notes = spec.compute(ctx) or []
     seconds = time.perf_counter() - start
@@ -495,11 +499,12 @@ class _Transaction:
         self.folder.abort()
 
 
-def _pipeline(order, params: ShotParams, out: Path, log: Callable, *, force_stages: bool, mode: str = "copy",
+def _pipeline(order, params: ShotParams, out: Path, log: Callable, *, force_stages, mode: str = "copy",
               force_overwrite: bool = False) -> list:
     """Run ``order`` in a work folder of ``out`` and commit it; a run that
     changed nothing (every stage skipped, the manifest as it was) leaves
-    ``out`` untouched."""
+    ``out`` untouched. ``force_stages``: True (every stage recomputed),
+    False, or the names of those recomputed whatever their records say."""
     txn = _Transaction(out, mode)
     try:
         manifest_before = read_manifest(txn.work)
@@ -507,7 +512,8 @@ def _pipeline(order, params: ShotParams, out: Path, log: Callable, *, force_stag
         for name in order:
             if name in RENDER_ORDER:
                 _check_composes(txn.work)
-            summary = execute(name, txn.work, params, log=log, force=force_stages, force_overwrite=force_overwrite)
+            forced = force_stages if isinstance(force_stages, bool) else name in force_stages
+            summary = execute(name, txn.work, params, log=log, force=forced, force_overwrite=force_overwrite)
             summaries.append(summary)
             _log_summary(summary, log)
             if name == "objects" and not summary["skipped"]:
@@ -783,7 +789,10 @@ def _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_o
     else:
         params = validate(params)
     order = [stage_name] if stage_name == "shot" else [stage_name, "shot"]
-    txn_summaries = _pipeline(order, params, shot_dir, log, force_stages=force, force_overwrite=force_overwrite,
+    # only the stage asked for is forced: the shot stage runs when its record changed (a forced one would
+    # rewrite a shot.usda edited by hand, and refuse to, for a render of that very edit)
+    txn_summaries = _pipeline(order, params, shot_dir, log, force_stages={stage_name} if force else False,
+                              force_overwrite=force_overwrite,
                               mode="link" if stage_name in RENDER_ORDER else "copy")
     stale = []
     with_shot = {s["stage"] for s in txn_summaries}

@@ -139,3 +139,13 @@ def test_package_refuses_a_sublayer_cycle_and_a_folder_for_a_texture(shot_copy, 
     assert main(["package", str(shot_copy)]) == 1
     line = _one_line(capsys)
     assert "dir.exr, which is a folder, not a file" in line and not (shot_copy / "shot.usdz").exists(), line
+
+
+def test_a_broken_usd_plugin_path_is_blamed_not_the_shot(shot_copy, tmp_path):
+    (tmp_path / "plugins").mkdir()
+    (tmp_path / "plugins" / "plugInfo.json").write_text("{ not json")
+    done = _command("status", shot_copy, env={"PXR_PLUGINPATH_NAME": str(tmp_path / "plugins")})
+    assert done.returncode == 1, done.stderr
+    line = done.stderr.strip().splitlines()[-1]
+    assert "USD cannot load its plugins" in line and "PXR_PLUGINPATH_NAME" in line, line
+    assert "re-create the shot" not in line

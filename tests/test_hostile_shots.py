@@ -314,3 +314,35 @@ def test_render_settings_of_the_wrong_type_are_named(shot_copy, capsys):
     line = _one_line(capsys)
     assert "depthlight:spp = 'many' (authored in render.usda) is not a whole number" in line, line
     assert _digest(shot_copy) == before
+
+
+def test_a_dcc_edit_of_shot_usda_is_rendered_and_kept(shot_copy, capsys):
+    """The root layer is what usdview and Houdini edit: an edit there makes the render stale (status
+    says so), a render renders it, and a re-run of the shot stage (new render flags re-record the
+    shot's parameters) carries the edit over instead of refusing or dropping it."""
+    from pxr import Usd, UsdGeom
+
+    from depthlight_usd.pipeline import shot_status
+
+    assert main(["render", str(shot_copy), "--width", "32", "--spp", "1", "--quiet"]) == 0
+    stage = Usd.Stage.Open(str(shot_copy / "shot.usda"))
+    UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).GetFocalLengthAttr().Set(0.5)
+    UsdGeom.Xform.Define(stage, "/World/Extra")
+    stage.GetRootLayer().Save()
+    rows = {row["stage"]: row for row in shot_status(shot_copy)["stages"]}
+    assert rows["render"] == {"stage": "render", "state": "stale", "files": ["shot.usda"]}, rows["render"]
+    assert rows["shot"]["state"] == "edited"
+    capsys.readouterr()
+    assert main(["render", str(shot_copy), "--width", "40", "--spp", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "shot.usda was edited by hand: its opinions kept (prims /World)" in out, out
+    stage = Usd.Stage.Open(str(shot_copy / "shot.usda"))
+    assert UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).GetFocalLengthAttr().Get() == pytest.approx(0.5)
+    assert stage.GetPrimAtPath("/World/Extra") and stage.GetPrimAtPath("/World/DepthLight/Emitter")
+    import OpenImageIO as oiio
+
+    header = oiio.ImageInput.open(str(shot_copy / "render" / "aovs.exr")).spec()
+    # the AOVs' camera matrix is the edited lens's: 0.5 focal over 0.36 aperture, x scale 2 f / h_ap
+    assert abs(np.array(header.getattribute("worldToNDC")).reshape(4, 4)[0, 0]) == pytest.approx(2 * 0.5 / 0.36, rel=1e-3)
+    rows = {row["stage"]: row["state"] for row in shot_status(shot_copy)["stages"]}
+    assert rows["render"] == "ok" and rows["shot"] == "ok"

@@ -906,6 +906,10 @@ def main(argv=None) -> int:
         return _fail(f"cannot write or read{where}: {exc.strerror or exc} (check the path, its permissions and the "
                      f"free disk space)")
     except Exception as exc:  # a bug: one line, the traceback only when asked for
+        from depthlight_usd.usd.layers import plugin_problem
+
+        if plugin_problem(str(exc)):  # not a bug: the environment's USD plugins
+            return _fail(plugin_problem(str(exc)))
         if str(getattr(args, "log_level", "") or "").lower() == "debug":
             traceback.print_exc(file=sys.stderr)  # the logging handler is gone by now: straight to stderr
         return _fail(f"internal error {type(exc).__name__}: {' '.join(str(exc).split())[:300]} (a bug: please "

@@ -27,6 +27,7 @@ from depthlight_usd.core.stderr import native_stderr_silenced
 from depthlight_usd.pipeline import check_stage_options, load_params
 from depthlight_usd.render.stage import render_frame
 from depthlight_usd.sequence.frames import frame_path
+from depthlight_usd.usd.layers import input_digest
 from depthlight_usd.usd.scene import shot_dependencies
 
 #: bumped when a frame's render or comp changes what it writes
@@ -57,13 +58,13 @@ def render_inputs(shot_dir, params) -> dict:
     shot_dir = Path(shot_dir)
     plates = {str(frame_path(params.sequence["pattern"], f).resolve()) for f in params.frames}
     with native_stderr_silenced():
-        files = shot_dependencies(shot_dir / layout.SHOT, shot_dir)
+        files = shot_dependencies(shot_dir / layout.SHOT, shot_dir, with_root=True)
     digests = {}
     for rel in files:
         full = Path(rel) if Path(rel).is_absolute() else shot_dir / rel
         if str(full.resolve()) in plates or full.is_dir() or not full.exists():
             continue
-        digests[rel] = file_digest(full)  # a FIFO or device: one line (the render would block reading it)
+        digests[rel] = input_digest(full, rel)  # a FIFO or device: one line (the render would block reading it)
     return digests
 
 

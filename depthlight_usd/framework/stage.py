@@ -49,6 +49,11 @@ class StageSpec:
         ``name -> type`` of the options the stage itself reads
         (``--set STAGE.NAME=VALUE``); stages with methods take their
         options from the chosen method's keyword parameters instead.
+    keeps_edits : tuple of str
+        Outputs whose hand edits the stage carries into what it writes
+        (the shot stage's ``shot.usda``: the root layer a DCC edits), so an
+        edit there does not stop a re-run; :attr:`StageContext.edited` says
+        which were edited.
     """
 
     name: str
@@ -61,6 +66,7 @@ class StageSpec:
     method_of: Callable = lambda params: None
     description: str = ""
     options: dict | None = None
+    keeps_edits: tuple = ()
 
     def option_types(self, params) -> dict:
         """``name -> type`` (None: any) of every option this stage accepts
@@ -136,6 +142,8 @@ class StageContext:
     notes: list = field(default_factory=list)
     #: shot-relative output -> the stage that writes it (the pipeline's), for :meth:`read_texture`'s fix
     writers: dict = field(default_factory=dict)
+    #: outputs in :attr:`StageSpec.keeps_edits` edited by hand since the stage wrote them (to carry over)
+    edited: tuple = ()
 
     def path(self, rel: str) -> Path:
         return self.shot_dir / rel

@@ -144,7 +144,7 @@ def _inputs(params, shot_dir):
     """Every file the composed shot reads (layers, textures, assets, the
     plate), found by USD's own dependency walk, so a shot written by any tool
     re-renders when one of them changes."""
-    return shot_dependencies(shot_dir / layout.SHOT, shot_dir, with_root=not params.input_path)
+    return shot_dependencies(shot_dir / layout.SHOT, shot_dir, with_root=True)
 
 
 def _parameters(params, preset):

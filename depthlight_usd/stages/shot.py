@@ -81,6 +81,7 @@ def _compute(ctx):
     author_render_settings(render, resolution, preset)
     render.GetRootLayer().Save()
 
+    edited = _read_edited_root(ctx) if layout.SHOT in ctx.edited else None
     shot = ctx.new_layer(layout.SHOT)
     layer = shot.GetRootLayer()
     layer.subLayerPaths = [f"./{p}" for p in layout.SUBLAYERS]
@@ -91,8 +92,43 @@ def _compute(ctx):
         set_frame_range(shot, ctx.params.sequence)
     data = {"depthlight": {**layer_record_data(ctx.record), "shotParams": ctx.params.to_json()}}
     layer.customLayerData = data
+    notes = [] if edited is None else [carry_over_edits(edited, layer)]
     layer.Save()
-    return [f"render settings {resolution[0]}x{resolution[1]}, {preset.spp} spp ({preset.name})"]
+    return [f"render settings {resolution[0]}x{resolution[1]}, {preset.spp} spp ({preset.name})", *notes]
+
+
+def _read_edited_root(ctx):
+    """The hand-edited ``shot.usda`` as an anonymous layer, before it is written anew."""
+    from depthlight_usd.usd.layers import open_shot_layer
+
+    return open_shot_layer(ctx.path(layout.SHOT))
+
+
+def carry_over_edits(edited, layer) -> str:
+    """Carry a hand-edited root layer's opinions into the new ``layer``: its
+    prim specs (overs, new prims, changed values: whole, as ``Sdf.CopySpec``
+    copies them) and the sublayers it added (kept in front of DepthLight's,
+    as strong as they were). The stage metadata DepthLight sets (up axis,
+    metres, default prim, frame range) and its records are DepthLight's.
+    Returns the note saying what was kept."""
+    from pxr import Sdf
+
+    ours = list(layer.subLayerPaths)
+    extra = [path for path in edited.subLayerPaths if path not in ours]
+    if extra:
+        layer.subLayerPaths = [*extra, *ours]
+    prims = [spec.name for spec in edited.rootPrims
+             if not (spec.name == "World" and spec.typeName == "Xform" and not spec.nameChildren and not spec.properties)]
+    for name in prims:  # (an empty /World is the one DepthLight writes: nothing of the user's)
+        if layer.GetPrimAtPath(f"/{name}"):
+            del layer.rootPrims[name]
+        Sdf.CopySpec(edited, f"/{name}", layer, f"/{name}")
+    kept = ", ".join(filter(None, [f"prims {', '.join('/' + n for n in prims)}" if prims else "",
+                                   f"sublayers {', '.join(extra)}" if extra else ""]))
+    if not kept:
+        return "shot.usda was edited by hand only in what DepthLight authors there (stage metadata, records): written anew"
+    return f"shot.usda was edited by hand: its opinions kept ({kept}); pass --force-overwrite to drop them"
+
 
 
 SPEC = StageSpec(
@@ -102,5 +138,6 @@ SPEC = StageSpec(
     inputs=_inputs,
     parameters=_parameters,
     compute=_compute,
+    keeps_edits=(layout.SHOT,),
     description="shot.usda composing every layer, and the render settings layer",
 )

@@ -9,6 +9,20 @@ from depthlight_usd.core.stderr import native_stderr_silenced
 from depthlight_usd.errors import ShotStateError
 
 
+def plugin_problem(error_text: str) -> str | None:
+    """One line when a USD error is a plugin's that ``PXR_PLUGINPATH_NAME``
+    brought in (a broken ``plugInfo.json``: USD then reads no layer at all,
+    and the shot is not to blame), else None."""
+    import os
+
+    lines = [line.strip() for line in str(error_text).splitlines() if "Plugin info file" in line]
+    if not lines:
+        return None
+    said = lines[0].split(" : ", 1)[-1].strip("'").strip()
+    return (f"USD cannot load its plugins: {said}; fix that file or take it out of PXR_PLUGINPATH_NAME "
+            f"(now {os.environ.get('PXR_PLUGINPATH_NAME', '')!r}); the shot is not the problem")
+
+
 def composition_problem(usd_path: Path) -> str | None:
     """USD's first composition error of the stage at ``usd_path`` (a syntax
     error, a missing sublayer, reference or payload, a cycle) as one line,
@@ -19,6 +33,8 @@ def composition_problem(usd_path: Path) -> str | None:
         try:
             stage = Usd.Stage.Open(str(usd_path))
         except Tf.ErrorException as exc:
+            if plugin_problem(str(exc)):
+                raise ShotStateError(plugin_problem(str(exc))) from None
             lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
             said = next((line.split(" : ", 1)[-1] for line in lines if " : " in line), lines[0] if lines else "")
             return said.strip("'").strip() or "it cannot be parsed"
@@ -38,9 +54,33 @@ def open_shot_layer(shot_usda: Path):
     try:
         with native_stderr_silenced():
             layer = Sdf.Layer.OpenAsAnonymous(str(shot_usda))
-    except Tf.ErrorException:
+    except Tf.ErrorException as exc:
+        if plugin_problem(str(exc)):
+            raise ShotStateError(plugin_problem(str(exc))) from None
         layer = None
     if layer is None:
         raise ShotStateError(f"{shot_usda} cannot be read as a USD layer; fix it or re-create the shot with "
                              f"'depthlight run'")
     return layer
+
+
+def opinions_digest(usd_path: Path) -> str:
+    """SHA-256 of a layer's opinions: its text with ``customLayerData``
+    left out, where DepthLight records each stage's run (a record rewritten
+    changes nothing a render reads; a hand edit of a prim, a sublayer or the
+    stage metadata changes this)."""
+    import hashlib
+
+    layer = open_shot_layer(Path(usd_path))
+    layer.customLayerData = {}
+    return hashlib.sha256(layer.ExportToString().encode()).hexdigest()
+
+
+def input_digest(full: Path, rel: str) -> str:
+    """The digest a stage records for its input ``rel`` (at ``full``): the
+    root layer ``shot.usda`` by its opinions (:func:`opinions_digest`), any
+    other file by its bytes."""
+    from depthlight_usd.core import layout
+    from depthlight_usd.core.records import file_digest
+
+    return opinions_digest(full) if str(rel) == layout.SHOT else file_digest(full)

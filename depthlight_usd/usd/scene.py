@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from depthlight_usd.core import colour, image_io, layout
-from depthlight_usd.errors import RenderError
+from depthlight_usd.errors import RenderError, ShotStateError
 
 OBJECTS_ROOT = layout.OBJECTS_PATH
 CAMERA_PATH = layout.CAMERA_PATH
@@ -204,14 +204,23 @@ def shot_dependencies(shot_path, shot_dir, *, with_root: bool = False) -> list:
     sublayers, the layers they reference, the textures and assets they name,
     the plate), by ``UsdUtils.ComputeAllDependencies``: shot-relative paths
     for files inside ``shot_dir``, absolute ones outside. The root layer
-    itself is left out unless ``with_root``: DepthLight rewrites it to record
-    parameters (its sublayer list is what matters, and a changed list changes
-    this one); a shot another tool wrote keeps it (its own opinions count)."""
-    from pxr import UsdUtils
+    itself is in it with ``with_root`` (the render's inputs: a hand edit of
+    ``shot.usda`` in a DCC re-renders; stages record its digest by its
+    opinions, :func:`~depthlight_usd.usd.layers.input_digest`, so the
+    records DepthLight rewrites in it do not)."""
+    from pxr import Tf, UsdUtils
+
+    from depthlight_usd.core.stderr import native_stderr_silenced
+    from depthlight_usd.usd.layers import composition_problem
 
     shot_dir = Path(shot_dir).resolve()
     root = Path(shot_path).resolve()
-    layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(str(shot_path))
+    try:
+        with native_stderr_silenced():  # USD's warning for each layer it cannot open: said below, in one line
+            layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(str(shot_path))
+    except Tf.ErrorException:
+        raise ShotStateError(f"{shot_path} does not compose ({composition_problem(root) or 'a layer cannot be read'}); "
+                             f"fix the layer it names, or re-run the stage that writes it with --force-overwrite") from None
     files = {Path(layer.realPath) for layer in layers if layer.realPath} | {Path(a) for a in assets if a}
     if not with_root:
         files.discard(root)
@@ -518,10 +527,13 @@ def mesh_data(geom, to_world, *, uv_names=("st", "st0", "UVMap", "uv"), material
     counts = np.asarray(geom.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
     indices = np.asarray(geom.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
     path = str(geom.GetPath())
+    where = f"authored in {authored_in(geom.GetPointsAttr())}"
     if len(points) == 0 or len(counts) == 0 or counts.sum() != len(indices) or (indices >= len(points)).any():
-        raise RenderError(f"mesh {path} has no faces or inconsistent face lists; fix or remove it")
+        raise RenderError(f"mesh {path} ({where}) has no faces or inconsistent face lists; fix or remove it there, "
+                          f"or re-run the stage that writes it with --force-overwrite")
     if not np.isfinite(points).all():
-        raise RenderError(f"mesh {path} has NaN/Inf points; fix the asset")
+        raise RenderError(f"mesh {path} ({where}) has NaN/Inf points; fix them there, or re-run the stage that "
+                          f"writes it with --force-overwrite")
     corners = triangulate(counts, indices)
     if geom.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
         corners = corners[:, [0, 2, 1]]
