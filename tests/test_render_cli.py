@@ -257,3 +257,25 @@ def test_comp_of_aovs_resized_by_hand(rendered_shot, tmp_path, capsys):
     assert main(["comp", str(shot), "--force"]) == 0
     assert "is not the file 'depthlight render' wrote" in capsys.readouterr().out
     assert image_io.image_size(shot / "comp" / "comp.exr") == (width // 2, round(width // 2 * height / width))
+
+
+def test_a_plain_comp_keeps_the_shots_comp_choices(rendered_shot, tmp_path, capsys):
+    """`comp` without flags changes nothing of a composited shot (it passed bleeding=false every time,
+    so the shot's parameters and shot.usda were rewritten); --bleeding sticks until --no-bleeding."""
+    import shutil
+
+    from depthlight_usd.core.records import read_layer_record
+
+    shot = tmp_path / "shot"
+    shutil.copytree(rendered_shot, shot)
+    root = (shot / "shot.usda").read_bytes()
+    capsys.readouterr()
+    assert main(["comp", str(shot)]) == 0
+    assert "[     comp] skipped" in capsys.readouterr().out and (shot / "shot.usda").read_bytes() == root
+    assert main(["comp", str(shot), "--bleeding"]) == 0
+    bleeding = (shot / "comp" / "comp.exr").read_bytes()
+    assert main(["comp", str(shot)]) == 0
+    assert (shot / "comp" / "comp.exr").read_bytes() == bleeding
+    assert read_layer_record(shot / "shot.usda") is not None
+    assert main(["comp", str(shot), "--no-bleeding"]) == 0
+    assert (shot / "comp" / "comp.exr").read_bytes() != bleeding

@@ -371,7 +371,9 @@ def _cmd_stage(args) -> int:
 
 
 def _shot_dir(text: str) -> Path:
-    path = Path(text).expanduser()
+    from depthlight_usd.core.files import absolute_path
+
+    path = absolute_path(text)  # `comp ..` from inside the shot; a current folder a commit replaced: said
     return path.parent if path.suffix in (".usda", ".usd", ".usdc") else path
 
 
@@ -457,7 +459,7 @@ def _cmd_comp(args) -> int:
     shot = _shot_dir(args.shot)
     if not (shot / "render" / "aovs.exr").is_file():
         return _fail(f"{shot} has no render/aovs.exr; run 'depthlight render {shot}' first")
-    options = {"bleeding": bool(args.bleeding)}
+    options = {} if args.bleeding is None else {"bleeding": bool(args.bleeding)}  # absent: the shot's recorded choice
     if args.view:
         options["view"] = args.view
     run_stage("comp", shot, options=options, force=args.force, log=LOGGER.info, wait=not args.no_wait,
@@ -676,8 +678,9 @@ def _add_comp_parser(sub) -> argparse.ArgumentParser:
                        description="comp = objects + (1 - objects.A) * plate * shadow, written as comp/comp.exr "
                                    "(ACEScg), comp/comp.png (sRGB) and comp/comp.nk (the same graph in Nuke).")
     c.add_argument("shot", help="shot.usda or the shot folder")
-    c.add_argument("--bleeding", action="store_true",
-                   help="additive form: objects + (1 - A) * (plate + catcher), with the objects' bounce light")
+    c.add_argument("--bleeding", action=argparse.BooleanOptionalAction, default=None,
+                   help="additive form: objects + (1 - A) * (plate + catcher), with the objects' bounce light; "
+                        "--no-bleeding: the ratio form (default: the shot's choice, else the ratio form)")
     c.add_argument("--view", help="OCIO view of 'sRGB - Display' for comp.png (default Un-tone-mapped)")
     c.add_argument("--force", action="store_true", help="composite even when nothing changed")
     _add_safety_flags(c)
@@ -916,12 +919,34 @@ def main(argv=None) -> int:
                      f"report it with the command line; --log-level debug shows the traceback)")
 
 
+def _caches_without_home() -> None:
+    """With ``HOME`` unset or read-only (a farm's service account), Dr.Jit
+    (its kernel cache) and matplotlib (its font cache) each print warnings
+    and work without a cache; point them at one in the temp folder instead,
+    unless the user chose one (``DRJIT_CACHE_DIR``, ``MPLCONFIGDIR``)."""
+    import os
+    import tempfile
+
+    home = os.environ.get("HOME")
+    if home and os.access(home, os.W_OK):
+        return
+    base = Path(tempfile.gettempdir()) / f"depthlight-cache-{os.getuid()}"
+    for variable, name in (("DRJIT_CACHE_DIR", "drjit"), ("MPLCONFIGDIR", "matplotlib")):
+        if variable not in os.environ:
+            try:
+                (base / name).mkdir(parents=True, exist_ok=True, mode=0o700)
+            except OSError:
+                continue  # no cache then: the library says so itself
+            os.environ[variable] = str(base / name)
+
+
 def entry() -> None:
     """The ``depthlight`` command: interrupts are taken by
     :mod:`depthlight_usd.core.interrupts` before anything heavy is imported."""
     from depthlight_usd.core import interrupts
 
     interrupts.install()
+    _caches_without_home()
     for stream in (sys.stdout, sys.stderr):  # a path the locale's encoding cannot show (LC_ALL=C, PYTHONUTF8=0)
         if hasattr(stream, "reconfigure"):  # prints escaped, not as an internal UnicodeEncodeError
             stream.reconfigure(errors="backslashreplace")

@@ -320,7 +320,8 @@ def describe_camera(stage, camera_path: str, resolution, frame=None) -> Camera:
     prim = stage.GetPrimAtPath(camera_path)
     if not prim or not prim.IsA(UsdGeom.Camera):
         what = "no prim" if not prim else f"a {prim.GetTypeName() or 'typeless'} prim"
-        fix = ("re-run 'depthlight stage camera'" if camera_path == CAMERA_PATH else
+        fix = ("re-run 'depthlight stage camera --force-overwrite' (it writes the camera layer again)"
+               if camera_path == CAMERA_PATH else
                f"point /Render/Settings' camera relationship at the camera ({CAMERA_PATH})")
         raise RenderError(f"the shot has {what} at {camera_path}, where its camera should be; {fix}")
     camera = UsdGeom.Camera(prim)
