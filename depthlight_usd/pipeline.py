@@ -204,9 +204,13 @@ def validate(params: ShotParams) -> ShotParams:
     if params.depth_file:
         dpath = Path(params.depth_file).expanduser()
         require_regular_file(dpath, "depth file")
+        check_path_name(dpath, "depth file")
         if not dpath.is_file():
             raise InputFileError(f"depth file not found: {dpath} (give a depth EXR in metres)")
         width, height = image_size(dpath)
+        if {n.split(".")[-1].upper() for n in channel_names(dpath)} <= {"A"}:  # an alpha matte, not distances
+            raise InputFileError(f"depth file {dpath} holds only an alpha channel ({', '.join(channel_names(dpath))}): "
+                                 f"give a depth EXR in metres (channel Z, or the first one)")
         if not is_latlong(width, height):
             raise InputFileError(f"depth file {dpath} is {width}x{height} pixels ({width / height:.2f}:1); a lat-long "
                                  f"depth panorama is 2:1, metres along each ray from the camera")
@@ -788,7 +792,10 @@ def _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_o
         check_stage_options(params)  # the render reads the USD: the original input may be gone
     else:
         params = validate(params)
-    order = [stage_name] if stage_name == "shot" else [stage_name, "shot"]
+    # the shot stage records the parameters in shot.usda: after the stage whose layer it composes, before a
+    # render or comp, which then read what it wrote (a hand edit it keeps, or drops under --force-overwrite)
+    order = [stage_name] if stage_name == "shot" else ["shot", stage_name] if stage_name in RENDER_ORDER else \
+        [stage_name, "shot"]
     # only the stage asked for is forced: the shot stage runs when its record changed (a forced one would
     # rewrite a shot.usda edited by hand, and refuse to, for a render of that very edit)
     txn_summaries = _pipeline(order, params, shot_dir, log, force_stages={stage_name} if force else False,

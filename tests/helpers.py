@@ -38,3 +38,18 @@ def copy_shot(shot: Path, folder: Path) -> Path:
     out = Path(folder) / "shot"
     shutil.copytree(shot, out)
     return out
+
+
+def shot_digest(folder) -> dict:
+    """SHA-256 of every file of a shot but its manifest folder: equal before and after means nothing changed."""
+    import hashlib
+
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(Path(folder).rglob("*")) if p.is_file() and ".depthlight" not in p.parts}
+
+
+def one_error_line(capsys) -> str:
+    """The one ``depthlight: error:`` line on stderr (asserted to be the only line)."""
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("depthlight: error:"), err
+    return err[0]

@@ -380,6 +380,7 @@ def test_sigint_inside_mitsuba_never_hangs(shot, delay_s):
     assert proc.returncode == 130, err
     line = _one_line(err, "interrupted (SIGINT)")
     assert _leftovers(shot) == []
+    assert not lock_path(shot).exists()  # the interrupted holder's lock file goes too (os._exit skips its exit)
     if "after the commit" in line:  # an idle machine can finish the tiny render within the delay
         assert (shot / "render" / "aovs.exr").is_file(), line
     else:
@@ -425,7 +426,8 @@ def test_a_truncated_layer_is_refused_by_render_in_one_line(shot, capsys):
     before = _digests(shot)
     code, _, err = _run_main(["render", str(shot)], capsys)
     assert code == 1
-    _one_line(err, f"{shot / layout.SHOT} does not compose", "emitter.usda")
+    # the shot stage, which now runs first, names the layer and the stage that writes it
+    _one_line(err, f"{shot / layout.EMITTER_LAYER} cannot be read", f"depthlight stage emitter {shot} --force-overwrite")
     assert _digests(shot) == before
 
 

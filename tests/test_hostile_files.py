@@ -6,14 +6,13 @@ status 1 and nothing changed, or works; none blocks or crashes."""
 
 from __future__ import annotations
 
-import hashlib
 import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
-from helpers import ROOT
+from helpers import ROOT, one_error_line, shot_digest
 
 from depthlight_usd.console.main import main
 from depthlight_usd.core import image_io
@@ -22,15 +21,7 @@ from depthlight_usd.core import image_io
 HANG_S = 60
 
 
-def _digest(folder):
-    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file() and ".depthlight" not in p.parts}
-
-
-def _one_line(capsys):
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("depthlight: error:"), err
-    return err[0]
+_digest, _one_line = shot_digest, one_error_line
 
 
 def _command(*args, env=None, cwd=None):
@@ -138,7 +129,7 @@ def test_package_refuses_a_sublayer_cycle_and_a_folder_for_a_texture(shot_copy, 
     emitter.write_text(emitter.read_text().replace("pano_emission.exr", "dir.exr"))
     assert main(["package", str(shot_copy)]) == 1
     line = _one_line(capsys)
-    assert "dir.exr, which is a folder, not a file" in line and not (shot_copy / "shot.usdz").exists(), line
+    assert "dir.exr (named in emitter.usda) is a folder" in line and not (shot_copy / "shot.usdz").exists(), line
 
 
 def test_a_broken_usd_plugin_path_is_blamed_not_the_shot(shot_copy, tmp_path):
@@ -149,3 +140,86 @@ def test_a_broken_usd_plugin_path_is_blamed_not_the_shot(shot_copy, tmp_path):
     line = done.stderr.strip().splitlines()[-1]
     assert "USD cannot load its plugins" in line and "PXR_PLUGINPATH_NAME" in line, line
     assert "re-create the shot" not in line
+
+
+def test_a_fifo_named_outside_the_shot_is_refused_not_composed(shot_copy, tmp_path):
+    """A sublayer, or an object's reference, naming a FIFO outside the shot: USD would block opening
+    it; every layer a layer names is checked first (without composing)."""
+    fifo = tmp_path / "elsewhere.usda"
+    os.mkfifo(fifo)
+    root = shot_copy / "shot.usda"
+    root.write_text(root.read_text().replace("subLayers = [", f"subLayers = [\n        @{fifo}@,", 1))
+    for command in ("render", "package"):
+        done = _command(command, shot_copy)
+        assert done.returncode == 1 and "elsewhere.usda (named in shot.usda) is a FIFO" in done.stderr.strip().splitlines()[-1], done.stderr
+    ball = tmp_path / "ball.usda"
+    ball.write_text(f'#usda 1.0\n(\n    defaultPrim = "Ball"\n)\ndef Sphere "Ball" (\n    references = @{fifo}@\n)\n{{\n}}\n')
+    done = _command("run", ROOT / "samples" / "classroom.jpg", "--fov", "90", "--camera-height", "1.2", "--quality",
+                    "draft", "--object", ball, "--at", "0,0,2", "--out", tmp_path / "new_shot")
+    assert done.returncode == 1 and "elsewhere.usda (named in ball.usda) is a FIFO" in done.stderr, done.stderr
+
+
+def test_a_fifo_on_the_usd_plugin_path_is_refused(shot_copy, tmp_path):
+    fifo = tmp_path / "plugInfo.json"
+    os.mkfifo(fifo)
+    done = _command("status", shot_copy, env={"PXR_PLUGINPATH_NAME": str(fifo)})
+    assert done.returncode == 1 and "PXR_PLUGINPATH_NAME names" in done.stderr and "FIFO" in done.stderr
+
+
+def test_a_plugin_whose_schema_fails_to_register_is_blamed_not_the_shot(shot_copy, tmp_path):
+    (tmp_path / "plugins").mkdir()
+    (tmp_path / "plugins" / "plugInfo.json").write_text(
+        '{"Plugins": [{"Type": "python", "Name": "nonexist", "Info": {"Types": {"Foo": {"bases": ["UsdTyped"]}}},'
+        ' "LibraryPath": "", "ResourcePath": ".", "Root": "."}]}')
+    done = _command("render", shot_copy, "--force", env={"PXR_PLUGINPATH_NAME": str(tmp_path / "plugins")})
+    if done.returncode == 0:
+        pytest.skip("this USD build registers the broken schema without an error")
+    line = done.stderr.strip().splitlines()[-1]
+    assert "USD cannot load its plugins" in line and "internal error" not in line, line
+
+
+@pytest.mark.parametrize("edit, expected", [
+    ("string", "focalLength is authored as a string (in camera.usda), not a number"),
+    ("inactive", "the camera /World/Camera is deactivated (active = false, in shot.usda)"),
+])
+def test_a_camera_usd_would_silently_replace_is_refused(shot_copy, capsys, edit, expected):
+    from pxr import Usd
+
+    if edit == "string":
+        layer = shot_copy / "layers" / "camera.usda"
+        text = layer.read_text()
+        line = next(row for row in text.splitlines() if "float focalLength" in row)
+        layer.write_text(text.replace(line, '        string focalLength = "a string"'))
+    else:
+        stage = Usd.Stage.Open(str(shot_copy / "shot.usda"))
+        stage.GetPrimAtPath("/World/Camera").SetActive(False)
+        stage.GetRootLayer().Save()
+    assert main(["render", str(shot_copy), "--force"]) == 1
+    assert expected in _one_line(capsys)
+
+
+def test_comp_refuses_a_render_at_another_aspect_than_the_plate(shot_copy, capsys):
+    from pxr import Gf, Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(shot_copy / "layers" / "render.usda"))
+    layer.GetAttributeAtPath("/Render/Settings.resolution").default = Gf.Vec2i(48, 48)
+    layer.Save()
+    assert main(["render", str(shot_copy), "--quiet"]) == 0  # the shot's own draft spp, at 48 x 48
+    capsys.readouterr()
+    assert main(["comp", str(shot_copy)]) == 1
+    line = _one_line(capsys)
+    assert "the render 48x48 (aspect 1)" in line and "must keep the plate's aspect" in line, line
+    assert not (shot_copy / "comp").exists()
+
+
+def test_package_takes_a_shot_not_one_of_its_layers(shot_copy, capsys):
+    assert main(["package", str(shot_copy / "layers" / "camera.usda")]) == 1
+    assert "no shot at" in _one_line(capsys) and not (shot_copy / "layers" / "shot.usdz").exists()
+
+
+def test_a_fifo_config_is_said_as_one(tmp_path, photo_file, capsys):
+    fifo = tmp_path / "studio.toml"
+    os.mkfifo(fifo)
+    assert main(["run", str(photo_file), "--camera-height", "1.5", "--config", str(fifo), "--out",
+                 str(tmp_path / "s")]) == 1
+    assert "config file" in (line := _one_line(capsys)) and "is a FIFO" in line, line

@@ -4,24 +4,14 @@ nothing written; or, where the request is honoured otherwise, a note."""
 
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 import pytest
+from helpers import one_error_line, shot_digest
 
 from depthlight_usd.console.main import main
 from depthlight_usd.core import image_io
 
-
-def _digest(folder):
-    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file() and ".depthlight" not in p.parts}
-
-
-def _one_line(capsys):
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("depthlight: error:"), err
-    return err[0]
+_digest, _one_line = shot_digest, one_error_line
 
 
 @pytest.mark.parametrize("tamper, expected", [
@@ -336,6 +326,7 @@ def test_a_dcc_edit_of_shot_usda_is_rendered_and_kept(shot_copy, capsys):
     assert main(["render", str(shot_copy), "--width", "40", "--spp", "1"]) == 0
     out = capsys.readouterr().out
     assert "shot.usda was edited by hand: its opinions kept (prims /World)" in out, out
+    assert out.index("[     shot]") < out.index("[   render]")  # recorded first: the render reads what it kept
     stage = Usd.Stage.Open(str(shot_copy / "shot.usda"))
     assert UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).GetFocalLengthAttr().Get() == pytest.approx(0.5)
     assert stage.GetPrimAtPath("/World/Extra") and stage.GetPrimAtPath("/World/DepthLight/Emitter")

@@ -52,6 +52,11 @@ def composite_shot(shot_dir, params, aovs_rel: str, frame=None) -> tuple:
     camera = describe_camera(stage, layout.CAMERA_PATH, (width, height), frame)
     if camera.plate is None:
         raise InvalidParameterError("the camera has no depthlight:plate; re-run 'depthlight stage camera'")
+    plate_w, plate_h = image_io.image_size(camera.plate)
+    if abs(height * plate_w / plate_h - width) > 1.0:  # resized to the render's size, the plate would be stretched
+        raise RenderError(f"the plate is {plate_w}x{plate_h} (aspect {plate_w / plate_h:.4g}), the render {width}x{height} "
+                          f"(aspect {width / height:.4g}): /Render/Settings resolution must keep the plate's aspect; "
+                          f"fix it in layers/render.usda (or 'depthlight stage shot --force-overwrite') and render again")
     plate = plate_acescg(camera.plate, width, height)
     return composite(aovs, plate, bleeding=bool(_options(params).get("bleeding", False))), plate
 

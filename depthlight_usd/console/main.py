@@ -457,6 +457,9 @@ def _cmd_comp(args) -> int:
     from depthlight_usd.pipeline import run_stage
 
     shot = _shot_dir(args.shot)
+    from depthlight_usd.core.files import require_regular_file
+
+    require_regular_file(shot / "render" / "aovs.exr", "render AOVs")  # a FIFO there: said as one, not as missing
     if not (shot / "render" / "aovs.exr").is_file():
         return _fail(f"{shot} has no render/aovs.exr; run 'depthlight render {shot}' first")
     options = {} if args.bleeding is None else {"bleeding": bool(args.bleeding)}  # absent: the shot's recorded choice
@@ -898,6 +901,7 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     try:
+        _check_plugin_path()
         with logging_to_stdout(args.log_level):
             return handlers[args.command](args)
     except DepthLightError as exc:
@@ -917,6 +921,23 @@ def main(argv=None) -> int:
             traceback.print_exc(file=sys.stderr)  # the logging handler is gone by now: straight to stderr
         return _fail(f"internal error {type(exc).__name__}: {' '.join(str(exc).split())[:300]} (a bug: please "
                      f"report it with the command line; --log-level debug shows the traceback)")
+
+
+def _check_plugin_path() -> None:
+    """``PXR_PLUGINPATH_NAME`` entries (folders holding a ``plugInfo.json``, or
+    that file) that are FIFOs or devices would block USD's plugin scan, with
+    the GIL held, at the first USD call: refused in one line first."""
+    import os
+
+    from depthlight_usd.core.files import special_kind
+    from depthlight_usd.errors import InputFileError
+
+    for entry in filter(None, os.environ.get("PXR_PLUGINPATH_NAME", "").split(os.pathsep)):
+        for path in (Path(entry), Path(entry) / "plugInfo.json"):
+            kind = special_kind(path)
+            if kind is not None and kind != "a folder":
+                raise InputFileError(f"PXR_PLUGINPATH_NAME names {path}, which is {kind}, not a plugInfo.json: take "
+                                     f"it out of the variable")
 
 
 def _caches_without_home() -> None:

@@ -26,6 +26,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from depthlight_usd.core.files import require_regular_file
 from depthlight_usd.core.layout import ALL_STAGES
 from depthlight_usd.errors import InputFileError, InvalidParameterError
 
@@ -46,6 +47,7 @@ class Config:
 def load_config(path) -> Config:
     """Read and check a config file (module docstring)."""
     path = Path(path).expanduser()
+    require_regular_file(path, "config file")
     if not path.is_file():
         raise InputFileError(f"config file not found: {path} (give --config PATH to a .toml file)")
     try:

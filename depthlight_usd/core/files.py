@@ -40,7 +40,8 @@ def require_regular_file(path, what: str = "file") -> Path:
     device or folder."""
     kind = special_kind(path)
     if kind is not None:
-        raise InputFileError(f"{what} {path} is {kind}, not a regular file: give a file (a copy of what it streams)")
+        fix = "give a file" if kind == "a folder" else "give a file (a copy of what it streams)"
+        raise InputFileError(f"{what} {path} is {kind}, not a regular file: {fix}")
     return Path(path)
 
 
@@ -92,5 +93,5 @@ def check_shot_files(shot_dir) -> None:
             path = Path(root) / name
             kind = special_kind(path)
             if kind is not None and kind != "a folder":
-                raise InputFileError(f"{path} is {kind}, not a regular file: a shot holds files only; remove it and "
-                                     f"re-run the stage that writes it")
+                raise InputFileError(f"{path} is {kind}, not a regular file: a shot holds files only; remove it (and "
+                                     f"re-run the stage that writes it, if one does: see 'depthlight status')")

@@ -47,6 +47,7 @@ class _State:
         self.committed = False
         self.groups: set = set()
         self.scratch: set = set()
+        self.locks: set = set()
         self.critical = 0
         self.pending: int | None = None
         self.stderr_fd = 2  # a copy of the process's stderr, made at install: fd 2 may point elsewhere a moment
@@ -109,6 +110,11 @@ def _finish(signum: int, written: bool) -> None:
     kill_groups()
     for folder in list(_STATE.scratch):  # os._exit runs no context manager's cleanup
         shutil.rmtree(folder, ignore_errors=True)
+    for lock in list(_STATE.locks):  # still held (the flock goes with the process): as ShotLock's exit removes it
+        try:
+            os.unlink(lock)
+        except OSError:
+            pass
     if _STATE.work is not None:
         shutil.rmtree(_STATE.work, ignore_errors=True)
     if written or _STATE.committed:
@@ -172,6 +178,13 @@ def temporary_folder(prefix: str = "depthlight-"):
         finally:
             with _STATE.lock:
                 _STATE.scratch.discard(folder)
+
+
+def held_lock(path: Path | None, held: bool) -> None:
+    """A writer's lock file this process holds (``held``) or let go: an
+    interrupt removes the held ones, as their holder would."""
+    with _STATE.lock:
+        (_STATE.locks.add if held else _STATE.locks.discard)(Path(path))
 
 
 def kill_groups() -> None:

@@ -17,6 +17,7 @@ import os
 from pathlib import Path
 from typing import Callable
 
+from depthlight_usd.core import interrupts
 from depthlight_usd.errors import OutputPathError
 
 
@@ -69,6 +70,7 @@ class ShotLock:
             self._close()  # the holder removed this file as it let go: lock the one at the path now
         os.ftruncate(self.fd, 0)
         os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
+        interrupts.held_lock(path, True)
         return self
 
     def _still_at(self, path: Path) -> bool:
@@ -92,6 +94,7 @@ class ShotLock:
             self.fd = None
 
     def __exit__(self, *exc) -> None:
+        interrupts.held_lock(lock_path(self.out), False)
         try:
             os.unlink(lock_path(self.out))  # still held: no one else has this file locked
         except OSError:

@@ -127,7 +127,8 @@ def carry_over_edits(edited, layer) -> str:
                                    f"sublayers {', '.join(extra)}" if extra else ""]))
     if not kept:
         return "shot.usda was edited by hand only in what DepthLight authors there (stage metadata, records): written anew"
-    return f"shot.usda was edited by hand: its opinions kept ({kept}); pass --force-overwrite to drop them"
+    return (f"shot.usda was edited by hand: its opinions kept ({kept}); 'depthlight stage shot SHOT "
+            f"--force-overwrite' drops them")
 
 
 

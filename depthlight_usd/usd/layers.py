@@ -15,12 +15,56 @@ def plugin_problem(error_text: str) -> str | None:
     and the shot is not to blame), else None."""
     import os
 
-    lines = [line.strip() for line in str(error_text).splitlines() if "Plugin info file" in line]
+    marks = ("Plugin info file", "Registration failed for schema type", "Failed to load plugin")
+    lines = [line.strip() for line in str(error_text).splitlines() if any(m in line for m in marks)]
     if not lines:
         return None
-    said = lines[0].split(" : ", 1)[-1].strip("'").strip()
-    return (f"USD cannot load its plugins: {said}; fix that file or take it out of PXR_PLUGINPATH_NAME "
-            f"(now {os.environ.get('PXR_PLUGINPATH_NAME', '')!r}); the shot is not the problem")
+    said = " ".join(lines[0].split(" : ", 1)[-1].strip("'").split())[:300]
+    where = os.environ.get("PXR_PLUGINPATH_NAME")
+    fix = (f"fix the plugin it names or take it out of PXR_PLUGINPATH_NAME (now {where!r})" if where else
+           "the USD install is damaged: reinstall usd-core")
+    return f"USD cannot load its plugins: {said}; {fix}; the shot is not the problem"
+
+
+#: layers :func:`check_layer_files` follows at most (a shot has about 10; an asset library more)
+MAX_LAYER_FILES = 2000
+
+
+def check_layer_files(usd_path: Path) -> None:
+    """Every file the layer at ``usd_path`` names, through its sublayers,
+    references and payloads (``UsdUtils.ExtractExternalReferences``, which
+    reads one layer without composing any other), is a regular file where it
+    exists: a FIFO or device there would block USD's ``open()`` with the GIL
+    held, so no interrupt could end the process. Raises InputFileError in one
+    line naming it."""
+    import os
+
+    from pxr import Tf, UsdUtils
+
+    from depthlight_usd.core.files import require_regular_file, special_kind
+    from depthlight_usd.errors import InputFileError
+
+    require_regular_file(usd_path, "USD file")
+    todo, seen = [(Path(usd_path).absolute(), None)], set()
+    while todo and len(seen) < MAX_LAYER_FILES:
+        path, named_in = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        kind = special_kind(path)
+        if kind is not None:
+            raise InputFileError(f"{path} (named in {named_in}) is {kind}, not a regular file: point the layer at a "
+                                 f"file, or re-run the stage that writes it")
+        if not path.is_file() or path.suffix.lower() not in (".usd", ".usda", ".usdc"):
+            continue
+        try:
+            with native_stderr_silenced():
+                sublayers, references, payloads = UsdUtils.ExtractExternalReferences(str(path))
+        except Tf.ErrorException:
+            continue  # unreadable: composing it says so in one line
+        for asset in [*sublayers, *references, *payloads]:
+            if asset and "://" not in asset and not asset.startswith("@"):
+                todo.append((Path(os.path.normpath(path.parent / asset)), path.name))
 
 
 def composition_problem(usd_path: Path) -> str | None:
@@ -29,6 +73,7 @@ def composition_problem(usd_path: Path) -> str | None:
     or None when it composes cleanly."""
     from pxr import Tf, Usd
 
+    check_layer_files(usd_path)
     with native_stderr_silenced():
         try:
             stage = Usd.Stage.Open(str(usd_path))

@@ -33,8 +33,8 @@ def shot_usda(shot) -> Path:
     path = absolute_path(shot)
     check_path_name(path, "shot")
     path = path / layout.SHOT if path.is_dir() else path
-    if path.suffix != ".usda" or not path.is_file():
-        raise ShotStateError(f"no shot at {shot}: give a shot folder made by 'depthlight run' (or its shot.usda)")
+    if path.name != layout.SHOT or not path.is_file():  # layers/camera.usda has a camera but is no shot
+        raise ShotStateError(f"no shot at {shot}: give a shot folder made by 'depthlight run' (or its {layout.SHOT})")
     return path
 
 

@@ -211,10 +211,11 @@ def shot_dependencies(shot_path, shot_dir, *, with_root: bool = False) -> list:
     from pxr import Tf, UsdUtils
 
     from depthlight_usd.core.stderr import native_stderr_silenced
-    from depthlight_usd.usd.layers import composition_problem
+    from depthlight_usd.usd.layers import check_layer_files, composition_problem
 
     shot_dir = Path(shot_dir).resolve()
     root = Path(shot_path).resolve()
+    check_layer_files(root)  # a FIFO named outside the shot would block the walk below
     try:
         with native_stderr_silenced():  # USD's warning for each layer it cannot open: said below, in one line
             layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(str(shot_path))
@@ -229,6 +230,14 @@ def shot_dependencies(shot_path, shot_dir, *, with_root: bool = False) -> list:
         path = path.resolve()
         out.append(str(path.relative_to(shot_dir)) if path.is_relative_to(shot_dir) else str(path))
     return out
+
+
+def _active_in(prim) -> str:
+    """The file name of the strongest layer that authors ``prim``'s ``active``."""
+    for spec in prim.GetPrimStack():
+        if spec.HasInfo("active"):
+            return Path(spec.layer.identifier).name
+    return "?"
 
 
 def authored_in(attr) -> str:
@@ -324,7 +333,16 @@ def describe_camera(stage, camera_path: str, resolution, frame=None) -> Camera:
                if camera_path == CAMERA_PATH else
                f"point /Render/Settings' camera relationship at the camera ({CAMERA_PATH})")
         raise RenderError(f"the shot has {what} at {camera_path}, where its camera should be; {fix}")
+    if not prim.IsActive():
+        raise RenderError(f"the camera {camera_path} is deactivated (active = false, in {_active_in(prim)}); "
+                          f"activate it there")
     camera = UsdGeom.Camera(prim)
+    for attr in (camera.GetFocalLengthAttr(), camera.GetHorizontalApertureAttr()):
+        for spec in attr.GetPropertyStack():  # a `string focalLength`: USD skips it and falls back to 50 mm
+            if str(spec.typeName) not in ("float", "double", "half"):
+                raise RenderError(f"camera {camera_path} {attr.GetName()} is authored as a {spec.typeName} (in "
+                                  f"{Path(spec.layer.identifier).name}), not a number; fix it in that layer or re-run "
+                                  f"'depthlight stage camera --force-overwrite'")
     gf_cam = camera.GetCamera(time_code(frame))
     h_ap, v_ap, focal = gf_cam.horizontalAperture, gf_cam.verticalAperture, gf_cam.focalLength
     near, far = gf_cam.clippingRange.min, gf_cam.clippingRange.max
