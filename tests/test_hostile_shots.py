@@ -337,3 +337,23 @@ def test_a_dcc_edit_of_shot_usda_is_rendered_and_kept(shot_copy, capsys):
     assert abs(np.array(header.getattribute("worldToNDC")).reshape(4, 4)[0, 0]) == pytest.approx(2 * 0.5 / 0.36, rel=1e-3)
     rows = {row["stage"]: row["state"] for row in shot_status(shot_copy)["stages"]}
     assert rows["render"] == "ok" and rows["shot"] == "ok"
+
+
+def test_render_usda_holds_the_recorded_render_options_and_an_overridden_edit_is_said(shot_copy, capsys):
+    """render.usda says what renders: the shot stage writes the shot's render options (here --spp 2,
+    --width 40) there; an edit of depthlight:spp that those options override is said, not ignored."""
+    from pxr import Sdf, Usd, UsdRender
+
+    assert main(["render", str(shot_copy), "--spp", "2", "--width", "40", "--quiet"]) == 0
+    stage = Usd.Stage.Open(str(shot_copy / "shot.usda"))
+    settings = UsdRender.Settings(stage.GetPrimAtPath("/Render/Settings"))
+    assert settings.GetPrim().GetAttribute("depthlight:spp").Get() == 2
+    assert tuple(settings.GetResolutionAttr().Get())[0] == 40
+    layer = Sdf.Layer.FindOrOpen(str(shot_copy / "layers" / "render.usda"))
+    layer.Reload(force=True)
+    layer.GetAttributeAtPath("/Render/Settings.depthlight:spp").default = 64
+    layer.Save()
+    capsys.readouterr()
+    assert main(["render", str(shot_copy)]) == 0
+    out = capsys.readouterr().out
+    assert "/Render/Settings spp = 64 (in render.usda) is overridden by the shot's render option 2 (--spp" in out, out

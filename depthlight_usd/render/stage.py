@@ -137,7 +137,14 @@ def render_settings(params, shot) -> dict:
     else:
         width = int(options.get("width_px", preset.render_width_px))
         resolution = (width, max(1, round(width / shot_aspect(shot))))
-    return {"quality": preset.name, "spp": spp, "max_depth": max_depth, "resolution": tuple(resolution)}
+    notes = []  # an authored value the shot's render options (flags given now or recorded before) override: said
+    for key, value, flag in (("spp", spp, "--spp"), ("max_depth", max_depth, "--max-depth")):
+        raw = authored_render_settings(shot).get(key)
+        if raw is not None and key in overridden and raw[0] != value:
+            notes.append(f"/Render/Settings {key} = {raw[0]} (in {raw[1]}) is overridden by the shot's render option "
+                         f"{value} ({flag}, given now or by an earlier command); give {flag} to change it")
+    return {"quality": preset.name, "spp": spp, "max_depth": max_depth, "resolution": tuple(resolution),
+            "notes": notes}
 
 
 def _inputs(params, shot_dir):
@@ -203,7 +210,7 @@ def _compute(ctx):
     seconds = ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items() if k != "total")
     return [f"{w}x{h}, {settings['spp']} spp, depth {settings['max_depth']}, {variant}, {result.sampling} light sampling, "
             f"{result.sampler} pixel samples, "
-            f"{crop}", seconds, *result.notes]
+            f"{crop}", seconds, *settings["notes"], *result.notes]
 
 
 SPEC = StageSpec(

@@ -18,13 +18,15 @@ docs/conventions.md (``objects.R/G/B/A``, ``shadow.R/G/B``, ``catcher.R/G/B``,
 from __future__ import annotations
 
 from depthlight_usd.core import image_io, layout
+from depthlight_usd.core.presets import get_preset
 from depthlight_usd.errors import ShotStateError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.usd.authoring import set_frame_range
 from depthlight_usd.usd.layers import composition_problem
 
 
-def author_render_settings(stage, resolution, preset, product_path: str = layout.AOVS):
+def author_render_settings(stage, resolution, preset, product_path: str = layout.AOVS, *, spp: int | None = None,
+                           max_depth: int | None = None):
     from pxr import Gf, Sdf, UsdGeom, UsdRender
 
     for scope in ("/Render", "/Render/Products", "/Render/Vars"):
@@ -34,8 +36,10 @@ def author_render_settings(stage, resolution, preset, product_path: str = layout
     settings.CreateResolutionAttr(Gf.Vec2i(*resolution))
     settings.CreatePixelAspectRatioAttr(1.0)
     settings.GetPrim().CreateAttribute("depthlight:quality", Sdf.ValueTypeNames.Token, custom=True).Set(preset.name)
-    settings.GetPrim().CreateAttribute("depthlight:spp", Sdf.ValueTypeNames.Int, custom=True).Set(preset.spp)
-    settings.GetPrim().CreateAttribute("depthlight:maxDepth", Sdf.ValueTypeNames.Int, custom=True).Set(preset.max_depth)
+    settings.GetPrim().CreateAttribute("depthlight:spp", Sdf.ValueTypeNames.Int, custom=True).Set(
+        int(spp or preset.spp))
+    settings.GetPrim().CreateAttribute("depthlight:maxDepth", Sdf.ValueTypeNames.Int, custom=True).Set(
+        int(max_depth or preset.max_depth))
     product = UsdRender.Product.Define(stage, "/Render/Products/AOVs")
     product.CreateProductNameAttr(product_path)
     product.CreateProductTypeAttr("raster")
@@ -74,11 +78,15 @@ def _compute(ctx):
             writer = ctx.writers.get(rel, "that made it")
             raise ShotStateError(f"{ctx.path(rel)} cannot be read ({problem}); nothing was changed: run 'depthlight "
                                  f"stage {writer} {ctx.shot_dir} --force-overwrite' to write it again")
-    preset = ctx.preset
+    # what the render will use: the shot's recorded render options over their preset (render.usda tells the truth)
+    options = ctx.params.stage_options("render")
+    preset = get_preset(options.get("quality", ctx.params.quality))
+    spp, max_depth = int(options.get("spp", preset.spp)), int(options.get("max_depth", preset.max_depth))
+    width_px = int(options.get("width_px", preset.render_width_px))
     width, height = image_io.image_size(ctx.path(ctx.params.plate_relpath))
-    resolution = (preset.render_width_px, max(1, round(preset.render_width_px * height / width)))
+    resolution = (width_px, max(1, round(width_px * height / width)))
     render = ctx.new_layer(layout.RENDER_LAYER)
-    author_render_settings(render, resolution, preset)
+    author_render_settings(render, resolution, preset, spp=spp, max_depth=max_depth)
     render.GetRootLayer().Save()
 
     edited = _read_edited_root(ctx) if layout.SHOT in ctx.edited else None
@@ -94,7 +102,7 @@ def _compute(ctx):
     layer.customLayerData = data
     notes = [] if edited is None else [carry_over_edits(edited, layer)]
     layer.Save()
-    return [f"render settings {resolution[0]}x{resolution[1]}, {preset.spp} spp ({preset.name})", *notes]
+    return [f"render settings {resolution[0]}x{resolution[1]}, {spp} spp ({preset.name})", *notes]
 
 
 def _read_edited_root(ctx):
