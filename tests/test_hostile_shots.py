@@ -340,15 +340,15 @@ def test_a_dcc_edit_of_shot_usda_is_rendered_and_kept(shot_copy, capsys):
 
 
 def test_render_usda_holds_the_recorded_render_options_and_an_overridden_edit_is_said(shot_copy, capsys):
-    """render.usda says what renders: the shot stage writes the shot's render options (here --spp 2,
-    --width 40) there; an edit of depthlight:spp that those options override is said, not ignored."""
+    """render.usda says what renders: the shot stage writes the shot's render options (here --spp 2)
+    there; an edit of depthlight:spp that those options override is said, not ignored."""
     from pxr import Sdf, Usd, UsdRender
 
     assert main(["render", str(shot_copy), "--spp", "2", "--width", "40", "--quiet"]) == 0
     stage = Usd.Stage.Open(str(shot_copy / "shot.usda"))
     settings = UsdRender.Settings(stage.GetPrimAtPath("/Render/Settings"))
     assert settings.GetPrim().GetAttribute("depthlight:spp").Get() == 2
-    assert tuple(settings.GetResolutionAttr().Get())[0] == 40
+    assert tuple(settings.GetResolutionAttr().Get()) == (480, 320)  # the preset's width: its aspect is exact
     layer = Sdf.Layer.FindOrOpen(str(shot_copy / "layers" / "render.usda"))
     layer.Reload(force=True)
     layer.GetAttributeAtPath("/Render/Settings.depthlight:spp").default = 64

@@ -78,11 +78,12 @@ def _compute(ctx):
             writer = ctx.writers.get(rel, "that made it")
             raise ShotStateError(f"{ctx.path(rel)} cannot be read ({problem}); nothing was changed: run 'depthlight "
                                  f"stage {writer} {ctx.shot_dir} --force-overwrite' to write it again")
-    # what the render will use: the shot's recorded render options over their preset (render.usda tells the truth)
+    # what the render will use: the shot's recorded render options over their preset (render.usda tells the
+    # truth); the resolution at the preset's width, whose aspect a --width keeps (a 64 px one, rounded, would not)
     options = ctx.params.stage_options("render")
     preset = get_preset(options.get("quality", ctx.params.quality))
     spp, max_depth = int(options.get("spp", preset.spp)), int(options.get("max_depth", preset.max_depth))
-    width_px = int(options.get("width_px", preset.render_width_px))
+    width_px = preset.render_width_px
     width, height = image_io.image_size(ctx.path(ctx.params.plate_relpath))
     resolution = (width_px, max(1, round(width_px * height / width)))
     render = ctx.new_layer(layout.RENDER_LAYER)
