@@ -49,7 +49,7 @@ def read_image(path, *, what: str = "image") -> np.ndarray:
     if not path.exists():
         raise InputFileError(f"{what} not found: {path} (check the path)")
     if path.is_dir():
-        raise InputFileError(f"{what} is a folder, not an image file: {path}")
+        raise InputFileError(f"{what} is a folder, not an image file: {path} (give the image file itself)")
     require_regular_file(path, what)
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(path))
