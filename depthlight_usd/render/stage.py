@@ -90,8 +90,8 @@ def pack_aovs(aovs: dict) -> np.ndarray:
                            for name in layout.AOV_CHANNELS], axis=-1)
 
 
-def _checked_authored(shot, overridden) -> dict:
-    """The shot's ``/Render/Settings`` values, each in the range a flag
+def _checked_authored(raw: dict, overridden) -> dict:
+    """The shot's ``/Render/Settings`` values (``raw``: :func:`authored_render_settings`), each in the range a flag
     would be (a hand edit in usdview or Houdini is read, not trusted), but
     those in ``overridden`` (a flag or ``--quality`` replaces them): one
     line naming the attribute, the layer that authors it and the fix. The
@@ -100,7 +100,7 @@ def _checked_authored(shot, overridden) -> dict:
     names = {"resolution": ("resolution", "--width"), "spp": ("depthlight:spp", "--spp"),
              "max_depth": ("depthlight:maxDepth", "--max-depth")}
     out = {}
-    for key, authored in authored_render_settings(shot).items():
+    for key, authored in raw.items():
         if key == "camera" or key in overridden:
             continue
         value, layer = authored
@@ -123,13 +123,15 @@ def render_settings(params, shot) -> dict:
     """spp, max_depth and resolution this render uses: the options (a
     ``quality`` option: that preset's), else what the shot's
     ``/Render/Settings`` authors (``resolution``, ``depthlight:spp``,
-    ``depthlight:maxDepth``: the shot stage writes the run's preset there,
-    a DCC user may change them), else the shot's preset. A width option
+    ``depthlight:maxDepth``: the shot stage writes the run's preset and the
+    shot's render options there, a DCC user may change them), else the
+    shot's preset. A width option
     or a preset keeps the authored aspect (else the camera apertures')."""
     options = render_options(params)
     preset = get_preset(options.get("quality", params.quality))
     overridden = {"spp", "max_depth"} if "quality" in options else {k for k in ("spp", "max_depth") if k in options}
-    authored = _checked_authored(shot, overridden)
+    raw = authored_render_settings(shot)
+    authored = _checked_authored(raw, overridden)
     spp = int(options.get("spp", authored.get("spp", preset.spp)))
     max_depth = int(options.get("max_depth", authored.get("max_depth", preset.max_depth)))  # options: checked
     if "width_px" not in options and "quality" not in options and "resolution" in authored:
@@ -139,9 +141,8 @@ def render_settings(params, shot) -> dict:
         resolution = (width, max(1, round(width / shot_aspect(shot))))
     notes = []  # an authored value the shot's render options (flags given now or recorded before) override: said
     for key, value, flag in (("spp", spp, "--spp"), ("max_depth", max_depth, "--max-depth")):
-        raw = authored_render_settings(shot).get(key)
-        if raw is not None and key in overridden and raw[0] != value:
-            notes.append(f"/Render/Settings {key} = {raw[0]} (in {raw[1]}) is overridden by the shot's render option "
+        if key in raw and key in overridden and raw[key][0] != value:
+            notes.append(f"/Render/Settings {key} = {raw[key][0]} (in {raw[key][1]}) is overridden by the shot's render option "
                          f"{value} ({flag}, given now or by an earlier command); give {flag} to change it")
     return {"quality": preset.name, "spp": spp, "max_depth": max_depth, "resolution": tuple(resolution),
             "notes": notes}
