@@ -12,7 +12,7 @@ from depthlight_usd.bench.rooms import box_room_distance
 from depthlight_usd.core import conventions
 from depthlight_usd.core.colour import rec709_to_acescg, srgb_decode
 from depthlight_usd.lightfit import clusters
-from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean
+from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean, latlong_block_mean_where
 from depthlight_usd.render.variant import choose_variant
 from depthlight_usd.stages import light
 from depthlight_usd.stages.hdr import inverse_tone_map
@@ -81,6 +81,42 @@ def test_block_mean_keeps_each_blocks_power():
     np.testing.assert_allclose(latlong_block_mean(pano[..., 0], 8), small[..., 0], rtol=1e-12)
     small_omega = np.broadcast_to(conventions.pixel_solid_angle_sr(8, 4), (4, 8))
     assert (small * small_omega[..., None]).sum() == pytest.approx((pano * omega[..., None]).sum(), rel=1e-12)
+
+
+def test_block_mean_of_a_masked_part_equals_the_whole_panoramas():
+    """``latlong_block_mean_where`` (the rows a cluster touches only) is the
+    block mean of the panorama zeroed outside the mask, to the last bit, for
+    float32 radiance, a mask of a few rows, one that wraps at the seam, and
+    none; and block means of float32 and bool inputs equal those of their
+    float64 copies."""
+    rng = np.random.default_rng(7)
+    pano = rng.uniform(0.0, 5.0, size=(32, 64, 3)).astype(np.float32)
+    empty = np.zeros((32, 64), bool)
+    few_rows = empty.copy()
+    few_rows[9:13, 20:30] = True
+    seam = empty.copy()
+    seam[20:22, :3] = seam[20:22, -2:] = True
+    for mask in (few_rows, seam, empty):
+        whole = latlong_block_mean(np.where(mask[..., None], pano, 0.0).astype(np.float64), 8)
+        assert np.array_equal(latlong_block_mean_where(pano, mask, 8), whole)
+    assert np.array_equal(latlong_block_mean(pano, 8), latlong_block_mean(pano.astype(np.float64), 8))
+    assert np.array_equal(latlong_block_mean(few_rows, 8), latlong_block_mean(few_rows.astype(np.float64), 8))
+
+
+def test_transport_is_the_same_on_one_thread_and_on_several(monkeypatch):
+    """The transport's receiver chunks run on a thread pool: each writes its
+    own rows, so the matrix does not depend on the thread count."""
+    from depthlight_usd.lightfit import transport
+
+    depth, h = _box(width=64)
+    room = RoomGeometry(depth, h)
+    idx = np.arange(0, depth.size, 7)   # 293 receivers: 10 chunks of 32, the last one short
+    points, normals = room.points_m.reshape(-1, 3)[idx], room.normals.reshape(-1, 3)[idx]
+    monkeypatch.setattr(transport, "cpu_threads", lambda: 1)
+    one = room.transport(points, normals)
+    monkeypatch.setattr(transport, "cpu_threads", lambda: 3)
+    assert np.array_equal(room.transport(points, normals), one)
+    assert room.transport(points[:0], normals[:0]).shape == (0, depth.size)
 
 
 @pytest.mark.skipif(choose_variant(log=lambda *_: None) != "llvm_ad_rgb", reason="needs llvm_ad_rgb")

@@ -32,9 +32,12 @@ mesh).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from depthlight_usd.core import conventions
+from depthlight_usd.core.cpus import cpu_threads
 from depthlight_usd.core.sampling import point_cloud
 
 #: floor on |n . d| in the texel-area formula: a wall seen at grazing angle
@@ -55,10 +58,36 @@ def latlong_block_mean(pano: np.ndarray, factor: int) -> np.ndarray:
     height, width = pano.shape[:2]
     if height % factor or width % factor:
         raise ValueError(f"panorama {width}x{height} is not divisible by {factor}")
-    row_weight = conventions.pixel_solid_angle_sr(width, height).reshape(height)
+    return _block_mean_rows(pano, factor, conventions.pixel_solid_angle_sr(width, height).reshape(height))
+
+
+def latlong_block_mean_where(pano: np.ndarray, mask: np.ndarray, factor: int) -> np.ndarray:
+    """:func:`latlong_block_mean` of ``pano`` where ``mask`` (``(H, W)``
+    bool), 0 elsewhere, computed on the rows of blocks that ``mask`` touches
+    only (a light cluster covers a few rows of the panorama: 18 clusters at
+    2048 x 1024 took 0.7 s on the whole panorama)."""
+    height, width = mask.shape
+    if height % factor or width % factor:
+        raise ValueError(f"panorama {width}x{height} is not divisible by {factor}")
+    out = np.zeros((height // factor, width // factor) + pano.shape[2:])
+    block_rows = np.flatnonzero(mask.reshape(height // factor, factor * width).any(axis=1))
+    if len(block_rows) == 0:
+        return out
+    rows = slice(block_rows[0] * factor, (block_rows[-1] + 1) * factor)
+    inside = mask[rows].reshape(mask[rows].shape + (1,) * (pano.ndim - 2))
+    part = np.where(inside, np.asarray(pano)[rows], 0.0)
+    row_weight = conventions.pixel_solid_angle_sr(width, height).reshape(height)[rows]
+    out[block_rows[0]:block_rows[-1] + 1] = _block_mean_rows(part, factor, row_weight)
+    return out
+
+
+def _block_mean_rows(pano: np.ndarray, factor: int, row_weight: np.ndarray) -> np.ndarray:
+    """The block means of :func:`latlong_block_mean` for rows of weights ``row_weight``."""
+    height, width = pano.shape[:2]
     extra = pano.shape[2:]
     trailing = (1,) * (1 + len(extra))
-    row_sums = pano.reshape(height, width // factor, factor, *extra).sum(axis=2)          # (H, W/f, ...)
+    # summed in float64 without a float64 copy of the whole panorama (bool masks and float32 radiance alike)
+    row_sums = np.asarray(pano).reshape(height, width // factor, factor, *extra).sum(axis=2, dtype=np.float64)
     blocks = (row_sums * row_weight.reshape(height, *trailing)).reshape(
         height // factor, factor, width // factor, *extra).sum(axis=1)
     block_weight = row_weight.reshape(height // factor, factor).sum(axis=1) * factor
@@ -151,7 +180,8 @@ class RoomGeometry:
         out = np.zeros((len(receivers_m), height * width), np.float32)
         pts_sq, pts_dot_nrm = (pts * pts).sum(axis=1), (pts * nrm).sum(axis=1)
         area32, disc32 = area.astype(np.float32), (area / np.pi).astype(np.float32)
-        for start in range(0, len(receivers_m), chunk):
+
+        def rows_of(start):
             p_i = receivers_m[start:start + chunk]
             n_i = receiver_normals[start:start + chunk]
             # r^2 = |p_t - p_i|^2, (p_t - p_i) . n_i and (p_t - p_i) . n_t as matrix products in float64
@@ -164,4 +194,9 @@ class RoomGeometry:
             g = along_i * along_t * area32 / (r2 * (r2 + disc32))
             vis = self.visible(p_i, pts[centres])
             out[start:start + chunk] = g * vis[:, block_of]
+
+        # chunks of receivers on every CPU: numpy's ufuncs release the GIL on arrays this size
+        starts = range(0, len(receivers_m), chunk)
+        with ThreadPoolExecutor(max_workers=min(cpu_threads(), len(starts)) or 1) as pool:
+            list(pool.map(rows_of, starts))
         return out

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from depthlight_usd.core.cpus import cpu_threads
 from depthlight_usd.errors import ModelError
 
 _SESSIONS: dict = {}
@@ -88,13 +89,6 @@ class Model:
 
 def _shape_text(shape) -> str:
     return "x".join(str(d) if isinstance(d, int) else "?" for d in shape)
-
-
-def cpu_threads() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def providers() -> list:

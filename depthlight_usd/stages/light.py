@@ -55,7 +55,7 @@ from depthlight_usd.errors import InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec
 from depthlight_usd.lightfit import clusters, solve
 from depthlight_usd.lightfit import sun as sunfit
-from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean
+from depthlight_usd.lightfit.transport import RoomGeometry, latlong_block_mean, latlong_block_mean_where
 
 METHODS = Registry("light", default="fit")
 #: fewer usable receivers than this (at 128 px; scaled by the work resolution's area) and the fit is skipped
@@ -469,7 +469,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     unseen_room = ~seen & ~seen_light & ~far
 
     def small(a):
-        return latlong_block_mean(np.asarray(a, np.float64), factor)
+        return latlong_block_mean(a, factor)
 
     geometry = RoomGeometry(small(depth_m), camera_height_m)
     min_receivers = max(16, int(MIN_RECEIVERS_AT_128 * (geometry.shape[1] / 128) ** 2))
@@ -477,7 +477,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     # minimum there (a 20-degree plate covers 36 texels of the 128 x 64 grid: 4 receivers were left)
     for receiver_factor in [factor] + _finer_factors(factor, width, height):
         def fine(a, f=receiver_factor):
-            return latlong_block_mean(np.asarray(a, np.float64), f)
+            return latlong_block_mean(a, f)
 
         grid = geometry if receiver_factor == factor else RoomGeometry(fine(depth_m), camera_height_m)
         ldr_fit, seen_fit = fine(pano_ldr_acescg), fine(seen) > 0.99
@@ -524,15 +524,15 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     seen_bg = small(recorded).reshape(-1, 3)
     # (name, kind, radiance (T, 3) at the fit grid at unit scale, full-resolution mask, flat level or None:
     # a cluster scales the estimate's radiance (its boost, where seen), a missing light is a flat radiance)
-    sources = [(name, kind, small(np.where(mask[..., None], boost if kind == "seen" else pano_hdr_acescg,
-                                           0.0)).reshape(-1, 3), mask, None)
+    sources = [(name, kind, latlong_block_mean_where(boost if kind == "seen" else pano_hdr_acescg, mask,
+                                                     factor).reshape(-1, 3), mask, None)
                for name, kind, mask in found]
     albedo_unseen = np.full((len(SURFACE_CLASSES), 3), solve.RHO_PRIOR)
     # a missing light's unit: a flat radiance over its region carrying the power of the whole estimate,
     # so its prior says "up to about half the room's light again" whatever its region's size
     power_today = sphere_mean_radiance(hdr_fit)
     for name, mask in clusters.missing_light_masks(seen | far):
-        unit = small(mask[..., None] * np.ones(3))
+        unit = np.repeat(small(mask)[..., None], 3, axis=-1)
         level = power_today / max(sphere_mean_radiance(unit), 1e-12)
         sources.append((f"missing-{name}", "missing", unit.reshape(-1, 3) * level, mask, level))
     region, region_names = clusters.albedo_regions(points, normals, observed)
@@ -619,8 +619,8 @@ def _unseen_full(unseen_small, unseen_fit, pano_hdr_acescg, unseen_full_mask, li
     smooth = _upsample(unseen_small.reshape(*shape, 3), unseen_fit.astype(np.float64), width, height)
     textured = unseen_full_mask & ~light_mask
     fill = np.where(textured[..., None], pano_hdr_acescg, 0.0)
-    fill_small = latlong_block_mean(fill.astype(np.float64), factor)
-    fill_mean = _upsample(fill_small, latlong_block_mean(textured.astype(np.float64), factor), width, height)
+    fill_small = latlong_block_mean(fill, factor)
+    fill_mean = _upsample(fill_small, latlong_block_mean(textured, factor), width, height)
     texture = np.clip(np.where(fill_mean > 1e-6, fill / np.maximum(fill_mean, 1e-6), 1.0), 0.25, 4.0)
     texture = np.where(textured[..., None], texture, 1.0)
     return np.where(unseen_full_mask[..., None], smooth * texture, 0.0)
