@@ -20,11 +20,19 @@ from typing import Callable
 import numpy as np
 
 from depthlight_usd.comp import stage as comp_stage
-from depthlight_usd.core import interrupts, layout, logs
+from depthlight_usd.core import arguments, interrupts, layout, logs
 from depthlight_usd.core.commit import WorkFolder, detach, needs_recovery, recover
 from depthlight_usd.core.conventions import camera_position_m
 from depthlight_usd.core.files import absolute_path, check_path_name, check_shot_files, require_regular_file
-from depthlight_usd.core.image_io import HDR_EXTENSIONS, channel_names, holds_radiance, image_orientation, image_size
+from depthlight_usd.core.image_io import (
+    DISPLAY,
+    HDR_EXTENSIONS,
+    channel_names,
+    display_views,
+    holds_radiance,
+    image_orientation,
+    image_size,
+)
 from depthlight_usd.core.layout import ALL_STAGES, ORDER, RENDER_ORDER
 from depthlight_usd.core.lock import ShotLock
 from depthlight_usd.core.params import ObjectSpec, ShotParams
@@ -48,6 +56,7 @@ from depthlight_usd.framework.stage import StageContext, stored_record
 from depthlight_usd.render import stage as render_stage
 from depthlight_usd.sequence.frames import is_pattern
 from depthlight_usd.stages import SPECS
+from depthlight_usd.stages import emitter as emitter_stage
 from depthlight_usd.usd.layers import composition_problem, input_digest, open_shot_layer
 
 #: every stage by name: the estimation stages, then the render delegate and the compositor
@@ -195,6 +204,9 @@ def validate(params: ShotParams) -> ShotParams:
             raise InvalidParameterError(f"--scale must be positive, got {obj.scale}")
         if not math.isfinite(obj.rotate_y_deg):
             raise InvalidParameterError(f"--rotate-y must be finite, got {obj.rotate_y_deg}")
+        if obj.name and not _is_prim_name(obj.name):
+            raise InvalidParameterError(f"object name {obj.name!r} is not a USD prim name (letters, digits and _, not "
+                                        f"starting with a digit), e.g. {_prim_name(obj.name)!r}")
         name = obj.name or _prim_name(opath.stem)
         if any(o.name == name for o in objects):
             name = f"{name}_{i + 1}"
@@ -284,6 +296,18 @@ def check_stage_options(params: ShotParams) -> None:
         spec.check_options(params, options)
         if stage_name == "render":  # its values too: a shot must not keep a render that can never run
             render_stage.check_render_options(options)
+        if stage_name == "emitter" and options.get("representation", "mesh") not in emitter_stage.REPRESENTATIONS:
+            raise InvalidParameterError(f"unknown emitter representation {options['representation']!r}; use one of "
+                                        f"{', '.join(emitter_stage.REPRESENTATIONS)}")
+        if stage_name == "comp" and "view" in options and options["view"] not in display_views():
+            raise InvalidParameterError(f"option comp.view {options['view']!r} is not a view of {DISPLAY!r}; "
+                                        f"choose one of {', '.join(display_views())}")
+
+
+def _is_prim_name(text: str) -> bool:
+    from pxr import Sdf
+
+    return isinstance(text, str) and Sdf.Path.IsValidIdentifier(text)
 
 
 def _prim_name(text: str) -> str:
@@ -436,7 +460,7 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
     if not force and previous is not None and previous.get("hash") == record["hash"] and outputs_exist:
         _note_outputs(shot_dir, spec, stage_name, only_missing=True)
         for rel in edited:
-            logs.LOGGER.warning(f"warning: {rel} was edited since the {stage_name} stage wrote it: kept (see "
+            logs.warn(log, f"warning: {rel} was edited since the {stage_name} stage wrote it: kept (see "
                                 f"'depthlight status')")
         return {"stage": stage_name, "skipped": True, "seconds": 0.0, "outputs": list(spec.outputs), "notes": []}
     blocking = [rel for rel in edited if rel not in spec.keeps_edits]
@@ -576,12 +600,12 @@ def _check_objects(shot_dir: Path, params: ShotParams, log: Callable) -> None:
                                         f"{MAX_OBJECT_SIZE_M:g} m{at_one}: give the --scale that makes it its real "
                                         f"size in metres")
         if lo[1] < -FLOOR_SLACK_M:
-            logs.LOGGER.warning(f"warning: {said} reaches {-lo[1]:.3g} m under the floor (lowest point y = "
+            logs.warn(log, f"warning: {said} reaches {-lo[1]:.3g} m under the floor (lowest point y = "
                                 f"{lo[1]:.3g} m); --at's y is where its base rests")
         pixels = _covered_pixels(lo, hi, camera_position_m(params.camera_height_m), params.fov_deg,
                                  params.tilt_deg, width_px, height_px)
         if pixels < 1.0:
-            logs.LOGGER.warning(f"warning: {said} covers {pixels:.2g} pixels of the {width_px}x{height_px} photo "
+            logs.warn(log, f"warning: {said} covers {pixels:.2g} pixels of the {width_px}x{height_px} photo "
                                 f"(bounds {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()} m): it is out of "
                                 f"view or too small to see; check --at and --scale")
 
@@ -639,6 +663,12 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
     ``{"shot": path, "stages": [summaries]}``.
     """
     from depthlight_usd.core.config import Config, load_config, merge_options
+    input_path, out, camera_height_m, fov_deg, tilt_deg, input_kind, quality, objects, methods, options, \
+        depth_file, config, frames, camera_track, frame_step, fps, reference_frame, log = _api_arguments(
+            input_path, out, camera_height_m, fov_deg, tilt_deg, input_kind, quality, objects, methods, options,
+            depth_file, config, frames, camera_track, frame_step, fps, reference_frame, log)
+    force, render, comp, wait, force_overwrite = (arguments.flag(v, n) for v, n in (
+        (force, "force"), (render, "render"), (comp, "comp"), (wait, "wait"), (force_overwrite, "force_overwrite")))
     cfg = load_config(config) if config else Config()
 
     def pick(value, key, default):
@@ -684,6 +714,27 @@ def run_shot(input_path, *, out, camera_height_m: float | None = None, fov_deg: 
         params = _keep_recorded_options(params, out, render=render, comp=comp)
         summaries = _pipeline(order, params, out, log, force_stages=False, force_overwrite=force_overwrite)
     return {"shot": out / SHOT_LAYER, "stages": summaries}
+
+
+def _api_arguments(input_path, out, camera_height_m, fov_deg, tilt_deg, input_kind, quality, objects, methods,
+                   options, depth_file, config, frames, camera_track, frame_step, fps, reference_frame, log) -> tuple:
+    """:func:`run_shot`'s keywords type-checked (:mod:`depthlight_usd.core.arguments`), in order."""
+    a = arguments
+    return (a.path(input_path, "input_path", "an image file or a frame pattern"),
+            a.path(out, "out", "a folder for the shot"),
+            a.optional_number(camera_height_m, "camera_height_m", "a number of metres"),
+            a.optional_number(fov_deg, "fov_deg", "a number of degrees"),
+            a.optional_number(tilt_deg, "tilt_deg", "a number of degrees"),
+            a.text(input_kind, "input_kind", "auto, photo, pano-ldr or pano-hdr"),
+            a.text(quality, "quality", "draft, preview or final"),
+            a.objects(objects), a.methods(methods), a.stage_options(options),
+            a.optional_path(depth_file, "depth_file", "a depth image"),
+            a.optional_path(config, "config", "a TOML file"),
+            a.text(frames, "frames", 'a frame range such as "1001-1096"'),
+            a.optional_path(camera_track, "camera_track", "a camera track file (USD, .chan, CSV)"),
+            a.whole(frame_step, "frame_step"), a.number(fps, "fps", "frames per second"),
+            None if reference_frame is None else a.whole(reference_frame, "reference_frame", "a frame number"),
+            a.log_callable(log, logs.info))
 
 
 def _note_orientation(params: ShotParams, log: Callable) -> None:
@@ -748,8 +799,15 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     as it is. They work on hard links to the shot's files (only what they
     write takes disk space).
     """
-    if stage_name not in STAGES:
+    if not isinstance(stage_name, str) or stage_name not in STAGES:
         raise InvalidParameterError(f"unknown stage {stage_name!r}; stages: {', '.join(ORDER + RENDER_ORDER)}")
+    shot_dir = arguments.path(shot_dir, "shot_dir", "a shot folder")
+    method = arguments.text(method, "method", "a method name")
+    options = arguments.plain(arguments.mapping(options, "options", f"{stage_name} option -> value"))
+    force, wait, force_overwrite = (arguments.flag(v, n) for v, n in (
+        (force, "force"), (wait, "wait"), (force_overwrite, "force_overwrite")))
+    log = arguments.log_callable(log, logs.info)
+    param_overrides = _checked_overrides(param_overrides)
     shot_dir, note = _resolve_out(shot_dir)
     if note:
         log(note)
@@ -761,6 +819,31 @@ def run_stage(stage_name: str, shot_dir, *, method: str | None = None, options: 
     with _user_errors(shot_dir), _shot_lock(shot_dir, log, wait):
         return _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_overwrite,
                                  param_overrides)
+
+
+#: the ShotParams fields ``run_stage`` takes as keyword overrides, and their checks
+#: (``methods``/``options`` are its own keywords; ``source`` and ``sequence`` belong to the shot)
+OVERRIDES = {
+    "input_path": lambda v: arguments.path(v, "input_path", "an image file"),
+    "camera_height_m": lambda v: arguments.number(v, "camera_height_m", "a number of metres"),
+    "fov_deg": lambda v: arguments.number(v, "fov_deg", "a number of degrees"),
+    "tilt_deg": lambda v: arguments.number(v, "tilt_deg", "a number of degrees"),
+    "input_kind": lambda v: arguments.text(v, "input_kind", "auto, photo, pano-ldr or pano-hdr") or "auto",
+    "quality": lambda v: arguments.text(v, "quality", "draft, preview or final") or DEFAULT_QUALITY,
+    "objects": arguments.objects,
+    "depth_file": lambda v: arguments.optional_path(v, "depth_file", "a depth image"),
+}
+
+
+def _checked_overrides(overrides: dict) -> dict:
+    """``run_stage``'s ``**param_overrides``, each known and type-checked."""
+    for name in overrides:
+        if name in ("methods", "options"):
+            raise InvalidParameterError(f"run_stage takes one stage's method=... and options={{...}}, not {name}=")
+        if name not in OVERRIDES:
+            raise InvalidParameterError(f"run_stage cannot override {name!r}; it takes {', '.join(OVERRIDES)} "
+                                        f"(and method=, options=)")
+    return {name: OVERRIDES[name](value) for name, value in overrides.items()}
 
 
 def _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_overwrite, param_overrides) -> dict:
@@ -784,9 +867,6 @@ def _run_stage_locked(stage_name, shot_dir, method, options, log, force, force_o
                 f"{'it' if len(dropped) == 1 else 'them'}")
     if options:
         merged.setdefault(stage_name, {}).update(options)
-    unknown = set(param_overrides) - set(ShotParams.__dataclass_fields__)
-    if unknown:
-        raise InvalidParameterError(f"unknown parameters {sorted(unknown)} for stage {stage_name}")
     params = replace(params, methods=methods, options=merged, **param_overrides)
     if stage_name in RENDER_ORDER and not param_overrides:
         check_stage_options(params)  # the render reads the USD: the original input may be gone

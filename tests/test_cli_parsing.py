@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 from pathlib import Path
 
 import pytest
@@ -120,7 +121,8 @@ def test_log_flags_choose_what_is_printed_and_the_summary_stays(flags, shown, wh
     assert ("a progress line" in out) == shown
     assert "shot.usda" in out and f"shot: {tmp_path / 'shot' / 'shot.usda'}" in out
     assert calls == [LOGGER.info]
-    assert LOGGER.handlers == [] and LOGGER.level == 0  # main leaves the logger as it found it
+    # main leaves the logger as it found it: the package's NullHandler only
+    assert [type(h) for h in LOGGER.handlers] == [logging.NullHandler] and LOGGER.level == 0
 
 
 @pytest.mark.parametrize("module, function, argv", [

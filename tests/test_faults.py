@@ -248,7 +248,8 @@ def test_no_wait_fails_fast_naming_the_holder(shot, capsys):
         start = time.monotonic()
         code, _, err = _run_main(["render", str(shot), "--no-wait"], capsys)
     assert code == 1 and time.monotonic() - start < 30  # fast: no render ran (one takes ~5 s)
-    _one_line(err, "being written by another depthlight", f"pid {os.getpid()}")
+    # the holder is this process (the test holds the lock): said so, not "pid <our own pid>"
+    _one_line(err, "being written by another depthlight", "(another call in this process)")
 
 
 def test_the_exchange_commit_leaves_no_moment_without_a_shot(shot, monkeypatch):

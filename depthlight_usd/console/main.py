@@ -16,6 +16,7 @@ import traceback
 from contextlib import contextmanager
 from pathlib import Path
 
+from depthlight_usd.core import stderr
 from depthlight_usd.core.progress import live_bar_cleared
 
 PROG = "depthlight"
@@ -902,7 +903,7 @@ def main(argv=None) -> int:
         return 0
     try:
         _check_plugin_path()
-        with logging_to_stdout(args.log_level):
+        with logging_to_stdout(args.log_level), stderr.owned_by_command():
             return handlers[args.command](args)
     except DepthLightError as exc:
         return _fail(str(exc))

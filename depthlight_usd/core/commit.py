@@ -80,6 +80,15 @@ def exchange(a: Path, b: Path) -> None:
     _renameat2(a, b, _RENAME_EXCHANGE)
 
 
+def _cwd_within(folder: Path) -> Path | None:
+    """The process's current folder relative to ``folder`` when it is
+    ``folder`` or inside it, else None (also when it is already gone)."""
+    try:
+        return Path(os.getcwd()).relative_to(os.path.realpath(folder))  # getcwd() has no symlinks in it
+    except (OSError, ValueError):
+        return None
+
+
 def _unsupported(exc: OSError) -> bool:
     return exc.errno in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP)
 
@@ -284,7 +293,19 @@ class WorkFolder:
     def commit(self) -> None:
         """Put the work folder at ``out`` (module docstring, steps 1 and 2);
         OutputPathError when ``out`` changed meanwhile (the work folder is
-        then left for :meth:`abort`). :meth:`discard_old` does step 3."""
+        then left for :meth:`abort`). :meth:`discard_old` does step 3.
+
+        A process whose current folder was the old shot (or in it: a hook
+        that did ``os.chdir(shot)``, ``depthlight render .``) is moved to
+        the same path in the new one: the old folder is deleted next, and a
+        host whose current folder is gone breaks on every relative path."""
+        here = _cwd_within(self.out)
+        self._commit()
+        if here is not None:
+            target = self.out / here
+            os.chdir(target if target.is_dir() else self.out)
+
+    def _commit(self) -> None:
         out = self.out
         if self.existed != out.is_dir() or (self.existed and self._changed_by_others()):
             what = self._changed_by_others() if out.is_dir() else f"{out} was removed"

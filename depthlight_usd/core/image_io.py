@@ -17,7 +17,7 @@ import numpy as np
 from depthlight_usd.core.colour import ACESCG_INTEROP_ID, AP1_CHROMATICITIES, HALF_MAX
 from depthlight_usd.core.files import require_regular_file
 from depthlight_usd.core.stderr import native_stderr_silenced
-from depthlight_usd.errors import InputFileError, NonFiniteImageError
+from depthlight_usd.errors import InputFileError, InvalidParameterError, NonFiniteImageError
 
 #: Extensions treated as high dynamic range (linear) on input.
 HDR_EXTENSIONS = (".hdr", ".exr")
@@ -276,13 +276,27 @@ def upsample_bilinear(pixels: np.ndarray, width_px: int, height_px: int) -> np.n
     return out.reshape(int(height_px), int(width_px), nch) if pixels.ndim == 3 else out.reshape(int(height_px), int(width_px))
 
 
+#: the display every PNG preview and comp is made for
+DISPLAY = "sRGB - Display"
+
+
+def display_views() -> list:
+    """The views of :data:`DISPLAY` in OpenImageIO's OCIO config (the
+    ``comp.view`` choices)."""
+    config = _oiio().ColorConfig()
+    return [config.getViewNameByIndex(DISPLAY, i) for i in range(config.getNumViews(DISPLAY))]
+
+
 def display_srgb(rgb_acescg: np.ndarray, view: str = "Un-tone-mapped") -> np.ndarray:
     """ACEScg -> sRGB display values in [0, 1] through OpenImageIO's OCIO
     config (``sRGB - Display``, view ``Un-tone-mapped`` by default: the
     photo's pixels come back as they were)."""
     oiio = _oiio()
     buf = oiio.ImageBuf(np.ascontiguousarray(rgb_acescg, dtype=np.float32))
-    out = oiio.ImageBufAlgo.ociodisplay(buf, "sRGB - Display", view, ACESCG_INTEROP_ID)
+    if view not in display_views():
+        raise InvalidParameterError(f"view {view!r} is not a view of {DISPLAY!r}; choose one of "
+                                    f"{', '.join(display_views())}")
+    out = oiio.ImageBufAlgo.ociodisplay(buf, DISPLAY, view, ACESCG_INTEROP_ID)
     if out.has_error:
         raise InputFileError(f"OCIO display transform failed: {out.geterror()} (view {view!r})")
     return np.clip(out.get_pixels(oiio.FLOAT), 0.0, 1.0)

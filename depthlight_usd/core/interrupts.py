@@ -201,3 +201,48 @@ def blocked() -> bool:
     """Whether this thread has the interrupt signals blocked (a child started
     from here inherits that mask, see :mod:`depthlight_usd.models.command`)."""
     return bool(set(SIGNALS) & signal.pthread_sigmask(signal.SIG_BLOCK, []))
+
+
+class _SigAction:
+    """``struct sigaction`` of glibc on Linux (x86-64 and AArch64 alike):
+    handler, a 1024-bit mask, flags, restorer; read and written whole."""
+
+    @staticmethod
+    def struct():
+        import ctypes
+
+        class SigAction(ctypes.Structure):
+            _fields_ = [("handler", ctypes.c_void_p), ("mask", ctypes.c_ulong * 16), ("flags", ctypes.c_int),
+                        ("restorer", ctypes.c_void_p)]
+        return SigAction
+
+
+@contextmanager
+def signal_actions_kept(signums=SIGNALS):
+    """The process's actions for ``signums`` (handler *and* flags) as they
+    were before the ``with`` block, put back after it.
+
+    Mitsuba puts the SIGINT handler it found back with C's ``signal()``,
+    which sets ``SA_RESTART``: after a render a host application's Ctrl-C
+    no longer breaks a blocking system call (a ``read``, a ``flock``), and
+    Python cannot run its handler until that call returns. Read and
+    restored with ``sigaction(2)`` through ctypes (any thread may do it: the
+    actions are the process's); where that is not available (not Linux)
+    the block runs as it is."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        action = _SigAction.struct()
+        saved = {}
+        for signum in signums:
+            old = action()
+            if sys.platform.startswith("linux") and libc.sigaction(int(signum), None, ctypes.byref(old)) == 0:
+                saved[signum] = old
+    except (OSError, AttributeError):
+        saved = {}
+    try:
+        yield
+    finally:
+        for signum, old in saved.items():
+            libc.sigaction(int(signum), ctypes.byref(old), None)

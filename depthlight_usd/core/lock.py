@@ -14,11 +14,16 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import time
 from pathlib import Path
 from typing import Callable
 
 from depthlight_usd.core import interrupts
 from depthlight_usd.errors import OutputPathError
+
+
+#: how often a waiting writer tries the lock again (seconds)
+WAIT_POLL_S = 0.2
 
 
 def lock_path(out: Path) -> Path:
@@ -46,15 +51,17 @@ class ShotLock:
         self.fd: int | None = None
 
     def __enter__(self) -> ShotLock:
+        try:
+            return self._acquire()
+        except BaseException:  # an interrupt or a failing log callable while waiting: the descriptor goes too
+            self._close()
+            raise
+
+    def _acquire(self) -> ShotLock:
         path, said = lock_path(self.out), False
         while True:
             self.fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
-            try:
-                fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError as exc:
-                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
-                    self._close()
-                    raise
+            while not self._try_lock():
                 holder = self._holder()
                 if not self.wait:
                     self._close()
@@ -64,7 +71,9 @@ class ShotLock:
                     self.log(f"waiting for another depthlight{holder} writing {self.out} to finish "
                              f"(--no-wait fails instead)")
                     said = True
-                fcntl.flock(self.fd, fcntl.LOCK_EX)
+                # polled, not a blocking flock: a blocking flock is restarted after a signal where a library
+                # (Mitsuba) set SA_RESTART, so a host's Ctrl-C would wait for the other writer to finish
+                time.sleep(WAIT_POLL_S)
             if self._still_at(path):
                 break
             self._close()  # the holder removed this file as it let go: lock the one at the path now
@@ -72,6 +81,15 @@ class ShotLock:
         os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
         interrupts.held_lock(path, True)
         return self
+
+    def _try_lock(self) -> bool:
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise
+            return False
+        return True
 
     def _still_at(self, path: Path) -> bool:
         try:
@@ -86,6 +104,8 @@ class ShotLock:
             pid = os.pread(self.fd, 32, 0).decode().strip()
         except OSError:
             return ""
+        if pid == str(os.getpid()):
+            return " (another call in this process)"
         return f" (pid {pid})" if pid.isdigit() else ""
 
     def _close(self) -> None:

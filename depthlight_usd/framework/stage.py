@@ -80,7 +80,7 @@ class StageSpec:
         for name, parameter in inspect.signature(function).parameters.items():
             if parameter.default is inspect.Parameter.empty or name in PIPELINE_KEYWORDS:
                 continue
-            types[name] = None if parameter.default is None else type(parameter.default)
+            types[name] = _annotated_type(parameter) if parameter.default is None else type(parameter.default)
         return types
 
     def check_options(self, params, options: dict) -> None:
@@ -102,13 +102,31 @@ class StageSpec:
                                             f"(e.g. --set {self.name}.{name}={_example(expected or float)})")
 
 
+#: annotation words of a None-default option that say its type (``ceiling_height_m: float | None = None``)
+ANNOTATED_TYPES = {"float": float, "int": int, "str": str, "bool": bool}
+
+
+def _annotated_type(parameter) -> tuple | None:
+    """The types a None-default option takes, from its annotation
+    (``float | None`` -> ``(float, NoneType)``); None (anything) when the
+    annotation names another type or there is none."""
+    annotation = parameter.annotation
+    words = [w.strip() for w in annotation.split("|")] if isinstance(annotation, str) else []
+    if not words or any(w not in ANNOTATED_TYPES and w != "None" for w in words):
+        return None
+    return tuple(ANNOTATED_TYPES[w] for w in words if w != "None") + (type(None),)
+
+
 #: keywords the pipeline itself passes to a method, not user options
 PIPELINE_KEYWORDS = ("depth_file",)
 
 
-def _is_instance(value, expected: type) -> bool:
+def _is_instance(value, expected) -> bool:
     """JSON-ish type check: ints pass for floats, bools only for bools,
-    lists for tuples; a str option may not be a number or a bool."""
+    lists for tuples; a str option may not be a number or a bool; a tuple
+    of types passes any of them."""
+    if isinstance(expected, tuple):
+        return any(_is_instance(value, e) for e in expected)
     if expected is bool:
         return isinstance(value, bool)
     if expected is float:
@@ -120,12 +138,16 @@ def _is_instance(value, expected: type) -> bool:
     return isinstance(value, expected)
 
 
-def _type_word(expected: type) -> str:
+def _type_word(expected) -> str:
+    if isinstance(expected, tuple):
+        return " or ".join("unset (None)" if e is type(None) else _type_word(e) for e in expected)
     return {bool: "true or false", int: "a whole number", float: "a number", str: "a string",
             list: "a list", tuple: "a list"}.get(expected, expected.__name__)
 
 
-def _example(expected: type) -> str:
+def _example(expected) -> str:
+    if isinstance(expected, tuple):
+        return _example(expected[0])
     return {bool: "true", int: "4", float: "2.5", str: "NAME", list: '["a","b"]', tuple: '["a","b"]'}.get(expected, "...")
 
 

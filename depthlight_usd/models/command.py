@@ -55,7 +55,10 @@ def parse_command(command) -> list:
     if not command:
         raise _fail("no command given", "give --panorama-command 'PROGRAM ... {input} {mask} {output}' "
                     "(or command = [...] under [panorama] in the config)")
-    args = shlex.split(command) if isinstance(command, str) else [str(a) for a in command]
+    if not (isinstance(command, str) or (isinstance(command, (list, tuple)) and all(isinstance(a, str) for a in command))):
+        raise _fail(f"the command must be a string or a list of strings, got {command!r}",
+                    "give it as 'PROGRAM ARG ...' or [\"PROGRAM\", \"ARG\", ...]")
+    args = shlex.split(command) if isinstance(command, str) else list(command)
     text = " ".join(args)
     if "{output}" not in text:
         raise _fail("the command has no {output} placeholder", "say where it writes the panorama: {output}")

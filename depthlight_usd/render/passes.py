@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from depthlight_usd.core import colour, logs
+from depthlight_usd.core import colour, interrupts, logs
 from depthlight_usd.errors import RenderError
 from depthlight_usd.render import lights, mitsuba_scene
 from depthlight_usd.usd.scene import ShotScene
@@ -311,7 +311,15 @@ def _depth_pass(shot: ShotScene, shapes: dict, seed: int) -> np.ndarray:
 def render_passes(shot: ShotScene, *, spp: int | None = None, max_depth: int | None = None,
                   sampling: str | None = None, sampler: str | None = None, seed: int = 0, crop: bool = True,
                   representation: str = "mesh", log=logs.info) -> RenderResult:
-    """Render every pass of a described shot; see the module docstring."""
+    """Render every pass of a described shot; see the module docstring. The
+    process's signal actions are as before afterwards (Mitsuba changes
+    SIGINT's flags: :func:`~depthlight_usd.core.interrupts.signal_actions_kept`)."""
+    with interrupts.signal_actions_kept():
+        return _render_passes(shot, spp=spp, max_depth=max_depth, sampling=sampling, sampler=sampler, seed=seed,
+                              crop=crop, representation=representation, log=log)
+
+
+def _render_passes(shot, *, spp, max_depth, sampling, sampler, seed, crop, representation, log) -> RenderResult:
     import mitsuba as mi
 
     register_holdout()

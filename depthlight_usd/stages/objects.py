@@ -20,6 +20,7 @@ asset's bottom centre.
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -196,11 +197,16 @@ def mesh_to_usd(src: Path, dst: Path, name: str) -> Path:
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
     ms = pymeshlab.MeshSet()
+    cwd = os.getcwd()
     try:
         ms.load_new_mesh(str(src))
     except (pymeshlab.PyMeshLabException, RuntimeError, ValueError, OSError) as exc:
         detail = " ".join(str(exc).split())  # pymeshlab's messages span lines; the CLI prints one
-        raise InputFileError(f"object {src} cannot be read as a mesh: {detail}") from None
+        raise InputFileError(f"object {src} cannot be read as a mesh: {detail} (export it again from your DCC, "
+                             f"as binary PLY, OBJ or USD)") from None
+    finally:
+        if os.getcwd() != cwd:  # pymeshlab changes into the file's folder and, when the load fails, stays there
+            os.chdir(cwd)
     loaded = np.asarray(ms.current_mesh().vertex_matrix(), np.float64)
     with np.errstate(over="ignore", invalid="ignore"):
         finite = _raw_positions_finite(src) is not False and np.isfinite(loaded.astype(np.float32)).all()
