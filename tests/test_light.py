@@ -330,3 +330,32 @@ def test_a_narrow_lens_takes_its_receivers_from_a_finer_grid(room_one):
     assert not fit.record["skipped"], fit.notes
     assert fit.record["work_px"] == [128, 64] and fit.record["receiver_px"] == [256, 128]
     assert fit.record["receivers"] >= light.MIN_RECEIVERS_AT_128
+
+
+def _synthetic_fit(scale_true: float, log_prior: bool, with_data: bool = True):
+    """Two albedo regions lit by a fixed background and one light at unit
+    irradiance 1 (0 where ``with_data`` is false); the photo is exactly
+    ``rho / pi (E0 + scale_true E1)``."""
+    from depthlight_usd.lightfit import solve
+
+    rng = np.random.default_rng(3)
+    n = 400
+    region = np.repeat([0, 1], n // 2)
+    e0 = np.repeat(rng.uniform(0.5, 2.0, (n, 1)), 3, axis=1)
+    e1 = np.repeat(rng.uniform(0.0, 3.0, (n, 1)), 3, axis=1) * (1.0 if with_data else 0.0)
+    albedo = np.array([[0.3, 0.3, 0.3], [0.6, 0.5, 0.4]])
+    observed = albedo[region] / np.pi * (e0 + scale_true * e1)
+    basis = solve.Basis("seen-1", "seen", 1.0, float(np.log(3.0)), e1, log_prior=log_prior)
+    return solve.fit(observed, region, 2, e0, [basis])
+
+
+def test_a_log_prior_yields_to_clear_evidence_and_holds_without_any():
+    """The seen lights' log-normal prior (a factor of 3): exact data that
+    say 0.25x or 4x are followed (within 5 %, the prior's pull), and a light
+    that lights no receiver keeps 1, set by the prior."""
+    for truth in (0.25, 4.0):
+        result = _synthetic_fit(truth, log_prior=True)
+        assert result.scales[0] == pytest.approx(truth, rel=0.05)
+        assert result.set_by == ["data"]
+    alone = _synthetic_fit(0.25, log_prior=True, with_data=False)
+    assert alone.scales[0] == pytest.approx(1.0, abs=1e-6) and alone.set_by == ["prior"]

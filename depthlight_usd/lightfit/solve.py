@@ -17,9 +17,12 @@ its scale and ``rho_rc`` the albedo of region ``r``, in ``[RHO_MIN, RHO_MAX]``.
 Least squares on the relative residual ``(model - B) / (B + floor)``,
 robust (Huber at the data's sigma, by iteratively reweighted least squares,
 each round scipy's bounded trust-region solver), with Gaussian priors, kept
-quadratic: ``s_k``
-toward its prior mean (1 for a seen light: today's HDR estimate; lower for
-a copy the fill made, 0 for missing light), ``rho`` toward ``RHO_PRIOR``.
+quadratic: ``s_k`` toward its prior mean (1 for a seen light: today's HDR
+estimate; lower for a copy the fill made, 0 for missing light), ``rho``
+toward ``RHO_PRIOR``. A basis with ``log_prior`` (a seen light, whose
+estimate is wrong by a factor: the itm boosts a clipped white wall as much
+as a window) has its prior on ``log(s + LOG_PRIOR_FLOOR)``: halving and
+doubling cost alike, and going to 0 costs what the factor 1/50 does.
 The data residuals count as ``EFFECTIVE_SAMPLES`` independent samples in
 all (neighbouring pixels share their errors: texture, depth, gloss), so a
 prior is not drowned by the pixel count. The data's sigma is ``DATA_SIGMA``
@@ -46,27 +49,34 @@ RHO_MIN, RHO_MAX = 0.03, 0.9
 RHO_PRIOR, RHO_SIGMA = 0.4, 0.25
 #: relative model error of one receiver (texture, gloss and depth errors ~10 %)
 DATA_SIGMA = 0.1
-#: the receivers count as this many independent samples in all
-EFFECTIVE_SAMPLES = 200
+#: the receivers count as this many independent samples in all: a few per albedo region (a region's
+#: receivers share its depth error, its texture and its gloss), chosen with the seen lights' log prior
+#: by leave-one-panorama-out on the hdr suite (docs/stages.md); 200 let a box room's misfit set every light
+EFFECTIVE_SAMPLES = 30
 #: a normal distribution's sigma per median absolute deviation
 MAD_TO_SIGMA = 1.4826
 #: rounds of iteratively reweighted least squares (Huber weights on the data only)
 IRLS_ROUNDS = 4
 #: relative-residual floor: B below this radiance counts as this (dark pixels are noise)
 RADIANCE_FLOOR = 1e-3
+#: a log prior is on log(s + this): finite at s = 0, where a light the photo clipped by mistake belongs
+LOG_PRIOR_FLOOR = 0.02
 
 
 @dataclass
 class Basis:
     """One unknown scale: ``name``, ``kind`` (``seen``, ``copy``, ``fill``,
     ``missing``), prior mean and sigma, its irradiance ``E (R, 3)`` at the
-    receivers at unit scale."""
+    receivers at unit scale; ``log_prior``: the prior is on
+    ``log(s + LOG_PRIOR_FLOOR)`` (median ``prior_mean``, sigma
+    ``prior_sigma`` in log units), for a scale whose error is a factor."""
 
     name: str
     kind: str
     prior_mean: float
     prior_sigma: float
     irradiance: np.ndarray
+    log_prior: bool = False
 
 
 @dataclass
@@ -147,11 +157,20 @@ def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
 
     huber = np.ones_like(observed)  # IRLS weights of the data residuals (the priors stay quadratic)
 
+    log_prior = np.array([b.log_prior for b in bases], bool)
+
+    def prior_residuals(scales):
+        linear = (scales - prior_mean) / prior_sigma
+        logged = np.log((scales + LOG_PRIOR_FLOOR) / (prior_mean + LOG_PRIOR_FLOOR)) / prior_sigma
+        return np.where(log_prior, logged, linear)
+
+    def prior_derivatives(scales):
+        return np.where(log_prior, 1.0 / ((scales + LOG_PRIOR_FLOOR) * prior_sigma), 1.0 / prior_sigma)
+
     def residuals(theta):
         scales, rho = unpack(theta)
         data = (model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs * (sample_weight / data_sigma) * huber
-        return np.concatenate([data.ravel(), (scales - prior_mean) / prior_sigma,
-                               ((rho - RHO_PRIOR) / RHO_SIGMA).ravel()])
+        return np.concatenate([data.ravel(), prior_residuals(scales), ((rho - RHO_PRIOR) / RHO_SIGMA).ravel()])
 
     def jacobian(theta):
         scales, rho = unpack(theta)
@@ -165,7 +184,7 @@ def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
         rows = np.arange(n_data).reshape(-1, 3)
         for c in range(3):
             jac[rows[:, c], k + region * 3 + c] = dr[:, c]
-        jac[n_data + np.arange(k), np.arange(k)] = 1.0 / prior_sigma
+        jac[n_data + np.arange(k), np.arange(k)] = prior_derivatives(scales)
         jac[n_data + k + np.arange(3 * n_regions), k + np.arange(3 * n_regions)] = 1.0 / RHO_SIGMA
         return jac
 
@@ -196,8 +215,9 @@ def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
     except np.linalg.LinAlgError:
         stderr = np.full(k, np.nan)
     # the data set a scale when they at least halve its prior uncertainty (posterior sd <= sigma / 2,
-    # i.e. the data's Fisher information >= 3x the prior's 1 / sigma^2)
-    set_by = ["data" if stderr[j] <= 0.5 * prior_sigma[j] else "prior" for j in range(k)]
+    # i.e. the data's Fisher information >= 3x the prior's 1 / sigma^2); a log prior's sd is in log units
+    spread = np.where(log_prior, stderr / (scales + LOG_PRIOR_FLOOR), stderr)
+    set_by = ["data" if spread[j] <= 0.5 * prior_sigma[j] else "prior" for j in range(k)]
     after = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs
     return FitResult(scales=scales, stderr=stderr, set_by=set_by, albedo=rho,
                      residual_rel=float(np.median(after)), residual_rel_before=float(np.median(before)),

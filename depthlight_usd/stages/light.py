@@ -93,12 +93,17 @@ MAX_BOUNCE_RATIO = 0.6
 #: the unseen room's surfaces, each with the albedo the seen surfaces of its kind were fitted
 SURFACE_CLASSES = ("floor", "wall", "ceiling")
 #: prior of each basis kind: (mean, sigma) of its scale. Seen lights: today's
-#: estimate, loosely; copies a copying fill made: none, tightly (a hypothesis the
+#: estimate within a factor of 3 (log-normal, sigma ln 3: ``LOG_PRIOR_KINDS``; the
+#: gain law is wrong by factors, 0.01-5x per cluster on the hdr suite's panoramas;
+#: sigma and ``solve.EFFECTIVE_SAMPLES`` chosen together by leave-one-panorama-out
+#: there, docs/stages.md); copies a copying fill made: none, tightly (a hypothesis the
 #: data must show: at sigma 0.5 the fit moved a window's light behind the camera,
 #: 1.4-2.2x the true energy in eval rooms 1, 7 and modern-hall; at 0.15 they held
 #: 1.0-1.2x); unseen lights a learned fill predicted: as predicted; missing
 #: light: none unless the data ask for it
-PRIORS = {"seen": (1.0, 2.0), "copy": (0.0, 0.15), "unseen": (1.0, 1.0), "missing": (0.0, 0.2)}
+PRIORS = {"seen": (1.0, float(np.log(3.0))), "copy": (0.0, 0.15), "unseen": (1.0, 1.0), "missing": (0.0, 0.2)}
+#: kinds whose prior is on the log of the scale (:class:`~depthlight_usd.lightfit.solve.Basis`)
+LOG_PRIOR_KINDS = ("seen",)
 #: how far the fit is trusted, from how well the fitted room re-renders the photo (median relative
 #: residual of the receivers), in units of the fit's expected data error ``solve.DATA_SIGMA`` (10 %):
 #: fully at or below the first, not at all at or above the second, linearly between (:func:`fit_trust`)
@@ -539,7 +544,8 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     for _round in range(2):  # the unseen room's albedo follows the seen one's fit
         bg_full = seen_bg + room.response(seen_bg, albedo_unseen)
         responses = [room.response(src, albedo_unseen) for _n, _k, src, _m, _l in sources]
-        bases = [solve.Basis(n, k, *PRIORS[k], (transport @ (src + resp).astype(np.float32)).astype(np.float64))
+        bases = [solve.Basis(n, k, *PRIORS[k], (transport @ (src + resp).astype(np.float32)).astype(np.float64),
+                             log_prior=k in LOG_PRIOR_KINDS)
                  for (n, k, src, _m, _l), resp in zip(sources, responses)]
         e0 = (transport @ bg_full.astype(np.float32)).astype(np.float64)
         result, missing_used = _fit_with_missing_last(observed, region, len(region_names), e0, bases)
@@ -582,7 +588,8 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
     record.update(
         skipped=False,
         bases=[{"name": b.name, "kind": b.kind, "scale": round(float(s), 4), "scale_fitted": round(float(f), 4),
-                "stderr": round(float(e), 4), "set_by": by, "prior": [b.prior_mean, b.prior_sigma]}
+                "stderr": round(float(e), 4), "set_by": by, "prior": [b.prior_mean, round(b.prior_sigma, 4)],
+                "prior_log": b.log_prior}
                for b, s, f, e, by in zip(bases, scales, result.scales, result.stderr, result.set_by)],
         trust=round(trust, 3),
         albedo={name: [round(float(x), 3) for x in result.albedo[i]] for i, name in enumerate(region_names)},
@@ -735,7 +742,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="light",
-    version=2,
+    version=3,
     outputs=(layout.PANO_HDR,),
     inputs=_inputs,
     parameters=_parameters,
