@@ -226,3 +226,54 @@ def test_calibrate_flag_writes_its_report(tmp_path, planted, capsys):
     assert result["width_px"] == 512 and len(result["panoramas"]) == 2
     assert np.isfinite([result["all"]["light_gain"], result["all"]["size_exponent"]]).all()
     assert "planted_a" in (out / "calibration.md").read_text()
+
+
+# -------------------------------------------------------------- light-fit prior
+def test_leave_one_out_scores_each_panorama_with_the_pick_of_the_others():
+    """Three panoramas, two pairs: ``a`` fits panoramas 1 and 2 and misses 3,
+    ``b`` the reverse of 1. Held out, each panorama gets the others' best
+    pair; the chosen pair is the one most folds picked."""
+    from depthlight_usd.eval.light_prior import leave_one_out
+
+    grid = {(1.1, 30): {"p1": 1.0, "p2": 1.05, "p3": 3.0},
+            (0.0, 200): {"p1": 2.0, "p2": 1.1, "p3": 1.0}}
+    classes = {"p1": "indoor", "p2": "indoor", "p3": "indoor"}
+    result = leave_one_out(grid, classes)
+    picks = {f["panorama"]: (tuple(f["pick"]), f["energy_ratio"]) for f in result["folds"]}
+    # without p1, (0, 200) has RMS log of (1.1, 1.0) < (1.05, 3.0): it is picked and scores p1 at 2.0
+    assert picks["p1"] == ((0.0, 200), 2.0)
+    assert picks["p2"] == ((0.0, 200), 1.1)   # others p1, p3: (2.0, 1.0) beats (1.0, 3.0)
+    assert picks["p3"] == ((1.1, 30), 3.0)    # others p1, p2: (1.0, 1.05) beats (2.0, 1.1)
+    assert result["held_out_in_target"] == 1 and result["chosen"] == [0.0, 200] and result["votes"] == 2
+
+
+def test_the_prior_context_sets_and_restores_the_fit_s_values():
+    from depthlight_usd.eval.light_prior import LINEAR_SEEN_PRIOR, light_prior
+    from depthlight_usd.lightfit import solve
+    from depthlight_usd.stages import light
+
+    before = (dict(light.PRIORS), light.LOG_PRIOR_KINDS, solve.EFFECTIVE_SAMPLES)
+    with light_prior(0.0, 200):
+        assert light.PRIORS["seen"] == LINEAR_SEEN_PRIOR and light.LOG_PRIOR_KINDS == ()
+        assert solve.EFFECTIVE_SAMPLES == 200
+    with light_prior(0.7, 60):
+        assert light.PRIORS["seen"] == (1.0, 0.7) and light.LOG_PRIOR_KINDS == ("seen",)
+    assert (dict(light.PRIORS), light.LOG_PRIOR_KINDS, solve.EFFECTIVE_SAMPLES) == before
+
+
+def test_tune_light_prior_writes_its_report(tmp_path, capsys):
+    """The flag runs the grid (here 2 x 1 on two made-up panoramas) and
+    reports every pair, every fold and the choice."""
+    from depthlight_usd.eval import light_prior
+
+    window = _room(tmp_path, "window_room", (slice(20, 30), slice(50, 70)))
+    lamp = _room(tmp_path, "lamp_room", (slice(10, 12), slice(100, 102)), radiance=400.0)
+    result = light_prior.tune_light_prior(tmp_path / "tune", panoramas=[window, lamp], log_sigmas=(0.0, 1.1),
+                                          samples=(30,), log=lambda *_: None)
+    assert len(result["grid"]) == 2 and len(result["folds"]) == 2
+    assert all(np.isfinite(list(cell["energy_ratio"].values())).all() for cell in result["grid"])
+    report = (tmp_path / "tune" / "light_prior.md").read_text()
+    assert "window_room" in report and "Held out:" in report
+    assert json.loads((tmp_path / "tune" / "light_prior.json").read_text())["chosen"] == result["chosen"]
+    assert main(["eval", "--suite", "scenes", "--tune-light-prior", "--out", str(tmp_path / "r")]) == 1
+    assert "--suite hdr" in capsys.readouterr().err and not (tmp_path / "r").exists()

@@ -560,15 +560,18 @@ def _cmd_eval(args) -> int:
         from depthlight_usd.core.config import load_config
 
         load_config(args.config)
-    if args.suite != "hdr" and (args.calibrate or args.outdoor):
-        return _fail("--calibrate and --outdoor go with --suite hdr")
+    if args.suite != "hdr" and (args.calibrate or args.outdoor or args.tune_light_prior):
+        return _fail("--calibrate, --tune-light-prior and --outdoor go with --suite hdr")
     if args.suite == "hdr":
         if args.config or args.seeds or args.scene or args.emitter:
-            return _fail("--suite hdr takes --panorama, --size, --outdoor and --calibrate (not --config, --seeds, --emitter, "
-                         "--scene)")
+            return _fail("--suite hdr takes --panorama, --size, --outdoor, --calibrate and --tune-light-prior (not "
+                         "--config, --seeds, --emitter, --scene)")
+        if args.calibrate and args.tune_light_prior:
+            return _fail("--calibrate and --tune-light-prior are two runs: give one")
         from depthlight_usd.eval.hdr_suite import eval_calibrate, eval_hdr
+        from depthlight_usd.eval.light_prior import tune_light_prior
 
-        run = eval_calibrate if args.calibrate else eval_hdr
+        run = eval_calibrate if args.calibrate else tune_light_prior if args.tune_light_prior else eval_hdr
         run(args.out, size=args.size, panoramas=args.panorama, outdoor=args.outdoor, log=LOGGER.info)
         return 0
     if args.suite == "hdri":
@@ -811,6 +814,10 @@ def _add_eval_parser(sub) -> argparse.ArgumentParser:
     e.add_argument("--calibrate", action="store_true",
                    help="hdr: fit the itm gain law (light_gain, size_exponent) to the panoramas' true clipped "
                         "energy, leave-one-out, into calibration.json and calibration.md (no pipeline run)")
+    e.add_argument("--tune-light-prior", action="store_true",
+                   help="hdr: choose the light fit's seen-light prior and effective samples on a grid by "
+                        "leave-one-panorama-out (12 pipeline runs per panorama), into light_prior.json and "
+                        "light_prior.md")
     return e
 
 

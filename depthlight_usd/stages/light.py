@@ -93,15 +93,15 @@ MAX_BOUNCE_RATIO = 0.6
 #: the unseen room's surfaces, each with the albedo the seen surfaces of its kind were fitted
 SURFACE_CLASSES = ("floor", "wall", "ceiling")
 #: prior of each basis kind: (mean, sigma) of its scale. Seen lights: today's
-#: estimate within a factor of 3 (log-normal, sigma ln 3: ``LOG_PRIOR_KINDS``; the
+#: estimate within a factor of 2 (log-normal, sigma ln 2: ``LOG_PRIOR_KINDS``; the
 #: gain law is wrong by factors, 0.01-5x per cluster on the hdr suite's panoramas;
-#: sigma and ``solve.EFFECTIVE_SAMPLES`` chosen together by leave-one-panorama-out
-#: there, docs/stages.md); copies a copying fill made: none, tightly (a hypothesis the
+#: sigma chosen by leave-one-panorama-out there, ``depthlight eval --suite hdr
+#: --tune-light-prior``, docs/stages.md); copies a copying fill made: none, tightly (a hypothesis the
 #: data must show: at sigma 0.5 the fit moved a window's light behind the camera,
 #: 1.4-2.2x the true energy in eval rooms 1, 7 and modern-hall; at 0.15 they held
 #: 1.0-1.2x); unseen lights a learned fill predicted: as predicted; missing
 #: light: none unless the data ask for it
-PRIORS = {"seen": (1.0, float(np.log(3.0))), "copy": (0.0, 0.15), "unseen": (1.0, 1.0), "missing": (0.0, 0.2)}
+PRIORS = {"seen": (1.0, float(np.log(2.0))), "copy": (0.0, 0.15), "unseen": (1.0, 1.0), "missing": (0.0, 0.2)}
 #: kinds whose prior is on the log of the scale (:class:`~depthlight_usd.lightfit.solve.Basis`)
 LOG_PRIOR_KINDS = ("seen",)
 #: how far the fit is trusted, from how well the fitted room re-renders the photo (median relative
