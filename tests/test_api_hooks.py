@@ -210,21 +210,36 @@ def test_an_interrupt_while_waiting_for_the_lock_lets_the_descriptor_go(shot):
 def test_ctrl_c_breaks_a_wait_for_the_lock_even_with_restarting_system_calls(shot):
     """Where SIGINT restarts system calls (Mitsuba sets SA_RESTART), a
     blocking flock waited for the other writer to finish before Python could
-    raise KeyboardInterrupt."""
-    signal.siginterrupt(signal.SIGINT, False)
-    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
-    try:
+    raise KeyboardInterrupt. The other writer is a thread that lets go after
+    at most 15 s, so the old code makes this test slow and failing, not hung;
+    SIGINT gets Python's handler for the test (a background CI job starts
+    with SIGINT ignored)."""
+    previous = signal.getsignal(signal.SIGINT)
+    held, release = threading.Event(), threading.Event()
+
+    def other_writer():
         with ShotLock(shot, log=lambda *_: None):
-            holder_done = time.monotonic() + 30
-            timer.start()
-            start = time.monotonic()
-            with pytest.raises(KeyboardInterrupt):
-                with ShotLock(shot, log=lambda *_: None):
-                    pass
-            assert time.monotonic() - start < 5 < holder_done - start
+            held.set()
+            release.wait(15)
+
+    holder = threading.Thread(target=other_writer)
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.siginterrupt(signal.SIGINT, False)
+    try:
+        holder.start()
+        assert held.wait(10)
+        start = time.monotonic()
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            with ShotLock(shot, log=lambda *_: None):
+                pass
+        assert time.monotonic() - start < 5
     finally:
         timer.cancel()
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        release.set()
+        holder.join(20)
+        signal.signal(signal.SIGINT, previous if previous is not None else signal.default_int_handler)
 
 
 def _sigint_flags() -> int:
