@@ -25,10 +25,9 @@ from depthlight_usd.core.commit import WorkFolder, detach, needs_recovery, recov
 from depthlight_usd.core.conventions import camera_position_m
 from depthlight_usd.core.files import absolute_path, check_path_name, check_shot_files, require_regular_file
 from depthlight_usd.core.image_io import (
-    DISPLAY,
     HDR_EXTENSIONS,
     channel_names,
-    display_views,
+    check_view,
     holds_radiance,
     image_orientation,
     image_size,
@@ -296,12 +295,10 @@ def check_stage_options(params: ShotParams) -> None:
         spec.check_options(params, options)
         if stage_name == "render":  # its values too: a shot must not keep a render that can never run
             render_stage.check_render_options(options)
-        if stage_name == "emitter" and options.get("representation", "mesh") not in emitter_stage.REPRESENTATIONS:
-            raise InvalidParameterError(f"unknown emitter representation {options['representation']!r}; use one of "
-                                        f"{', '.join(emitter_stage.REPRESENTATIONS)}")
-        if stage_name == "comp" and "view" in options and options["view"] not in display_views():
-            raise InvalidParameterError(f"option comp.view {options['view']!r} is not a view of {DISPLAY!r}; "
-                                        f"choose one of {', '.join(display_views())}")
+        if stage_name == "emitter" and "representation" in options:
+            emitter_stage.check_representation(options["representation"])
+        if stage_name == "comp" and "view" in options:
+            check_view(options["view"], "option comp.view")
 
 
 def _is_prim_name(text: str) -> bool:
@@ -461,7 +458,7 @@ def execute(stage_name: str, shot_dir: Path, params: ShotParams, log: Callable =
         _note_outputs(shot_dir, spec, stage_name, only_missing=True)
         for rel in edited:
             logs.warn(log, f"warning: {rel} was edited since the {stage_name} stage wrote it: kept (see "
-                                f"'depthlight status')")
+                           f"'depthlight status')")
         return {"stage": stage_name, "skipped": True, "seconds": 0.0, "outputs": list(spec.outputs), "notes": []}
     blocking = [rel for rel in edited if rel not in spec.keeps_edits]
     if blocking and not force_overwrite:
@@ -601,13 +598,13 @@ def _check_objects(shot_dir: Path, params: ShotParams, log: Callable) -> None:
                                         f"size in metres")
         if lo[1] < -FLOOR_SLACK_M:
             logs.warn(log, f"warning: {said} reaches {-lo[1]:.3g} m under the floor (lowest point y = "
-                                f"{lo[1]:.3g} m); --at's y is where its base rests")
+                           f"{lo[1]:.3g} m); --at's y is where its base rests")
         pixels = _covered_pixels(lo, hi, camera_position_m(params.camera_height_m), params.fov_deg,
                                  params.tilt_deg, width_px, height_px)
         if pixels < 1.0:
             logs.warn(log, f"warning: {said} covers {pixels:.2g} pixels of the {width_px}x{height_px} photo "
-                                f"(bounds {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()} m): it is out of "
-                                f"view or too small to see; check --at and --scale")
+                           f"(bounds {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()} m): it is out of "
+                           f"view or too small to see; check --at and --scale")
 
 
 def _covered_pixels(lo, hi, camera_m, fov_deg: float, tilt_deg: float, width_px: int, height_px: int) -> float:

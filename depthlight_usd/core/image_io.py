@@ -287,15 +287,20 @@ def display_views() -> list:
     return [config.getViewNameByIndex(DISPLAY, i) for i in range(config.getNumViews(DISPLAY))]
 
 
+def check_view(view, name: str = "view") -> None:
+    """One line when ``view`` is not a view of :data:`DISPLAY`, listing them."""
+    views = display_views()
+    if view not in views:
+        raise InvalidParameterError(f"{name} {view!r} is not a view of {DISPLAY!r}; choose one of {', '.join(views)}")
+
+
 def display_srgb(rgb_acescg: np.ndarray, view: str = "Un-tone-mapped") -> np.ndarray:
     """ACEScg -> sRGB display values in [0, 1] through OpenImageIO's OCIO
     config (``sRGB - Display``, view ``Un-tone-mapped`` by default: the
     photo's pixels come back as they were)."""
     oiio = _oiio()
     buf = oiio.ImageBuf(np.ascontiguousarray(rgb_acescg, dtype=np.float32))
-    if view not in display_views():
-        raise InvalidParameterError(f"view {view!r} is not a view of {DISPLAY!r}; choose one of "
-                                    f"{', '.join(display_views())}")
+    check_view(view)
     out = oiio.ImageBufAlgo.ociodisplay(buf, DISPLAY, view, ACESCG_INTEROP_ID)
     if out.has_error:
         raise InputFileError(f"OCIO display transform failed: {out.geterror()} (view {view!r})")

@@ -84,6 +84,7 @@ def tune_light_prior(out, *, size: str = "small", panoramas=None, outdoor=None, 
                      samples=GRID_SAMPLES, log=logs.info) -> dict:
     """The grid on the suite's panoramas (:func:`~depthlight_usd.eval.hdr_suite.eval_hdr`'s
     choice for ``size``), into ``out/light_prior.json`` and ``out/light_prior.md``."""
+    from depthlight_usd.lightfit import solve
     from depthlight_usd.stages import light
 
     outdoor = hdr_suite.outdoor_names(outdoor)
@@ -105,7 +106,7 @@ def tune_light_prior(out, *, size: str = "small", panoramas=None, outdoor=None, 
                 classes[row["panorama"]] = row["class"]
     result = {"size": size, "grid": [{"log_sigma": s, "samples": n, "energy_ratio": grid[(s, n)]} for s, n in pairs],
               "current": {"log_sigma": light.PRIORS["seen"][1] if "seen" in light.LOG_PRIOR_KINDS else 0.0,
-                          "samples": _current_samples()},
+                          "samples": int(solve.EFFECTIVE_SAMPLES)},
               **leave_one_out(grid, classes), "seconds": time.perf_counter() - start}
     (out / "light_prior.json").write_text(json.dumps(result, indent=2))
     (out / "light_prior.md").write_text(tuning_markdown(result, classes))
@@ -114,12 +115,6 @@ def tune_light_prior(out, *, size: str = "small", panoramas=None, outdoor=None, 
         f"{result['chosen'][1]} samples; held out, {result['held_out_in_target']} / {result['panoramas']} in range; "
         f"wrote {out / 'light_prior.json'}, {out / 'light_prior.md'}")
     return result
-
-
-def _current_samples() -> int:
-    from depthlight_usd.lightfit import solve
-
-    return int(solve.EFFECTIVE_SAMPLES)
 
 
 def tuning_markdown(result: dict, classes: dict) -> str:

@@ -367,14 +367,19 @@ def _solid_angle_sr(rays: np.ndarray) -> np.ndarray:
     return 2.0 * np.arctan2(num, den)
 
 
+def check_representation(representation) -> None:
+    """One line when ``representation`` is not one of :data:`REPRESENTATIONS`."""
+    if representation not in REPRESENTATIONS:
+        raise InvalidParameterError(f"unknown emitter representation {representation!r}; use one of "
+                                    f"{', '.join(REPRESENTATIONS)}")
+
+
 def represent(depth_m, radiance_acescg, camera_height_m: float, face_budget: int, *, method: str | None = None,
               representation: str = DEFAULT_REPRESENTATION, objects_at_m=(), parallax_deg: float = analysis.PARALLAX_DEG,
               sun: bool = True, **method_options) -> tuple:
     """The emitter of a depth and an HDR panorama: ``(mesh, emission_acescg, sun or None, result)``;
     ``result`` is the analysis the record keeps (:func:`analysis.summary_line` reads it)."""
-    if representation not in REPRESENTATIONS:
-        raise InvalidParameterError(f"unknown emitter representation {representation!r}; use one of "
-                                    f"{', '.join(REPRESENTATIONS)}")
+    check_representation(representation)
     if not (0.0 < parallax_deg < 90.0):
         raise InvalidParameterError(f"emitter parallax_deg must be in (0, 90), got {parallax_deg}")
     chosen = METHODS.get(method)
