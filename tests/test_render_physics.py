@@ -243,6 +243,36 @@ def test_each_pass_runs_only_where_its_aovs_can_differ_from_their_fill(tmp_path)
     assert (full.aovs["shadow"][~outside_catchers] < 0.99).any()          # the sphere's shadow is inside
 
 
+def test_spp_per_call_fills_the_lane_budget_on_jit_variants_only():
+    """A small window renders its spp in one call; a full frame keeps
+    CHUNK_SPP a call; the scalar variant always CHUNK_SPP; never above spp."""
+    from depthlight_usd.render import passes
+
+    assert passes.chunk_spp((0, 0, 75, 74), 256, jit=True) == 256              # the demo's objects window
+    assert passes.chunk_spp((0, 0, 1920, 1280), 256, jit=True) == passes.CHUNK_SPP
+    assert passes.chunk_spp((0, 0, 500, 400), 256, jit=True) == passes.LANES_PER_CALL // (500 * 400)
+    assert passes.chunk_spp((0, 0, 75, 74), 256, jit=False) == passes.CHUNK_SPP
+    assert passes.chunk_spp((0, 0, 75, 74), 4, jit=True) == passes.chunk_spp((0, 0, 75, 74), 4, jit=False) == 4
+
+
+def test_one_call_and_many_calls_render_the_same_image(tmp_path, monkeypatch):
+    """The same spp in one mi.render call or in calls of CHUNK_SPP: the
+    objects' mean agrees within the renders' noise (a furnace: every pixel
+    of the white sphere reads L, so only noise can differ)."""
+    from depthlight_usd.render import passes
+
+    shot = make_shot(tmp_path, radiance_acescg=_uniform(L_GREY), resolution=(48, 48),
+                     spheres=[{"centre": (0, 1.2, 2.0), "radius": 0.6}])
+    one = render(shot, spp=64)
+    monkeypatch.setattr(passes, "LANES_PER_CALL", 0)          # CHUNK_SPP a call: 4 calls
+    many = render(shot, spp=64)
+    pixels = one.aovs["objects"][..., 3] > 0.999
+    a, b = one.aovs["objects"][pixels, :3], many.aovs["objects"][pixels, :3]
+    assert pixels.sum() > 100 and not np.array_equal(a, b)     # other random numbers, so two renders
+    # both are the furnace's L; their pixel noise at 64 spp is ~2 %, the means' far below 1 %
+    assert a.mean() == pytest.approx(L_GREY, rel=0.01) and b.mean() == pytest.approx(L_GREY, rel=0.01)
+
+
 def llvm_available() -> bool:
     return choose_variant(log=lambda *_: None) == "llvm_ad_rgb"
 

@@ -62,8 +62,14 @@ from depthlight_usd.errors import RenderError
 from depthlight_usd.render import lights, mitsuba_scene
 from depthlight_usd.usd.scene import ShotScene
 
-#: spp per mi.render call: bounds the wavefront (memory) and paces progress lines
+#: spp per mi.render call at least (and on the scalar variant, always): paces progress lines
 CHUNK_SPP = 16
+#: pixels x spp of one mi.render call on a JIT variant (llvm, cuda), where each call has a fixed cost
+#: (tracing the integrator and launching its kernels: about 0.15 s here) and its wavefront takes memory:
+#: a window small enough renders its spp in fewer, larger calls (the demo's lighting pass, 75 x 74 px at
+#: 256 spp: 16 calls 3.5 s, one call 1.4 s); a full 1920 x 1280 frame stays at CHUNK_SPP (39M lanes, what
+#: every call was before)
+LANES_PER_CALL = 8_000_000
 DEPTH_SPP = 4
 CROP_PAD_PX = 8
 #: ``without`` counts as "well above noise" above this fraction of its mean over catcher pixels
@@ -202,6 +208,16 @@ def crop_window(shot: ShotScene, pad_px: int = CROP_PAD_PX, parts=("objects", "c
     return None if x1 <= x0 or y1 <= y0 else (x0, y0, x1, y1)
 
 
+def chunk_spp(window, spp: int, jit: bool) -> int:
+    """spp per ``mi.render`` call in ``window`` ``(x0, y0, x1, y1)``:
+    ``CHUNK_SPP`` on the scalar variant, else as many as fit
+    ``LANES_PER_CALL`` lanes, never fewer than ``CHUNK_SPP`` nor more than
+    ``spp``."""
+    x0, y0, x1, y1 = window
+    lanes = LANES_PER_CALL // max((x1 - x0) * (y1 - y0), 1) if jit else CHUNK_SPP
+    return int(max(1, min(spp, max(CHUNK_SPP, lanes))))
+
+
 def _render_chunks(scene, integrator, spp: int, seed: int, label: str, log, chunk_spp: int = CHUNK_SPP):
     import mitsuba as mi
 
@@ -254,7 +270,8 @@ def _check_choices(shot: ShotScene, sampling, sampler, representation, result: R
         result.notes.append("no objects under /World/Objects: objects.A = 0, shadow = 1 everywhere")
 
 
-def _object_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, aovs: dict, window, result) -> None:
+def _object_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, aovs: dict, window, result,
+                   chunk: int) -> None:
     """Lighting (objects lit by the room and the catchers' surfaces) and coverage
     (first hits on the objects, radiance 1) into ``aovs`` inside ``window``."""
     import mitsuba as mi
@@ -266,18 +283,19 @@ def _object_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, a
     if real:  # camera samples that meet the room or a catcher first are 0 (and hide what is behind)
         integrator = mi.load_dict({"type": "depthlight_objects_only", "inner": path})
         integrator.room = mitsuba_scene.build_scene(sensor, real)
-    rgb, result.seconds["lighting"] = _render_chunks(lit, integrator, spp, seed, "lighting", log)
+    rgb, result.seconds["lighting"] = _render_chunks(lit, integrator, spp, seed, "lighting", log, chunk)
     cover_scene = mitsuba_scene.build_scene(sensor, {**shapes["occluders"], **shapes["catchers"],
                                                      **shapes["coverage"]})
     first_hit = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
-    cover, result.seconds["coverage"] = _render_chunks(cover_scene, first_hit, spp, seed, "coverage", log)
+    cover, result.seconds["coverage"] = _render_chunks(cover_scene, first_hit, spp, seed, "coverage", log, chunk)
     alpha = np.clip(cover[..., 0], 0.0, 1.0)
     aovs["objects"][y0:y1, x0:x1, :3] = colour.rec709_to_acescg(rgb)
     aovs["objects"][y0:y1, x0:x1, 3] = alpha
     aovs["mask"][y0:y1, x0:x1, 0] = alpha
 
 
-def _catcher_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, aovs: dict, window, result) -> None:
+def _catcher_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, aovs: dict, window, result,
+                    chunk: int) -> None:
     """The catchers rendered without and with the objects (the "with" pass
     through the holdout integrator, so the objects themselves are not in it):
     ``shadow = with / without`` and ``catcher = with - without``."""
@@ -286,11 +304,11 @@ def _catcher_passes(shapes: dict, sensor: dict, spp: int, seed: int, path, log, 
     x0, y0, x1, y1 = result.windows["catchers"] = window
     room = {**shapes["shadow_emitters"], **shapes["catchers"]}
     without_scene = mitsuba_scene.build_scene(sensor, room)
-    without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log)
+    without, result.seconds["without"] = _render_chunks(without_scene, path, spp, seed, "shadow without", log, chunk)
     with_scene = mitsuba_scene.build_scene(sensor, {**room, **shapes["objects"]})
     holdout = mi.load_dict({"type": "depthlight_holdout", "inner": path})
     holdout.primary = without_scene
-    with_, result.seconds["with"] = _render_chunks(with_scene, holdout, spp, seed, "shadow with", log)
+    with_, result.seconds["with"] = _render_chunks(with_scene, holdout, spp, seed, "shadow with", log, chunk)
     with_ap1, without_ap1 = colour.rec709_to_acescg(with_), colour.rec709_to_acescg(without)
     aovs["shadow"][y0:y1, x0:x1] = shadow_ratio(with_ap1, without_ap1)
     aovs["catcher"][y0:y1, x0:x1] = with_ap1 - without_ap1
@@ -357,16 +375,17 @@ def _render_passes(shot, *, spp, max_depth, sampling, sampler, seed, crop, repre
         "mask": np.zeros((height, width, 1)),
     }
     path = mi.load_dict({"type": "path", "max_depth": max_depth, "hide_emitters": True})
+    jit = mi.variant().startswith(("llvm", "cuda"))
     if object_window is not None:
-        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, min(spp, CHUNK_SPP), crop=object_window,
-                                           sampler=sampler)
-        _object_passes(shapes, sensor, spp, seed, path, log, aovs, object_window, result)
+        chunk = chunk_spp(object_window, spp, jit)
+        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, chunk, crop=object_window, sampler=sampler)
+        _object_passes(shapes, sensor, spp, seed, path, log, aovs, object_window, result, chunk)
     if shot.objects and not shot.catchers:
         result.notes.append("no shadow catchers: shadow = 1, catcher = 0")
     if catcher_window is not None:
-        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, min(spp, CHUNK_SPP), crop=catcher_window,
-                                           sampler=sampler)
-        _catcher_passes(shapes, sensor, spp, seed, path, log, aovs, catcher_window, result)
+        chunk = chunk_spp(catcher_window, spp, jit)
+        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, chunk, crop=catcher_window, sampler=sampler)
+        _catcher_passes(shapes, sensor, spp, seed, path, log, aovs, catcher_window, result, chunk)
     t = time.perf_counter()
     aovs["depth"] = _depth_pass(shot, shapes, seed)
     result.seconds["depth"] = time.perf_counter() - t
