@@ -249,33 +249,6 @@ def test_a_mirrored_copy_is_not_counted_twice(room_one):
     assert copies and all(b["scale"] < 0.5 for b in copies)
 
 
-def test_an_untrusted_fit_takes_every_hypothesis_back_toward_its_prior(room_one):
-    """Room 1's 90-degree photo, mirrored into a panorama, over a wrong room
-    (a sphere of 1.5 m): the fit is hardly trusted, so each basis goes back
-    toward its prior mean by the trust: the seen lights toward 1 (as
-    estimated), the fill's copies and any missing light toward 0 (the
-    hypothesis the data could not show); none is left at a scale that only
-    the untrusted fit set."""
-    from depthlight_usd.core.sampling import sample_panorama_for_camera
-    from depthlight_usd.stages.panorama import fill_classical, project_photo
-
-    r, ldr, _truth, dist = room_one
-    photo = sample_panorama_for_camera(ldr, 90.0, 0.0, 480, 320)
-    seen_pano, mask = project_photo(photo, 90.0, 0.0, 256)
-    filled = fill_classical(photo, seen_pano, mask, 90.0, 0.0, 256)
-    fit = light.fit_lights(filled, inverse_tone_map(filled), mask, np.full_like(dist, 1.5), r.camera_height_m,
-                           fill_copies=True)
-    record = fit.record
-    assert record["trust"] < 0.5, record["residual_rel_median"]
-    kinds = {b["kind"] for b in record["bases"]}
-    assert {"seen", "copy"} <= kinds
-    for basis in record["bases"]:
-        prior_mean = basis["prior"][0]
-        assert prior_mean == (1.0 if basis["kind"] in ("seen", "unseen") else 0.0)
-        assert basis["scale"] == pytest.approx(prior_mean + record["trust"] * (basis["scale_fitted"] - prior_mean),
-                                               abs=1e-3)
-
-
 def test_a_light_the_plate_cannot_see_keeps_its_prior():
     """Camera looking down at the floor; a small lamp on the floor behind it,
     which a learned fill predicted (not a copy): it sends no light straight to

@@ -108,11 +108,9 @@ LOG_PRIOR_KINDS = ("seen",)
 #: residual of the receivers), in units of the fit's expected data error ``solve.DATA_SIGMA`` (10 %):
 #: fully at or below the first, not at all at or above the second, linearly between (:func:`fit_trust`)
 TRUST_RESIDUAL_SIGMAS = (1.0, 2.0)
-#: kinds whose scale the trust blends toward its prior mean, ``s = m + w (s_fit - m)``: the estimate's own
-#: lights toward 1 (as estimated), a copy the fill made and missing light toward 0 (a hypothesis the
-#: untrusted data cannot show: left at their fitted scales, the Cornell box's copies, the box's lamp
-#: behind the camera, held 20.6x the true energy, at 0 6.9x); a sun keeps its own tests
-TRUSTED_KINDS = ("seen", "unseen", "copy", "missing")
+#: kinds whose scale the trust blends toward the estimate's 1: the estimate's own lights (a copy or a
+#: missing light is a hypothesis at prior 0 either way; distrusting the fit does not bring a copy back)
+TRUSTED_KINDS = ("seen", "unseen")
 
 
 class LightFit:
@@ -273,8 +271,7 @@ def _albedo_by_class(albedo, region, region_names):
 
 def fit_trust(residual_rel: float) -> float:
     """Weight ``w`` in [0, 1] of the fitted scales against the estimate's:
-    ``s = m + w (s_fit - m)``, ``m`` the basis' prior mean (1 for the estimate's
-    own lights, 0 for a copy or missing light: ``TRUSTED_KINDS``).
+    ``s = 1 + w (s_fit - 1)`` for the estimate's own lights (``TRUSTED_KINDS``).
 
     ``w = clip((hi - r) / (hi - lo), 0, 1)``, ``r`` the fit's median relative
     residual, ``(lo, hi) = TRUST_RESIDUAL_SIGMAS x DATA_SIGMA`` (10 %, 20 %).
@@ -572,7 +569,7 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         responses = [room.response(src, albedo_unseen) for _n, _k, src, _m, _l in sources]
         responses += [room.response(src, albedo_unseen) for src in sun["sources_small"]]
     trust = fit_trust(result.residual_rel)
-    scales = np.array([b.prior_mean + trust * (s - b.prior_mean) if b.kind in TRUSTED_KINDS else s
+    scales = np.array([1.0 + trust * (s - 1.0) if b.kind in TRUSTED_KINDS else s
                        for b, s in zip(bases, result.scales)])
     unseen_small = bg_full - seen_bg + sum(s * r for s, r in zip(scales, responses))
     refined = recorded.copy()
@@ -745,7 +742,7 @@ def _compute(ctx):
 
 SPEC = StageSpec(
     name="light",
-    version=4,
+    version=3,
     outputs=(layout.PANO_HDR,),
     inputs=_inputs,
     parameters=_parameters,
