@@ -65,7 +65,7 @@ from depthlight_usd.usd.scene import ShotScene
 #: spp per mi.render call at least (and on the scalar variant, always): paces progress lines
 CHUNK_SPP = 16
 #: pixels x spp of one mi.render call on a JIT variant (llvm, cuda), where each call has a fixed cost
-#: (tracing the integrator and launching its kernels: about 0.15 s here) and its wavefront takes memory:
+#: (tracing the integrator and launching its kernels: 0.01-0.05 s here) and its wavefront takes memory:
 #: a window small enough renders its spp in fewer, larger calls (the demo's lighting pass, 75 x 74 px at
 #: 256 spp, kernels cached: 16 calls 1.3-1.4 s, one call 1.1 s); a full 1920 x 1280 frame stays at
 #: CHUNK_SPP (39M lanes, what every call was before)
