@@ -215,10 +215,10 @@ def chunk_spp(window, spp: int, jit: bool) -> int:
     ``spp``."""
     x0, y0, x1, y1 = window
     lanes = LANES_PER_CALL // max((x1 - x0) * (y1 - y0), 1) if jit else CHUNK_SPP
-    return int(max(1, min(spp, max(CHUNK_SPP, lanes))))
+    return int(min(spp, max(CHUNK_SPP, lanes)))
 
 
-def _render_chunks(scene, integrator, spp: int, seed: int, label: str, log, chunk_spp: int = CHUNK_SPP):
+def _render_chunks(scene, integrator, spp: int, seed: int, label: str, log, chunk_spp: int):
     import mitsuba as mi
 
     total, done, start = None, 0, time.perf_counter()
@@ -375,16 +375,19 @@ def _render_passes(shot, *, spp, max_depth, sampling, sampler, seed, crop, repre
         "mask": np.zeros((height, width, 1)),
     }
     path = mi.load_dict({"type": "path", "max_depth": max_depth, "hide_emitters": True})
-    jit = mi.variant().startswith(("llvm", "cuda"))
+    jit = not mi.variant().startswith("scalar")
+
+    def sensor_and_chunk(window):
+        chunk = chunk_spp(window, spp, jit)
+        return mitsuba_scene.sensor_dict(shot.camera, shot.resolution, chunk, crop=window, sampler=sampler), chunk
+
     if object_window is not None:
-        chunk = chunk_spp(object_window, spp, jit)
-        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, chunk, crop=object_window, sampler=sampler)
+        sensor, chunk = sensor_and_chunk(object_window)
         _object_passes(shapes, sensor, spp, seed, path, log, aovs, object_window, result, chunk)
     if shot.objects and not shot.catchers:
         result.notes.append("no shadow catchers: shadow = 1, catcher = 0")
     if catcher_window is not None:
-        chunk = chunk_spp(catcher_window, spp, jit)
-        sensor = mitsuba_scene.sensor_dict(shot.camera, shot.resolution, chunk, crop=catcher_window, sampler=sampler)
+        sensor, chunk = sensor_and_chunk(catcher_window)
         _catcher_passes(shapes, sensor, spp, seed, path, log, aovs, catcher_window, result, chunk)
     t = time.perf_counter()
     aovs["depth"] = _depth_pass(shot, shapes, seed)
