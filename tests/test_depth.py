@@ -141,6 +141,64 @@ def test_furniture_in_front_of_a_wall_does_not_pull_the_wall_in():
     assert np.median(est[above] / true[above]) == pytest.approx(1.0, abs=0.05)
 
 
+def _sunlit_yard(wall_m: float = 6.0, wall_top_m: float = 2.5, shadow_from_m: float = 4.0):
+    """A level yard under a clear sky: walls ``wall_m`` away all round (a square), ``wall_top_m``
+    high, the sky above them; the ground sunlit except the walls' shadows, strips from
+    ``shadow_from_m`` to the walls' feet, lit by the sky alone (darker and bluer), and the walls'
+    faces in the shade too (another material: a step at their feet). ``(true depth, LDR ACEScg,
+    directions, seen mask of a 90 degree view toward +Z, true sky)``."""
+    from depthlight_usd.core.colour import rec709_to_acescg
+
+    dirs = conventions.panorama_directions(WIDTH, HEIGHT)
+    lon = np.pi * (1.0 - 2.0 * (np.arange(WIDTH) + 0.5) / WIDTH)
+    walls = depth.box_wall_distance(lon, np.full(4, wall_m))
+    true = depth.layout_depth(walls, HEIGHT, CAMERA_M, None, 100.0)
+    pts = conventions.camera_position_m(CAMERA_M) + dirs * true[..., None]
+    sky = pts[..., 1] > wall_top_m
+    true = np.where(sky, 100.0, true).astype(np.float32)
+    ground = pts[..., 1] < 1e-3
+    shadowed = ground & (np.maximum(np.abs(pts[..., 0]), np.abs(pts[..., 2])) > shadow_from_m)
+    rec709 = np.empty((HEIGHT, WIDTH, 3))
+    rec709[...] = (0.20, 0.22, 0.28)  # the shaded walls
+    rec709[ground] = (0.60, 0.55, 0.50)  # sunlit ground
+    rec709[shadowed] = (0.12, 0.15, 0.22)  # the same ground in the shade: the sky's light alone
+    rec709[sky] = (0.35, 0.50, 0.80)
+    mask = np.zeros((HEIGHT, WIDTH), np.float32)
+    mask[:, 96:160] = 1
+    return true, rec709_to_acescg(rec709).astype(np.float32), dirs, mask, sky
+
+
+def test_a_clear_sky_at_the_top_of_the_photo_opens_the_room_above(monkeypatch):
+    true, ldr, dirs, mask, sky = _sunlit_yard()
+    found = depth.sky_mask(ldr, mask)
+    assert found is not None
+    assert found[sky].mean() > 0.99 and not found[~sky].any()
+    est = depth.room_prior(ldr, mask, CAMERA_M)
+    np.testing.assert_allclose(est[sky], depth.SKY_M)  # no ceiling: the walls end at the sky, far away
+    seen_walls = (mask > 0) & ~sky & (dirs[..., 1] > -0.2) & (true < 50)
+    # the walls' feet, not their shadows' edges (the strongest edges of the sunlit ground), are the floor
+    # lines: the walls within 5 % of 6 m; taking the shadows' edges put them at 4 m (checked below)
+    assert np.median(est[seen_walls] / true[seen_walls]) == pytest.approx(1.0, abs=0.05)
+    monkeypatch.setattr(depth, "SHADOW_BLUE_SHIFT", np.inf)
+    fooled = depth.room_prior(ldr, mask, CAMERA_M)
+    assert np.median(fooled[seen_walls] / true[seen_walls]) < 0.8
+
+
+def test_a_room_shows_no_sky():
+    # walls and a ceiling of any grey, and a bluish-white ceiling bright as a sky: no blue sky at the top
+    for ceiling in (None, 0.9):
+        _true, ldr, _dirs, mask = _room_photo(3.0, 0.4, ceiling_radiance=ceiling)
+        assert depth.sky_mask(ldr, mask) is None
+    from depthlight_usd.core.colour import acescg_to_rec709, rec709_to_acescg
+
+    _true, ldr, _dirs, mask = _room_photo(3.0, 0.4)
+    cool = acescg_to_rec709(ldr) * np.array([0.8, 0.9, 1.0])  # a cool white balance: blue over red 1.25
+    assert depth.sky_mask(rec709_to_acescg(cool).astype(np.float32), mask) is None
+    # and the test can fail: the same room with a sky's colour at the top of the photo
+    cool[:16] = (0.35, 0.5, 0.8)
+    assert depth.sky_mask(rec709_to_acescg(cool).astype(np.float32), mask) is not None
+
+
 def test_file_method_reads_resizes_and_refuses_bad_values(tmp_path):
     mask = np.zeros((32, 64), np.float32)
     good = tmp_path / "d.exr"

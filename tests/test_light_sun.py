@@ -26,7 +26,7 @@ def _plate_mask(width: int, height: int) -> np.ndarray:
     return ((np.abs(lon) < HALF_FOV_DEG[0]) & (np.abs(lat) < HALF_FOV_DEG[1])).astype(np.float32)
 
 
-def _courtyard(with_sun: bool):
+def _courtyard(with_sun: bool, width: int = 256, spp: int = 32):
     """``(ldr, estimate, seen, depth, camera height, exposure)``: the courtyard's panorama at the camera,
     exposed like the phone's plate; the estimate is the panorama without the sun (the HDR stage knows
     the sky it can see, not a sun above the frame)."""
@@ -36,9 +36,9 @@ def _courtyard(with_sun: bool):
     frame = scenes.Frame.level(c["camera_height_m"])
     shapes = scenes.courtyard_shapes(c)
     no_sun = {k: v for k, v in shapes.items() if k != "sun"}
-    hdr709, depth = scenes.render_panorama(shapes if with_sun else no_sun, frame, 256, 32, seed=3)
-    sky709, _ = scenes.render_panorama(no_sun, frame, 256, 32, seed=4)
-    seen = _plate_mask(256, 128)
+    hdr709, depth = scenes.render_panorama(shapes if with_sun else no_sun, frame, width, spp, seed=3)
+    sky709, _ = scenes.render_panorama(no_sun, frame, width, spp, seed=4)
+    seen = _plate_mask(width, width // 2)
     exposure = scenes.phone_exposure(hdr709[seen > 0])
     ldr = rec709_to_acescg(srgb_decode(scenes.phone_ldr(hdr709, exposure))).astype(np.float32)
     estimate = rec709_to_acescg(exposure * sky709).astype(np.float32)
@@ -75,6 +75,29 @@ def test_a_sun_above_the_frame_is_found_from_the_shadows():
     found = find_sun(fit.radiance_acescg, depth)
     assert found is not None and _angle_deg(found["direction"], sun["direction"]) < 1.5
     assert float(np.mean(found["irradiance_acescg"])) == pytest.approx(found_e, rel=0.05)
+
+
+def test_the_sun_is_found_on_the_room_prior_depth_of_the_plate():
+    """Everything from the photo: the default ``room-prior`` depth sees the clear sky at the plate's top,
+    opens the room above the walls (:func:`depthlight_usd.stages.depth.sky_mask`) and takes the walls'
+    feet, not their shadows' edges, for the floor lines, so the sun search has sky to search and walls
+    where the shadows say."""
+    from depthlight_usd.eval import scenes
+    from depthlight_usd.stages import depth as depth_stage
+
+    ldr, estimate, seen, _true_depth, height_m, exposure = _courtyard(with_sun=True, width=512, spp=64)
+    depth = depth_stage.room_prior(ldr, seen, height_m)
+    assert depth.max() == pytest.approx(depth_stage.SKY_M)  # open above
+    toward, omega, radiance = scenes.courtyard_sun()
+    fit = light.fit_lights(ldr, estimate, seen, depth, height_m, fill_copies=False)
+    sun = fit.record["sun"]
+    print(sun, fit.notes)
+    assert sun["kept"], sun
+    # the issue's bounds: the direction within 10 degrees (measured 4.5 here; at 256 px, 32 spp the ground's
+    # noise hid the walls' feet and it was 25 off, so 512 px at 64 spp) and the energy within 2x
+    assert _angle_deg(sun["direction"], toward) < 10.0
+    true_e = float(np.mean(rec709_to_acescg(exposure * omega * radiance)))
+    assert 0.5 < float(np.mean(sun["irradiance_acescg"])) / true_e < 2.0
 
 
 def test_a_courtyard_without_a_sun_gets_none():

@@ -76,8 +76,10 @@ def _world_truth(world, settings, case: Path) -> dict:
 
 #: for a world with a sun: the hybrid with the HDR estimated from the plate (the sun the light fit finds,
 #: :mod:`depthlight_usd.lightfit.sun`) and the true depth (the room's geometry is not what is measured);
-#: and the same without the light fit's sun search (what the search adds)
-PLATE_SUN, PLATE_NO_SUN = "plate-sun", "plate-no-sun"
+#: the same without the light fit's sun search (what the search adds); and the pipeline's own default
+#: depth, ``room-prior`` (everything from the plate, as a user's shot)
+PLATE_SUN, PLATE_NO_SUN, PLATE_ROOM_PRIOR = "plate-sun", "plate-no-sun", "plate-room-prior"
+PLATE_CONFIGS = (PLATE_SUN, PLATE_NO_SUN, PLATE_ROOM_PRIOR)
 
 
 def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
@@ -88,8 +90,8 @@ def _run(world, case: Path, name: str, preset: str, obj_spec, settings) -> dict:
     method, representation = CONFIGS.get(name, CONFIGS["adaptive-hybrid"])
     shot = case / f"{name}_{preset}"
     start = time.perf_counter()
-    methods, options = {"depth": "file", "emitter": method}, {}
-    if name not in (PLATE_SUN, PLATE_NO_SUN):
+    methods, options = {"depth": "room-prior" if name == PLATE_ROOM_PRIOR else "file", "emitter": method}, {}
+    if name not in PLATE_CONFIGS:
         methods["hdr"], options["hdr"] = "file", {"path": str(case / "true_pano.exr")}
     if name == PLATE_NO_SUN:
         options["light"] = {"find_sun": False}
@@ -180,7 +182,7 @@ def bench_adaptive(out, *, presets=DEFAULT_PRESETS, settings=None, plot=None, pr
         _time_renders(runs, truth["resolution"], settings)
         if world.name.startswith("courtyard"):  # the sun from the plate: errors only, not timed
             runs.update({(name, preset): _run(world, case, name, preset, obj_spec, settings)
-                         for preset in presets for name in (PLATE_SUN, PLATE_NO_SUN)})
+                         for preset in presets for name in PLATE_CONFIGS})
         reference = runs[("uniform", presets[0])]["shot"]
         described = describe_shot(open_shot(reference))
         with_objects, _tries = scenes.render_view_like(
@@ -296,11 +298,12 @@ def _print_table(rows, presets, settings, printer) -> None:
             printer(f"  sun ({r['preset']}, {r['config']}): {r['sun_direction_error_deg']:.2f} deg off, "
                     f"energy x{r['sun_energy_ratio']:.2f}")
         for r in rows:
-            if r["world"] == world and r["config"] in (PLATE_SUN, PLATE_NO_SUN):
+            if r["world"] == world and r["config"] in PLATE_CONFIGS:
                 found = (f"the light fit's sun {r['sun_direction_error_deg']:.1f} deg off, energy "
                          f"x{r['sun_energy_ratio']:.2f}" if "sun_energy_ratio" in r else "no sun")
-                search = "with" if r["config"] == PLATE_SUN else "without"
-                printer(f"  from the plate ({r['preset']}, estimated HDR, true depth, {search} the sun search): "
+                how = {PLATE_SUN: "true depth, with the sun search", PLATE_NO_SUN: "true depth, without the sun search",
+                       PLATE_ROOM_PRIOR: "room-prior depth, with the sun search"}[r["config"]]
+                printer(f"  from the plate ({r['preset']}, estimated HDR, {how}): "
                         f"{found}; shadow direction "
                         f"{r['shadow_direction_deg']:.1f} deg, obj RMSE {r['objects_rmse']:.4f}, shd RMSE "
                         f"{r['shadow_rmse']:.4f}")

@@ -36,6 +36,10 @@ Method ``room-prior`` (default)
     the median over at least ``MIN_CEILING_COLUMNS`` columns, else
     ``DEFAULT_CEILING_M`` (2.7 m). On eval rooms 1-10 a wrong ceiling (the
     old fixed 2.7 m against 2.5-3.0 m) moved the light fit's energy by up to 30 %.
+    Outdoors (no ceiling given and a clear sky at the photo's top,
+    :func:`sky_mask`) there is no ceiling: the sky texels get ``sky_m``
+    and the walls end where the sky begins; the floor lines skip the
+    shadows' edges (:func:`shadow_edges`) and the photo's border rows.
 Method ``file``
     A user depth EXR (metres along the ray, lat-long, channel Z or the
     first one), resized to the panorama. NaN, Inf or non-positive values are
@@ -55,7 +59,7 @@ import numpy as np
 from scipy import ndimage
 
 from depthlight_usd.core import image_io, layout
-from depthlight_usd.core.colour import acescg_to_rec709, srgb_encode
+from depthlight_usd.core.colour import acescg_to_rec709, luminance_rec709, srgb_encode
 from depthlight_usd.core.registry import Registry
 from depthlight_usd.errors import InputFileError, InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec, model_inputs
@@ -75,11 +79,33 @@ MIN_CEILING_COLUMNS = 16
 #: the highest ceiling above the camera the estimate may give (metres): a hall, not a sky
 MAX_CEILING_ABOVE_M = 10.0
 DEFAULT_CEILING_M = 2.7
-#: the room prior's farthest distance (metres): what lies beyond (a sky, an open ceiling) is put there
+#: the room prior's farthest distance (metres): what lies beyond (an open ceiling, the floor at the horizon)
+#: is put there
 FAR_M = 100.0
+#: the distance (metres) of a clear sky the photo shows (:func:`sky_mask`): the file method's farthest, the
+#: far field for objects up to 8 m from the camera (``D_far = r / sin 0.5 deg``, emission/analysis.py), so
+#: the hybrid emitter makes it a dome and its sun a distant light the mesh does not shadow (at ``FAR_M`` the
+#: sky stayed a closed mesh 100 m away that hid the sun from the objects: their shadows 165 degrees off)
+SKY_M = 1000.0
 #: latitudes (degrees) searched for the floor/wall and the wall/ceiling lines
 FLOOR_SEARCH_LAT_DEG = (-75.0, -3.0)
 CEILING_SEARCH_LAT_DEG = (3.0, 75.0)
+#: a clear sky (linear Rec.709): blue at least this many times red (1.5-3 for a clear sky high above the
+#: horizon, the photo's top; the sunlit courtyard's 2.3) and at least green; a room under a cool white
+#: balance reads 1.1-1.25
+SKY_BLUE_OVER_RED = 1.4
+#: ... and at least this share of the luminance of the sky at the photo's top: a surface the sky alone lights
+#: (a shadow, a wall facing away from the sun) is bluish too, but dimmer (its albedo times its view of the
+#: sky: the courtyard's shadowed walls 0.25-0.4 of its sky)
+SKY_MIN_LUMINANCE = 0.5
+#: the photo shows the sky when at least this share of its top row (each seen column's highest texel) is sky
+SKY_TOP_SHARE = 0.5
+#: a shadow's edge on sunlit ground: the dark side is at most 1 / this as bright as the lit side ...
+SHADOW_CONTRAST = 1.5
+#: ... and bluer (blue over red) by at least this factor: lit by the sky alone, not by the sun and the sky
+SHADOW_BLUE_SHIFT = 1.2
+#: rows either side of a row edge where its two sides' colours are read (the blur spreads an edge over ~2)
+SHADOW_SIDE_PX = 2
 
 
 def _strongest_edges(lum: np.ndarray, valid: np.ndarray, edge_contrast: float):
@@ -113,17 +139,98 @@ def _strongest_edges(lum: np.ndarray, valid: np.ndarray, edge_contrast: float):
     return best + 1.0 + np.clip(offset, -0.5, 0.5), confidence
 
 
-def _edge_inputs(pano_ldr: np.ndarray, mask: np.ndarray):
+def _edge_inputs(pano_ldr: np.ndarray, mask: np.ndarray, outdoor: bool = False):
     """Luminance (display-encoded, lightly blurred), the row pairs both seen
-    and away from clipped lights, and each row edge's latitude (degrees)."""
+    and away from clipped lights (and, ``outdoor``, away from the photo's
+    border and not at a shadow's edge: :func:`shadow_edges`), and each row
+    edge's latitude (degrees)."""
     height = mask.shape[0]
     lum = srgb_encode(acescg_to_rec709(pano_ldr)).mean(axis=-1)
     lum = ndimage.gaussian_filter(lum, sigma=EDGE_SIGMA_PX, mode=("nearest", "wrap"))
-    seen = (mask[:-1] > 0) & (mask[1:] > 0)
+    seen = mask > 0
+    if outdoor:
+        # the photo's border rows are blurred with the panorama's fill: without the shadows' edges, the step
+        # there outshone the shaded walls' feet (the sunlit courtyard's back wall at 3.4 m, true 9 m). Indoors
+        # the floor lines outshine it; this margin there moved the walls of 12 eval worlds either way (room 2's
+        # seen depth error 5.4 -> 3.4 %, the modern hall's 23 -> 31 %), so rooms keep their border rows
+        seen = ndimage.binary_erosion(seen, structure=np.ones((3, 1), bool), border_value=1)
     near_light = ndimage.binary_dilation(clipped_mask(pano_ldr), iterations=LIGHT_MARGIN_PX)
-    valid = seen & ~(near_light[:-1] | near_light[1:])
+    valid = seen[:-1] & seen[1:] & ~(near_light[:-1] | near_light[1:])
+    if outdoor:  # the whole blurred edge: the rows next to the test's also stand out
+        valid &= ~ndimage.binary_dilation(shadow_edges(pano_ldr), structure=np.ones((3, 1), bool))
     lat_edge_deg = 90.0 - 180.0 * np.arange(1, height) / height
     return lum, valid, lat_edge_deg
+
+
+def _rec709_blurred(pano_ldr: np.ndarray) -> np.ndarray:
+    rec709 = np.maximum(acescg_to_rec709(np.asarray(pano_ldr, np.float64)[..., :3]), 0.0)
+    return ndimage.gaussian_filter(rec709, sigma=(EDGE_SIGMA_PX, EDGE_SIGMA_PX, 0), mode=("nearest", "wrap", "nearest"))
+
+
+def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
+    """The clear sky of an outdoor photo, ``(H, W)`` bool, or None when the
+    photo's top shows none (a room: its ceiling, a wall).
+
+    A texel is sky-coloured when, in linear Rec.709, ``B >= SKY_BLUE_OVER_RED R``,
+    ``B >= G`` and its luminance is at least ``SKY_MIN_LUMINANCE`` of the
+    median luminance ``Y_top`` of the sky-coloured texels of the photo's top
+    row (each seen column's highest texel); the photo shows the sky when at
+    least ``SKY_TOP_SHARE`` of that row is sky-coloured, and the sky is then
+    every 8-connected region of sky-coloured texels (seen or filled by the
+    panorama stage) that holds one of them. Blue sky light is what makes a
+    clear day's shadows blue (Rayleigh scattering); an overcast sky casts
+    no sun shadow, and the box's ceiling lights a room alike.
+    Reference: Lalonde, Efros and Narasimhan, "Detecting ground shadows in
+    outdoor consumer photographs", ECCV 2010, and "Estimating the natural
+    illumination conditions from a single outdoor image", IJCV 98 (2012),
+    use the sky's colour and its place at the top of the photo the same way.
+    """
+    from depthlight_usd.core.sampling import label_wrapped
+
+    rec709 = np.maximum(acescg_to_rec709(np.asarray(pano_ldr, np.float64)[..., :3]), 0.0)
+    red, green, blue = rec709[..., 0], rec709[..., 1], rec709[..., 2]
+    luminance = luminance_rec709(rec709)
+    blueish = (blue >= SKY_BLUE_OVER_RED * red) & (blue >= green) & (luminance > 0)
+    seen = mask > 0
+    columns = np.flatnonzero(seen.any(axis=0))
+    if columns.size == 0:
+        return None
+    top_rows = seen[:, columns].argmax(axis=0)
+    top_sky = blueish[top_rows, columns]
+    if top_sky.mean() < SKY_TOP_SHARE:
+        return None
+    reference = float(np.median(luminance[top_rows[top_sky], columns[top_sky]]))
+    labels, count = label_wrapped(blueish & (luminance >= SKY_MIN_LUMINANCE * reference))
+    keep = np.unique(labels[top_rows[top_sky], columns[top_sky]])
+    keep = keep[keep > 0]
+    return np.isin(labels, keep) if keep.size else None
+
+
+def shadow_edges(pano_ldr: np.ndarray) -> np.ndarray:
+    """``(H - 1, W)`` bool: the row edges (between rows ``j`` and ``j + 1``)
+    that are a shadow's edge on sunlit ground: the colours ``SHADOW_SIDE_PX``
+    rows either side differ in luminance by at least ``SHADOW_CONTRAST`` and
+    the darker side is bluer (blue over red) by at least ``SHADOW_BLUE_SHIFT``.
+    Sunlit ground is lit by the sun and the sky, its shadow by the sky
+    alone, so across the shadow's edge the colour shifts toward the sky's
+    blue while the material stays; across a wall's foot in the shade both
+    sides share the sky's light and only the albedos differ (the
+    illumination ratio cue of Lalonde et al., ECCV 2010, see
+    :func:`sky_mask`). On the sunlit courtyard the floor lines were the
+    walls' shadows without this test: the box's walls at 1.53 m and 6.95 m
+    against 3 m and 9 m."""
+    rec709 = _rec709_blurred(pano_ldr)
+    k = SHADOW_SIDE_PX
+    height = rec709.shape[0]
+    padded = np.concatenate([np.repeat(rec709[:1], k, axis=0), rec709, np.repeat(rec709[-1:], k, axis=0)])
+    # the edge between rows j and j + 1 (j = 0 .. H - 2): rows j - k + 1 above and j + k below it
+    above, below = padded[1:height], padded[2 * k: 2 * k + height - 1]
+    upper_brighter = (luminance_rec709(above) >= luminance_rec709(below))[..., None]
+    bright, dark = np.where(upper_brighter, above, below), np.where(upper_brighter, below, above)
+    lum_bright, lum_dark = luminance_rec709(bright), luminance_rec709(dark)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shift = (dark[..., 2] / np.maximum(dark[..., 0], 1e-9)) / (bright[..., 2] / np.maximum(bright[..., 0], 1e-9))
+    return (lum_bright >= SHADOW_CONTRAST * np.maximum(lum_dark, 1e-9)) & (shift >= SHADOW_BLUE_SHIFT)
 
 
 def _detect_boundary(edges, edge_contrast, search_lat_deg):
@@ -199,7 +306,8 @@ def layout_depth(wall_m_per_column: np.ndarray, height_px: int, camera_height_m:
 
 @METHODS.register("room-prior", "floor + ceiling + walls fitted to the floor/wall and wall/ceiling lines, scaled by camera height")
 def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | None = None, wall_distance_m: float = 3.0,
-               far_m: float = FAR_M, edge_contrast: float = 3.0, max_wall_m: float = 30.0, depth_file=None):
+               far_m: float = FAR_M, sky_m: float = SKY_M, edge_contrast: float = 3.0, max_wall_m: float = 30.0,
+               depth_file=None):
     """See the module docstring. Returns ``(H, W)`` metres."""
     if not (np.isfinite(edge_contrast) and 1.0 <= edge_contrast <= 100.0):
         raise InvalidParameterError(f"depth option edge_contrast must be 1..100 (times a column's median gradient; "
@@ -207,7 +315,8 @@ def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | Non
     if not (np.isfinite(max_wall_m) and 0 < max_wall_m <= 1000.0):
         raise InvalidParameterError(f"depth option max_wall_m must be a positive number of metres up to 1000, got "
                                     f"{max_wall_m}")
-    for name, value in (("ceiling_height_m", ceiling_height_m), ("wall_distance_m", wall_distance_m), ("far_m", far_m)):
+    for name, value in (("ceiling_height_m", ceiling_height_m), ("wall_distance_m", wall_distance_m), ("far_m", far_m),
+                        ("sky_m", sky_m)):
         if value is not None and not (np.isfinite(value) and value > 0):
             raise InvalidParameterError(f"depth option {name} must be a positive number of metres, got {value}")
     height, width = mask.shape
@@ -215,7 +324,8 @@ def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | Non
     if ceiling_height_m is not None and ceiling_height_m <= h:
         raise InvalidParameterError(f"--ceiling-height {ceiling_height_m:g} m is not above the camera ({h:g} m above the "
                                     "floor): give the ceiling's height above the floor, higher than --camera-height")
-    edges = _edge_inputs(pano_ldr, mask)  # one blur and light mask for the floor and the ceiling lines
+    sky = sky_mask(pano_ldr, mask) if ceiling_height_m is None else None  # a given ceiling: a room
+    edges = _edge_inputs(pano_ldr, mask, outdoor=sky is not None)  # one blur and light mask for both lines
     lat_b, conf = _detect_boundary(edges, edge_contrast, FLOOR_SEARCH_LAT_DEG)
     lon = np.pi * (1.0 - 2.0 * (np.arange(width) + 0.5) / width)
     r_det = np.clip(h / np.tan(np.maximum(-lat_b, 1e-3)), MIN_WALL_M, max_wall_m)
@@ -237,6 +347,8 @@ def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | Non
     else:
         r = r_box
     r = np.clip(r, MIN_WALL_M, far_m)
+    if sky is not None:  # open above: the walls stand as high as the sky's lower edge
+        return np.where(sky, np.float32(max(sky_m, far_m)), layout_depth(r, height, h, None, far_m))
     if ceiling_height_m is None:
         lat_c, conf_c = _detect_boundary(edges, edge_contrast, CEILING_SEARCH_LAT_DEG)
         ceiling_height_m = estimate_ceiling_m(lat_c, np.where(good, conf_c, 0.0), r, h) or DEFAULT_CEILING_M
@@ -293,9 +405,19 @@ def _compute(ctx):
     lines = [f"depth {float(depth.min()):.2f} .. {float(depth.max()):.2f} m"]
     if (params.method("depth") or METHODS.default) == "room-prior":  # the zenith ray meets the ceiling: c = h + depth
         zenith_m = float(np.median(depth[0]))
-        far_m = float(params.stage_options("depth").get("far_m", FAR_M))
-        lines.append(f"no ceiling below the far distance ({far_m:g} m): open above" if zenith_m >= far_m * (1 - 1e-6)
-                     else f"ceiling {params.camera_height_m + zenith_m:.2f} m above the floor")
+        options = params.stage_options("depth")
+        far_m = float(options.get("far_m", FAR_M))
+        sky_m = max(float(options.get("sky_m", SKY_M)), far_m)
+        if sky_m > far_m and zenith_m >= sky_m * (1 - 1e-6):
+            from depthlight_usd.core.conventions import pixel_solid_angle_sr
+
+            omega = np.broadcast_to(pixel_solid_angle_sr(depth.shape[1], depth.shape[0]), depth.shape)
+            share = float(omega[depth >= sky_m * (1 - 1e-6)].sum() / omega.sum())
+            lines.append(f"a clear sky at the photo's top: open above, the sky ({100 * share:.0f} % of the sphere) "
+                         f"{sky_m:g} m away")
+        else:
+            lines.append(f"no ceiling below the far distance ({far_m:g} m): open above" if zenith_m >= far_m * (1 - 1e-6)
+                         else f"ceiling {params.camera_height_m + zenith_m:.2f} m above the floor")
     return lines
 
 
