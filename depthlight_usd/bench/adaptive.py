@@ -18,7 +18,9 @@ one render's noise was nearly all of its RMSE, and two seeds of one
 configuration differed by 8 %), the shadow direction error, the
 render's seconds, the emitter's faces, and the emitter's layer bytes
 (``layers/emitter.usda`` + ``layers/emitter_geometry.usdc``); for a world
-with a sun, the distant light's irradiance against the true sun's. A PNG
+with a sun, the distant light's irradiance against the true sun's, and the
+sun from the plate (:data:`PLATE_CONFIGS`: the HDR estimated, with the
+true depth or the default ``room-prior`` one; errors only, not timed). A PNG
 plots object RMSE against render seconds.
 
 Render seconds
