@@ -99,7 +99,15 @@ SKY_BLUE_OVER_RED = 1.4
 #: sky: the courtyard's shadowed walls 0.25-0.4 of its sky)
 SKY_MIN_LUMINANCE = 0.5
 #: the photo shows the sky when at least this share of its top row (each seen column's highest texel) is sky
-SKY_TOP_SHARE = 0.5
+#: (blue, or the glow of a low sun next to it) and at least ``SKY_BLUE_SHARE`` blue. Measured on 16 crops
+#: (8 headings, pitch 0 and 15 degrees, 75 degrees wide) of each ``../shared/data/hdri`` panorama: the
+#: indoor ones' top rows at most 0.36 sky (the vestibule's windows), the outdoor ones' 0.71-1.0 where
+#: any of it was blue; eval rooms 1-10 and the two XML scenes 0
+SKY_TOP_SHARE = 0.6
+SKY_BLUE_SHARE = 0.05
+#: a seen texel whose channels each differ from every 4-neighbour's by less than this (relative) is smooth: a
+#: sky's glow changes by under 1 % a texel at the pipeline's 2048 px, an 8-bit photo's steps are 1-4 %
+SKY_SMOOTH_REL = 0.08
 #: a shadow's edge on sunlit ground: the dark side is at most 1 / this as bright as the lit side ...
 SHADOW_CONTRAST = 1.5
 #: ... and bluer (blue over red) by at least this factor: lit by the sky alone, not by the sun and the sky
@@ -171,14 +179,18 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     """The clear sky of an outdoor photo, ``(H, W)`` bool, or None when the
     photo's top shows none (a room: its ceiling, a wall).
 
-    A texel is sky-coloured when, in linear Rec.709, ``B >= SKY_BLUE_OVER_RED R``,
+    A texel is blue sky when, in linear Rec.709, ``B >= SKY_BLUE_OVER_RED R``,
     ``B >= G`` and its luminance is at least ``SKY_MIN_LUMINANCE`` of the
-    median luminance ``Y_top`` of the sky-coloured texels of the photo's top
-    row (each seen column's highest texel); the photo shows the sky when at
-    least ``SKY_TOP_SHARE`` of that row is sky-coloured, and the sky is then
-    every 8-connected region of sky-coloured texels (seen or filled by the
-    panorama stage) that holds one of them. Blue sky light is what makes a
-    clear day's shadows blue (Rayleigh scattering); an overcast sky casts
+    median luminance ``Y_top`` of the blue texels of the photo's top row
+    (each seen column's highest texel). A seen texel that bright and smooth
+    (each channel within ``SKY_SMOOTH_REL`` of its 4 neighbours') is sky of
+    any colour: the warm glow around a low sun, which a skyline's step
+    separates from the land. The photo shows the sky when at least
+    ``SKY_BLUE_SHARE`` of its top row is blue sky and ``SKY_TOP_SHARE`` sky;
+    the sky is then every 8-connected region of sky texels (seen, or blue
+    where the panorama stage filled) that holds one of the top row's, with
+    what it encloses (the sun's disc, a cloud). Blue sky light is what makes
+    a clear day's shadows blue (Rayleigh scattering); an overcast sky casts
     no sun shadow, and the box's ceiling lights a room alike.
     Reference: Lalonde, Efros and Narasimhan, "Detecting ground shadows in
     outdoor consumer photographs", ECCV 2010, and "Estimating the natural
@@ -196,14 +208,32 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     if columns.size == 0:
         return None
     top_rows = seen[:, columns].argmax(axis=0)
-    top_sky = blueish[top_rows, columns]
+    top_blue = blueish[top_rows, columns]
+    if top_blue.mean() < SKY_BLUE_SHARE:
+        return None
+    reference = float(np.median(luminance[top_rows[top_blue], columns[top_blue]]))
+    bright = luminance >= SKY_MIN_LUMINANCE * reference
+    sky_texel = bright & (blueish | (seen & _smooth(rec709)))
+    top_sky = sky_texel[top_rows, columns]
     if top_sky.mean() < SKY_TOP_SHARE:
         return None
-    reference = float(np.median(luminance[top_rows[top_sky], columns[top_sky]]))
-    labels, count = label_wrapped(blueish & (luminance >= SKY_MIN_LUMINANCE * reference))
+    labels, _count = label_wrapped(sky_texel)
     keep = np.unique(labels[top_rows[top_sky], columns[top_sky]])
     keep = keep[keep > 0]
-    return np.isin(labels, keep) if keep.size else None
+    return ndimage.binary_fill_holes(np.isin(labels, keep)) if keep.size else None
+
+
+def _smooth(rec709: np.ndarray) -> np.ndarray:
+    """Texels whose every channel is within ``SKY_SMOOTH_REL`` (relative) of each 4-neighbour's
+    (columns wrapping round the panorama, rows clamped at the poles)."""
+    smooth = np.ones(rec709.shape[:2], bool)
+    for axis, shift in ((0, 1), (0, -1), (1, 1), (1, -1)):
+        other = np.roll(rec709, shift, axis=axis)
+        if axis == 0:  # no neighbour beyond a pole: the row itself
+            other[0 if shift == 1 else -1] = rec709[0 if shift == 1 else -1]
+        step = np.abs(rec709 - other) / np.maximum(np.maximum(rec709, other), 1e-6)
+        smooth &= step.max(axis=-1) < SKY_SMOOTH_REL
+    return smooth
 
 
 def shadow_edges(pano_ldr: np.ndarray) -> np.ndarray:
