@@ -184,6 +184,22 @@ def test_a_clear_sky_at_the_top_of_the_photo_opens_the_room_above(monkeypatch):
     assert np.median(fooled[seen_walls] / true[seen_walls]) < 0.8
 
 
+def test_a_blue_photo_keeps_its_floor():
+    # a hostile input: every texel a sky's blue. The sky ends 2 degrees below the horizon (a level ground
+    # meets every lower ray), so the floor stays where the camera height puts it
+    from depthlight_usd.core.colour import rec709_to_acescg
+
+    ldr = np.broadcast_to(rec709_to_acescg(np.array([0.35, 0.5, 0.8])), (HEIGHT, WIDTH, 3)).astype(np.float32)
+    mask = np.zeros((HEIGHT, WIDTH), np.float32)
+    mask[:, 96:160] = 1
+    est = depth.room_prior(ldr, mask, CAMERA_M)
+    dirs = conventions.panorama_directions(WIDTH, HEIGHT)
+    assert (est[dirs[..., 1] < -np.sin(np.radians(2.0))] < depth.FAR_M).all()
+    steep = dirs[..., 1] < -0.5  # the floor inside the default 3 m box
+    np.testing.assert_allclose(est[steep], CAMERA_M / -dirs[steep][:, 1], rtol=1e-4)
+    assert (est[dirs[..., 1] > 0.1] == depth.SKY_M).all()
+
+
 def test_a_room_shows_no_sky():
     # walls and a ceiling of any grey, and a bluish-white ceiling bright as a sky: no blue sky at the top
     for ceiling in (None, 0.9):

@@ -108,6 +108,9 @@ SKY_BLUE_SHARE = 0.05
 #: a seen texel whose channels each differ from every 4-neighbour's by less than this (relative) is smooth: a
 #: sky's glow changes by under 1 % a texel at the pipeline's 2048 px, an 8-bit photo's steps are 1-4 %
 SKY_SMOOTH_REL = 0.08
+#: the sky reaches at most this far below the horizon (degrees): a level ground at the camera's height h
+#: meets every lower ray within h / tan(2 deg) = 29 h, so bluer texels below are ground or a wall
+SKY_BELOW_HORIZON_DEG = 2.0
 #: a shadow's edge on sunlit ground: the dark side is at most 1 / this as bright as the lit side ...
 SHADOW_CONTRAST = 1.5
 #: ... and bluer (blue over red) by at least this factor: lit by the sky alone, not by the sun and the sky
@@ -185,7 +188,9 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     (each seen column's highest texel). A seen texel that bright and smooth
     (each channel within ``SKY_SMOOTH_REL`` of its 4 neighbours') is sky of
     any colour: the warm glow around a low sun, which a skyline's step
-    separates from the land. The photo shows the sky when at least
+    separates from the land. No sky lies more than ``SKY_BELOW_HORIZON_DEG``
+    below the horizon (the panorama is level: the camera stage took out
+    its tilt). The photo shows the sky when at least
     ``SKY_BLUE_SHARE`` of its top row is blue sky and ``SKY_TOP_SHARE`` sky;
     the sky is then every 8-connected region of sky texels (seen, or blue
     where the panorama stage filled) that holds one of the top row's, with
@@ -217,7 +222,9 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     top_sky = sky_texel[top_rows, columns]
     if top_sky.mean() < SKY_TOP_SHARE:
         return None
-    labels, _count = label_wrapped(sky_texel)
+    height = sky_texel.shape[0]
+    above = 90.0 - 180.0 * (np.arange(height) + 0.5) / height > -SKY_BELOW_HORIZON_DEG
+    labels, _count = label_wrapped(sky_texel & above[:, None])
     keep = np.unique(labels[top_rows[top_sky], columns[top_sky]])
     keep = keep[keep > 0]
     return ndimage.binary_fill_holes(np.isin(labels, keep)) if keep.size else None
