@@ -50,20 +50,26 @@ def _angle_deg(a, b) -> float:
     return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0))))
 
 
-def test_a_sun_above_the_frame_is_found_from_the_shadows():
+def _fitted_sun(ldr, estimate, seen, depth, height_m, exposure, max_error_deg: float):
+    """The light fit's sun on the courtyard, checked kept and within ``max_error_deg`` of the true
+    direction: ``(fit, sun record, true direction, true irradiance, found irradiance)`` (ACEScg means)."""
     from depthlight_usd.eval import scenes
 
-    ldr, estimate, seen, depth, height_m, exposure = _courtyard(with_sun=True)
     toward, omega, radiance = scenes.courtyard_sun()
     fit = light.fit_lights(ldr, estimate, seen, depth, height_m, fill_copies=False)
     sun = fit.record["sun"]
     print(sun, fit.notes)
     assert sun["kept"], sun
+    assert _angle_deg(sun["direction"], toward) < max_error_deg
+    true_e = float(np.mean(rec709_to_acescg(exposure * omega * radiance)))
+    return fit, sun, toward, true_e, float(np.mean(sun["irradiance_acescg"]))
+
+
+def test_a_sun_above_the_frame_is_found_from_the_shadows():
+    ldr, estimate, seen, depth, height_m, exposure = _courtyard(with_sun=True)
     # the wall's and the back wall's shadows on the ground fix the direction (measured: 3-4 degrees off at
     # 128 px, whose texels are 2.8 degrees)
-    assert _angle_deg(sun["direction"], toward) < 8.0
-    true_e = float(np.mean(rec709_to_acescg(exposure * omega * radiance)))
-    found_e = float(np.mean(sun["irradiance_acescg"]))
+    fit, sun, toward, true_e, found_e = _fitted_sun(ldr, estimate, seen, depth, height_m, exposure, 8.0)
     # the ground measures E sin(el): within 20 % (the sky's own light on the shadowed ground, the fit's
     # albedos and the elevation's error share it); the sun itself within the issue's 2x
     elevation = np.radians(sun["elevation_deg"])
@@ -82,22 +88,15 @@ def test_the_sun_is_found_on_the_room_prior_depth_of_the_plate():
     opens the room above the walls (:func:`depthlight_usd.stages.depth.sky_mask`) and takes the walls'
     feet, not their shadows' edges, for the floor lines, so the sun search has sky to search and walls
     where the shadows say."""
-    from depthlight_usd.eval import scenes
     from depthlight_usd.stages import depth as depth_stage
 
     ldr, estimate, seen, _true_depth, height_m, exposure = _courtyard(with_sun=True, width=512, spp=64)
     depth = depth_stage.room_prior(ldr, seen, height_m)
     assert depth.max() == pytest.approx(depth_stage.SKY_M)  # open above
-    toward, omega, radiance = scenes.courtyard_sun()
-    fit = light.fit_lights(ldr, estimate, seen, depth, height_m, fill_copies=False)
-    sun = fit.record["sun"]
-    print(sun, fit.notes)
-    assert sun["kept"], sun
     # the issue's bounds: the direction within 10 degrees (measured 4.5 here; at 256 px, 32 spp the ground's
     # noise hid the walls' feet and it was 25 off, so 512 px at 64 spp) and the energy within 2x
-    assert _angle_deg(sun["direction"], toward) < 10.0
-    true_e = float(np.mean(rec709_to_acescg(exposure * omega * radiance)))
-    assert 0.5 < float(np.mean(sun["irradiance_acescg"])) / true_e < 2.0
+    _fit, _sun, _toward, true_e, found_e = _fitted_sun(ldr, estimate, seen, depth, height_m, exposure, 10.0)
+    assert 0.5 < found_e / true_e < 2.0
 
 
 def test_a_courtyard_without_a_sun_gets_none():
