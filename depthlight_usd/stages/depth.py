@@ -385,7 +385,7 @@ def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | Non
         r = r_box
     r = np.clip(r, MIN_WALL_M, far_m)
     if sky is not None:  # open above: the walls stand as high as the sky's lower edge
-        return np.where(sky, np.float32(max(sky_m, far_m)), layout_depth(r, height, h, None, far_m))
+        return np.where(sky, np.float32(sky_m), layout_depth(r, height, h, None, far_m))
     if ceiling_height_m is None:
         lat_c, conf_c = _detect_boundary(edges, edge_contrast, CEILING_SEARCH_LAT_DEG)
         ceiling_height_m = estimate_ceiling_m(lat_c, np.where(good, conf_c, 0.0), r, h) or DEFAULT_CEILING_M
@@ -444,12 +444,12 @@ def _compute(ctx):
         zenith_m = float(np.median(depth[0]))
         options = params.stage_options("depth")
         far_m = float(options.get("far_m", FAR_M))
-        sky_m = max(float(options.get("sky_m", SKY_M)), far_m)
-        if sky_m > far_m and zenith_m >= sky_m * (1 - 1e-6):
+        sky_m = float(options.get("sky_m", SKY_M))
+        if sky_m != far_m and abs(zenith_m - sky_m) <= 1e-6 * sky_m:
             from depthlight_usd.core.conventions import pixel_solid_angle_sr
 
             omega = np.broadcast_to(pixel_solid_angle_sr(depth.shape[1], depth.shape[0]), depth.shape)
-            share = float(omega[depth >= sky_m * (1 - 1e-6)].sum() / omega.sum())
+            share = float(omega[np.abs(depth - sky_m) <= 1e-6 * sky_m].sum() / omega.sum())
             lines.append(f"a clear sky at the photo's top: open above, the sky ({100 * share:.0f} % of the sphere) "
                          f"{sky_m:g} m away")
         else:
