@@ -173,11 +173,6 @@ def _edge_inputs(pano_ldr: np.ndarray, mask: np.ndarray, outdoor: bool = False):
     return lum, valid, lat_edge_deg
 
 
-def _rec709_blurred(pano_ldr: np.ndarray) -> np.ndarray:
-    rec709 = np.maximum(acescg_to_rec709(np.asarray(pano_ldr, np.float64)[..., :3]), 0.0)
-    return ndimage.gaussian_filter(rec709, sigma=(EDGE_SIGMA_PX, EDGE_SIGMA_PX, 0), mode=("nearest", "wrap", "nearest"))
-
-
 def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     """The clear sky of an outdoor photo, ``(H, W)`` bool, or None when the
     photo's top shows none (a room: its ceiling, a wall).
@@ -256,7 +251,8 @@ def shadow_edges(pano_ldr: np.ndarray) -> np.ndarray:
     :func:`sky_mask`). On the sunlit courtyard the floor lines were the
     walls' shadows without this test: the box's walls at 1.53 m and 6.95 m
     against 3 m and 9 m."""
-    rec709 = _rec709_blurred(pano_ldr)
+    rec709 = np.maximum(acescg_to_rec709(np.asarray(pano_ldr, np.float64)[..., :3]), 0.0)
+    rec709 = ndimage.gaussian_filter(rec709, sigma=(EDGE_SIGMA_PX, EDGE_SIGMA_PX, 0), mode=("nearest", "wrap", "nearest"))
     k = SHADOW_SIDE_PX
     height = rec709.shape[0]
     padded = np.concatenate([np.repeat(rec709[:1], k, axis=0), rec709, np.repeat(rec709[-1:], k, axis=0)])
