@@ -337,7 +337,7 @@ def layout_depth(wall_m_per_column: np.ndarray, height_px: int, camera_height_m:
     return np.clip(t, 1e-4, far_m).astype(np.float32)
 
 
-@METHODS.register("room-prior", "floor + ceiling + walls fitted to the floor/wall and wall/ceiling lines, scaled by camera height")
+@METHODS.register("room-prior", "floor + ceiling + walls fitted to the floor/wall and wall/ceiling lines, scaled by camera height; open above a clear sky")
 def room_prior(pano_ldr, mask, camera_height_m, *, ceiling_height_m: float | None = None, wall_distance_m: float = 3.0,
                far_m: float = FAR_M, sky_m: float = SKY_M, edge_contrast: float = 3.0, max_wall_m: float = 30.0,
                depth_file=None):
