@@ -184,6 +184,22 @@ def test_a_clear_sky_at_the_top_of_the_photo_opens_the_room_above(monkeypatch):
     assert np.median(fooled[seen_walls] / true[seen_walls]) < 0.8
 
 
+def test_the_sky_holds_the_seen_sun_but_not_the_fills_copy_of_it():
+    # a white sun disc in the photo's sky and the fill's mirrored copy of it behind the camera: the seen one is
+    # sky (far, a distant light's texels), the copy stays out of it (a hypothesis the light fit can take out;
+    # the far field would keep it as estimated: a second sun)
+    from depthlight_usd.core.colour import rec709_to_acescg
+
+    _true, ldr, dirs, mask, _sky = _sunlit_yard()
+    lon = np.degrees(np.arctan2(dirs[..., 0], dirs[..., 2]))
+    lat = np.degrees(np.arcsin(dirs[..., 1]))
+    seen_sun = (np.hypot(lon - 10.0, lat - 40.0) < 4.0)
+    copy = (np.hypot(np.abs(lon) - 170.0, lat - 40.0) < 4.0)
+    ldr[seen_sun | copy] = rec709_to_acescg(np.array([1.0, 1.0, 1.0]))
+    found = depth.sky_mask(ldr, mask)
+    assert found[seen_sun].all() and not found[copy].any()
+
+
 def test_a_blue_photo_keeps_its_floor():
     # a hostile input: every texel a sky's blue. The sky ends 2 degrees below the horizon (a level ground
     # meets every lower ray), so the floor stays where the camera height puts it

@@ -189,7 +189,7 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     ``SKY_BLUE_SHARE`` of its top row is blue sky and ``SKY_TOP_SHARE`` sky;
     the sky is then every 8-connected region of sky texels (seen, or blue
     where the panorama stage filled) that holds one of the top row's, with
-    what it encloses (the sun's disc, a cloud). Blue sky light is what makes
+    what it encloses where the photo saw it (the sun's disc, a cloud). Blue sky light is what makes
     a clear day's shadows blue (Rayleigh scattering); an overcast sky casts
     no sun shadow, and the box's ceiling lights a room alike.
     Reference: Lalonde, Efros and Narasimhan, "Detecting ground shadows in
@@ -222,7 +222,13 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     labels, _count = label_wrapped(sky_texel & above[:, None])
     keep = np.unique(labels[top_rows[top_sky], columns[top_sky]])
     keep = keep[keep > 0]
-    return ndimage.binary_fill_holes(np.isin(labels, keep)) if keep.size else None
+    if not keep.size:
+        return None
+    sky = np.isin(labels, keep)
+    # what the sky encloses where the photo saw it (the sun's disc, a cloud); in the fill a hole is most often
+    # the fill's copy of a seen light (a mirrored sun), a hypothesis the light fit must be free to take out,
+    # which the far field, kept as estimated, is not (a seen sun's copies stayed in the sky 4x its texels)
+    return sky | (ndimage.binary_fill_holes(sky) & seen)
 
 
 def _smooth(rec709: np.ndarray) -> np.ndarray:
