@@ -213,7 +213,7 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
         return None
     reference = float(np.median(luminance[top_rows[top_blue], columns[top_blue]]))
     bright = luminance >= SKY_MIN_LUMINANCE * reference
-    sky_texel = bright & (blueish | (seen & _smooth(rec709)))
+    sky_texel = bright & (blueish | _smooth(rec709, seen & bright & ~blueish))
     top_sky = sky_texel[top_rows, columns]
     if top_sky.mean() < SKY_TOP_SHARE:
         return None
@@ -231,17 +231,21 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     return sky | (ndimage.binary_fill_holes(sky) & seen)
 
 
-def _smooth(rec709: np.ndarray) -> np.ndarray:
-    """Texels whose every channel is within ``SKY_SMOOTH_REL`` (relative) of each 4-neighbour's
-    (columns wrapping round the panorama, rows clamped at the poles)."""
-    smooth = np.ones(rec709.shape[:2], bool)
-    for axis, shift in ((0, 1), (0, -1), (1, 1), (1, -1)):
-        other = np.roll(rec709, shift, axis=axis)
-        if axis == 0:  # no neighbour beyond a pole: the row itself
-            other[0 if shift == 1 else -1] = rec709[0 if shift == 1 else -1]
-        step = np.abs(rec709 - other) / np.maximum(np.maximum(rec709, other), 1e-6)
-        smooth &= step.max(axis=-1) < SKY_SMOOTH_REL
-    return smooth
+def _smooth(rec709: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """``(H, W)`` bool: the texels of ``where`` whose every channel is within ``SKY_SMOOTH_REL``
+    (relative) of each 4-neighbour's (columns wrapping round the panorama, rows clamped at the poles:
+    there the row itself); tested only where asked (the seen, bright texels: a few percent of the sphere)."""
+    height, width = where.shape
+    rows, cols = np.nonzero(where)
+    centre = rec709[rows, cols]
+    ok = np.ones(len(rows), bool)
+    for d_row, d_col in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        other = rec709[np.clip(rows + d_row, 0, height - 1), (cols + d_col) % width]
+        step = np.abs(centre - other) / np.maximum(np.maximum(centre, other), 1e-6)
+        ok &= step.max(axis=-1) < SKY_SMOOTH_REL
+    out = np.zeros_like(where)
+    out[rows[ok], cols[ok]] = True
+    return out
 
 
 def shadow_edges(pano_ldr: np.ndarray) -> np.ndarray:
