@@ -30,12 +30,18 @@ def test_every_object_is_seen_whole_and_clear_of_the_table(seed):
     table = r.table
     camera = np.array([0.0, r.camera_height_m, 0.0])
     radius = worlds.EVAL_OBJECT_RADIUS_M
-    for name, (x, _y, z) in world.positions.items():
-        centre = np.array([x, radius, z])
-        # the sphere stays off the table's footprint
+    for name, (x, y, z) in world.positions.items():
+        centre = np.array([x, y + radius, z])
         dx = max(table["x_m"] - table["half_size_m"][0] - x, 0.0, x - table["x_m"] - table["half_size_m"][0])
         dz = max(table["z_m"] - table["half_size_m"][2] - z, 0.0, z - table["z_m"] - table["half_size_m"][2])
-        assert np.hypot(dx, dz) > radius, (name, centre)
+        if name == "table":
+            # it rests on the top: the room's own scene has a surface right under its base, 0.74 m up
+            assert y == pytest.approx(2.0 * table["half_size_m"][1]) and np.hypot(dx, dz) == 0.0, (name, centre)
+            down = scene.ray_intersect(mi.Ray3f(mi.Point3f(x, y + 0.01, z), mi.Vector3f(0.0, -1.0, 0.0)))
+            assert bool(down.is_valid()) and float(down.t[0]) == pytest.approx(0.01, abs=1e-3)
+        else:
+            # on the floor, off the table's footprint
+            assert y == 0.0 and np.hypot(dx, dz) > radius, (name, centre)
         # points of the sphere's half facing the camera: nothing of the room stands between
         to_camera = (camera - centre) / np.linalg.norm(camera - centre)
         rng = np.random.default_rng(seed)

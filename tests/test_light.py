@@ -359,3 +359,51 @@ def test_a_log_prior_yields_to_clear_evidence_and_holds_without_any():
         assert result.set_by == ["data"]
     alone = _synthetic_fit(0.25, log_prior=True, with_data=False)
     assert alone.scales[0] == pytest.approx(1.0, abs=1e-6) and alone.set_by == ["prior"]
+
+
+def _shadowed_fit(shadowed_share: float, monkeypatch=None, huber_only: bool = False):
+    """The photo of two albedo regions under a fixed background and one light
+    at 2.5x the estimate, with 5 % noise; on ``shadowed_share`` of the
+    receivers, those the light reaches most, something the geometry lacks (a
+    table) blocks 70 % of that light."""
+    from depthlight_usd.lightfit import solve
+
+    if huber_only:
+        monkeypatch.setattr(solve, "OUTLIER_GAIN", 0.0)
+    rng = np.random.default_rng(5)
+    n = 600
+    region = np.repeat([0, 1], n // 2)
+    e0 = np.repeat(rng.uniform(0.5, 2.0, (n, 1)), 3, axis=1)
+    e1 = np.repeat(rng.uniform(0.0, 3.0, (n, 1)), 3, axis=1)
+    albedo = np.array([[0.25, 0.2, 0.15], [0.6, 0.55, 0.45]])
+    lit = np.ones(n)
+    if shadowed_share:
+        floor = np.flatnonzero(region == 0)
+        lit[floor[np.argsort(-e1[floor, 0])[: int(shadowed_share * n)]]] = 0.3
+    observed = albedo[region] / np.pi * (e0 + 2.5 * lit[:, None] * e1) * rng.normal(1.0, 0.05, (n, 1))
+    basis = solve.Basis("seen-1", "seen", 1.0, float(np.log(2.0)), e1, log_prior=True)
+    return solve.fit(observed, region, 2, e0, [basis])
+
+
+def test_a_shadow_the_geometry_lacks_is_left_out_of_the_fit(monkeypatch):
+    """Eval room 2's failure in small: a table the box room lacks shadows the
+    floor in front of the window (here a tenth of the receivers). Huber's
+    loss still lets them pull the light down (below 2, the truth 2.5); the
+    redescending rounds (Tukey's biweight from the Huber fit) drop them, the
+    rest fit to the noise (the median residual falls below 0.7x), and that
+    fit is kept: within 5 % of the truth (the 5 % noise and the prior's
+    pull), the floor's albedo within 5 %."""
+    mm = _shadowed_fit(0.1)
+    assert mm.estimator == "biweight" and mm.residual_rel < 0.7 * mm.residual_rel_huber
+    assert mm.scales[0] == pytest.approx(2.5, rel=0.05)
+    assert mm.albedo[0] == pytest.approx([0.25, 0.2, 0.15], rel=0.05)
+    huber = _shadowed_fit(0.1, monkeypatch, huber_only=True)
+    assert huber.estimator == "huber" and huber.scales[0] < 2.0
+
+
+def test_without_outliers_the_huber_fit_is_kept():
+    """Noise alone: the biweight fit re-renders the photo no better, so the
+    Huber fit (more efficient at such errors) stays, and finds the light."""
+    clean = _shadowed_fit(0.0)
+    assert clean.estimator == "huber" and clean.residual_rel_huber == pytest.approx(clean.residual_rel, rel=1e-6)
+    assert clean.scales[0] == pytest.approx(2.5, rel=0.05)

@@ -228,7 +228,7 @@ def run_case(world, position: str, obj: str, size: dict, work: Path, config=None
     ratio = with_objects.mean(axis=-1) / np.maximum(plate_hdr.mean(axis=-1), 1e-9)
     near = near_object(object_px)
     shadow_px = (ratio < SHADOW_RATIO) & (aovs["depthlight"]["mask"][..., 0] <= 0) & near
-    base = np.array([at[0], 0.0, at[2]])
+    base = np.array(at, dtype=np.float64)  # where the object rests: the floor, a platform, a table top
     contact = project_points(described.camera, base[None], resolution)[0][0]
     # shadows for the direction metric: below the threshold and near the object only, for the truth and
     # every estimate alike (render noise elsewhere is no shadow); a true shadow centred within a tenth of

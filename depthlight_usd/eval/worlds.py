@@ -45,10 +45,15 @@ class World:
     unseen_light: bool = False
 
 
-def object_positions(r, fov_deg: float) -> dict:
-    """Floor positions in view: ``near`` the window's side, ``far`` on the
-    other, and ``shadowed``: on the camera's side of the table, in the shadow
-    it casts from the window and the lamp beyond it, when that spot is in view.
+def object_positions(r, fov_deg: float, aspect: float = 0.75) -> dict:
+    """Positions in view: on the floor ``near`` the window's side, ``far`` on
+    the other, and ``shadowed``: on the camera's side of the table, in the
+    shadow it casts from the window and the lamp beyond it, when that spot is
+    in view; and ``table``: on the table top's centre (the issue's "objects on
+    the floor and on the table"; the room prior's depth has no table, so the
+    pipeline's catcher there is a ``placed`` one at the object's base), when
+    the sphere there is inside the frame's middle 80 % (``aspect``: plate
+    height / width).
 
     ``near`` and ``far`` sit 2.8 m ahead, or nearer along the same camera ray
     (so at the same place in the image) where the table would hold or hide
@@ -80,6 +85,11 @@ def object_positions(r, fov_deg: float) -> dict:
     sz = table["z_m"] - table["half_size_m"][2] - 0.35
     if sz > 2.3 and abs(table["x_m"]) < 0.7 * sz * tan:
         positions["shadowed"] = (float(table["x_m"]), 0.0, float(sz))
+    top_m = 2.0 * table["half_size_m"][1]
+    centre_below_camera_m = r.camera_height_m - top_m - EVAL_OBJECT_RADIUS_M
+    if (abs(table["x_m"]) < 0.8 * table["z_m"] * tan
+            and abs(centre_below_camera_m) < 0.8 * table["z_m"] * tan * aspect):
+        positions["table"] = (float(table["x_m"]), float(top_m), float(table["z_m"]))
     return positions
 
 
@@ -106,7 +116,7 @@ def procedural(seed: int, fov_deg: float) -> World:
     r = scenes.room(seed)
     name = f"room{seed}" if r.feature == "standard" else f"room{seed}-{r.feature}"
     return World(name, scenes.room_shapes(r), scenes.Frame.level(r.camera_height_m), fov_deg,
-                 object_positions(r, fov_deg), seed, unseen_light=r.unseen_light)
+                 object_positions(r, fov_deg, World.aspect), seed, unseen_light=r.unseen_light)
 
 
 def courtyard(fov_deg: float) -> World:

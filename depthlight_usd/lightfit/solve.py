@@ -56,6 +56,11 @@ EFFECTIVE_SAMPLES = 200
 MAD_TO_SIGMA = 1.4826
 #: rounds of iteratively reweighted least squares (Huber weights on the data only)
 IRLS_ROUNDS = 4
+#: then rounds with Tukey's biweight from the Huber fit, whose solution is kept when it re-renders the
+#: photo to at most ``OUTLIER_GAIN`` x the Huber fit's median residual (module docstring)
+BIWEIGHT_ROUNDS = 2
+BIWEIGHT_C = 4.685
+OUTLIER_GAIN = 0.7
 #: relative-residual floor: B below this radiance counts as this (dark pixels are noise)
 RADIANCE_FLOOR = 1e-3
 #: a log prior is on log(s + this): finite at s = 0, where a light the photo clipped by mistake belongs
@@ -89,6 +94,8 @@ class FitResult:
     iterations: int
     status: str
     data_sigma: float = DATA_SIGMA  # the relative sigma the data were weighed with (module docstring)
+    estimator: str = "huber"      # the robust loss kept: "huber" or "biweight" (module docstring)
+    residual_rel_huber: float = float("nan")  # the Huber fit's median |relative residual|
     notes: list = field(default_factory=list)
 
 
@@ -196,17 +203,34 @@ def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
     upper = np.concatenate([np.full(k, np.inf), np.full(3 * n_regions, RHO_MAX)])
     theta0 = np.clip(theta0, lower, np.where(np.isfinite(upper), upper, theta0 + 1))
     nfev = 0
-    for _irls in range(IRLS_ROUNDS):
-        sol = least_squares(residuals, theta0, jac=jacobian, bounds=(lower, upper), max_nfev=max_iterations,
+
+    def irls_round(theta, weights_sqrt):
+        """One solve at the current weights; then the data's robust sigma and the next weights
+        (``weights_sqrt`` of the standardised residuals: the square roots, as they act on residuals)."""
+        nonlocal nfev, data_sigma, huber
+        sol = least_squares(residuals, theta, jac=jacobian, bounds=(lower, upper), max_nfev=max_iterations,
                             x_scale="jac")
         nfev += sol.nfev
         scales, rho = unpack(sol.x)
         relative = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs
         data_sigma = max(DATA_SIGMA, MAD_TO_SIGMA * float(np.median(relative)))
-        raw = relative / data_sigma
-        # Huber weights: residuals beyond one sigma count linearly (sqrt of the weight on the residual)
-        huber = np.sqrt(np.where(raw <= 1.0, 1.0, 1.0 / np.maximum(raw, 1e-12)))
+        huber = weights_sqrt(relative / data_sigma)
+        return sol, relative
+
+    for _irls in range(IRLS_ROUNDS):
+        sol, relative = irls_round(theta0, huber_weights_sqrt)
         theta0 = sol.x
+    huber_fit = (sol, relative, data_sigma, huber)
+    huber = biweight_weights_sqrt(relative / data_sigma)  # the redescending rounds start from the Huber fit
+    for _irls in range(BIWEIGHT_ROUNDS):
+        sol, relative = irls_round(theta0, biweight_weights_sqrt)
+        theta0 = sol.x
+    residual_huber = float(np.median(huber_fit[1]))
+    estimator = "biweight"
+    if float(np.median(relative)) > OUTLIER_GAIN * residual_huber:
+        sol, relative, data_sigma, huber = huber_fit
+        estimator = "huber"
+    scales, rho = unpack(sol.x)
     jac = jacobian(sol.x)
     try:
         cov = np.linalg.pinv(jac.T @ jac)
@@ -220,4 +244,19 @@ def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
     after = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs
     return FitResult(scales=scales, stderr=stderr, set_by=set_by, albedo=rho,
                      residual_rel=float(np.median(after)), residual_rel_before=float(np.median(before)),
-                     iterations=int(nfev), status=str(sol.message), data_sigma=data_sigma)
+                     iterations=int(nfev), status=str(sol.message), data_sigma=data_sigma, estimator=estimator,
+                     residual_rel_huber=residual_huber)
+
+
+def huber_weights_sqrt(standardised: np.ndarray) -> np.ndarray:
+    """Huber's weights at 1 sigma, as square roots (they multiply residuals):
+    ``w(u) = 1`` for ``|u| <= 1``, ``1 / |u|`` beyond (Huber 1981, "Robust
+    Statistics", 7.7): a residual beyond one sigma counts linearly."""
+    return np.sqrt(np.where(standardised <= 1.0, 1.0, 1.0 / np.maximum(standardised, 1e-12)))
+
+
+def biweight_weights_sqrt(standardised: np.ndarray) -> np.ndarray:
+    """Tukey's biweight at ``BIWEIGHT_C`` sigma, as square roots: ``w(u) = (1 -
+    (u / c)^2)^2`` for ``|u| < c``, 0 beyond (Beaton and Tukey 1974,
+    Technometrics 16(2); ``c = 4.685``: 95 % efficiency at normal errors)."""
+    return np.where(standardised < BIWEIGHT_C, 1.0 - (standardised / BIWEIGHT_C) ** 2, 0.0)

@@ -597,7 +597,8 @@ def fit_lights(pano_ldr_acescg, pano_hdr_acescg, seen_mask, depth_m, camera_heig
         missing_light_let_in=missing_used,
         residual_rel_median=round(result.residual_rel, 4), residual_rel_median_before=round(result.residual_rel_before, 4),
         energy_ratio=round(energy_after / max(energy_before, 1e-30), 4), iterations=result.iterations,
-        data_sigma=round(result.data_sigma, 4),
+        data_sigma=round(result.data_sigma, 4), estimator=result.estimator,
+        residual_rel_median_huber=round(result.residual_rel_huber, 4),
         status=result.status, seconds=round(time.perf_counter() - start, 3))
     data_set = [f"{b['name']} x{b['scale']:.2f}" for b in record["bases"] if b["set_by"] == "data"]
     at_bound = float(np.mean(result.albedo >= solve.RHO_MAX - 1e-6))
