@@ -33,6 +33,16 @@ depth is a guessed box re-renders its photo to 25-45 % (the hdr suite's
 real panoramas), and there a 10 % sigma let the data zero the brightest
 lights' boost against a residual gain of a few percent.
 
+Huber's loss caps an outlier's pull but never drops it: receivers the
+geometry cannot explain (a table the box room lacks, its shadow on the
+floor) still pull every scale. So ``BIWEIGHT_ROUNDS`` more rounds start from
+the Huber fit with Tukey's biweight (Beaton and Tukey 1974, Technometrics
+16(2); the MM-estimator's pattern: a convex start, then a redescending
+loss), and their fit is kept when it re-renders the photo to at most
+``OUTLIER_GAIN`` x the Huber fit's median residual; otherwise the Huber fit
+stays (more efficient when the errors are only noise). docs/stages.md has
+the measurements.
+
 Reported per basis: the scale, its standard error (Gauss-Newton covariance
 ``(J^T J)^-1`` at the solution) and whether the data or the prior set it:
 the data, when they at least halve the prior's sigma.
