@@ -796,7 +796,7 @@ def _add_eval_parser(sub) -> argparse.ArgumentParser:
                                                        "ones in ../shared/data/hdri)")
     e.add_argument("--out", required=True, help="report folder (results.json, summary.md, cases/)")
     e.add_argument("--size", default="small", choices=["small", "full"],
-                   help="scenes small: 2 rooms at 160 px (about 10 min on 2 cores), full: 6 rooms at 480 px; hdri small: "
+                   help="scenes small: 2 rooms at 160 px (about 5 min on 2 cores), full: 6 rooms at 480 px; hdri small: "
                         "3 headings at 75 degrees, full: 8 headings x 60/75/90 degrees; hdr small: 4 panoramas "
                         "(2 indoor, the outdoor ones) at 512 px, full: all at 1024 px")
     e.add_argument("--seeds", help="scenes: procedural room seeds, comma-separated (default: the size's)")
