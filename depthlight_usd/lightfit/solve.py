@@ -64,7 +64,7 @@ DATA_SIGMA = 0.1
 EFFECTIVE_SAMPLES = 200
 #: a normal distribution's sigma per median absolute deviation
 MAD_TO_SIGMA = 1.4826
-#: rounds of iteratively reweighted least squares (Huber weights on the data only)
+#: rounds of iteratively reweighted least squares with Huber weights on the data (the priors stay quadratic)
 IRLS_ROUNDS = 4
 #: then rounds with Tukey's biweight from the Huber fit, whose solution is kept when it re-renders the
 #: photo to at most ``OUTLIER_GAIN`` x the Huber fit's median residual (module docstring)
@@ -171,7 +171,7 @@ def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
     def unpack(theta):
         return theta[:k], theta[k:].reshape(n_regions, 3)
 
-    huber = np.ones_like(observed)  # IRLS weights of the data residuals (the priors stay quadratic)
+    weights = np.ones_like(observed)  # IRLS weights (square roots) of the data residuals; the priors stay quadratic
 
     log_prior = np.array([b.log_prior for b in bases], bool)
 
@@ -185,14 +185,14 @@ def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
 
     def residuals(theta):
         scales, rho = unpack(theta)
-        data = (model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs * (sample_weight / data_sigma) * huber
+        data = (model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs * (sample_weight / data_sigma) * weights
         return np.concatenate([data.ravel(), prior_residuals(scales), ((rho - RHO_PRIOR) / RHO_SIGMA).ravel()])
 
     def jacobian(theta):
         scales, rho = unpack(theta)
         n_rows = n_data + k + 3 * n_regions
         jac = np.zeros((n_rows, len(theta)))
-        scaled = inv_obs * (sample_weight / data_sigma) * huber           # (R, 3)
+        scaled = inv_obs * (sample_weight / data_sigma) * weights  # (R, 3)
         for j in range(k):
             jac[:n_data, j] = (rho[region] / np.pi * bases_e[j] * scaled).ravel()
         total = e0 + (np.tensordot(scales, bases_e, axes=(0, 0)) if k else 0.0)
@@ -217,28 +217,28 @@ def _fit(observed, region, n_regions, e0, bases, max_iterations) -> FitResult:
     def irls_round(theta, weights_sqrt):
         """One solve at the current weights; then the data's robust sigma and the next weights
         (``weights_sqrt`` of the standardised residuals: the square roots, as they act on residuals)."""
-        nonlocal nfev, data_sigma, huber
+        nonlocal nfev, data_sigma, weights
         sol = least_squares(residuals, theta, jac=jacobian, bounds=(lower, upper), max_nfev=max_iterations,
                             x_scale="jac")
         nfev += sol.nfev
         scales, rho = unpack(sol.x)
         relative = np.abs(model_radiance(rho, region, e0, bases_e, scales) - observed) * inv_obs
         data_sigma = max(DATA_SIGMA, MAD_TO_SIGMA * float(np.median(relative)))
-        huber = weights_sqrt(relative / data_sigma)
+        weights = weights_sqrt(relative / data_sigma)
         return sol, relative
 
     for _irls in range(IRLS_ROUNDS):
         sol, relative = irls_round(theta0, huber_weights_sqrt)
         theta0 = sol.x
-    huber_fit = (sol, relative, data_sigma, huber)
-    huber = biweight_weights_sqrt(relative / data_sigma)  # the redescending rounds start from the Huber fit
+    huber_fit = (sol, relative, data_sigma, weights)
+    weights = biweight_weights_sqrt(relative / data_sigma)  # the redescending rounds start from the Huber fit
     for _irls in range(BIWEIGHT_ROUNDS):
         sol, relative = irls_round(theta0, biweight_weights_sqrt)
         theta0 = sol.x
     residual_huber = float(np.median(huber_fit[1]))
     estimator = "biweight"
     if float(np.median(relative)) > OUTLIER_GAIN * residual_huber:
-        sol, relative, data_sigma, huber = huber_fit
+        sol, relative, data_sigma, weights = huber_fit
         estimator = "huber"
     scales, rho = unpack(sol.x)
     jac = jacobian(sol.x)
