@@ -45,7 +45,7 @@ class World:
     unseen_light: bool = False
 
 
-def object_positions(r, fov_deg: float, aspect: float = 0.75) -> dict:
+def object_positions(r, fov_deg: float, aspect: float) -> dict:
     """Positions in view: on the floor ``near`` the window's side, ``far`` on
     the other, and ``shadowed``: on the camera's side of the table, in the
     shadow it casts from the window and the lamp beyond it, when that spot is

@@ -61,6 +61,7 @@ from scipy import ndimage
 from depthlight_usd.core import image_io, layout
 from depthlight_usd.core.colour import acescg_to_rec709, luminance_rec709, srgb_encode
 from depthlight_usd.core.registry import Registry
+from depthlight_usd.core.sampling import label_wrapped, sphere_mean_radiance
 from depthlight_usd.errors import InputFileError, InvalidParameterError
 from depthlight_usd.framework.stage import StageSpec, model_inputs
 from depthlight_usd.lightfit.clusters import clipped_mask
@@ -197,8 +198,6 @@ def sky_mask(pano_ldr: np.ndarray, mask: np.ndarray):
     illumination conditions from a single outdoor image", IJCV 98 (2012),
     use the sky's colour and its place at the top of the photo the same way.
     """
-    from depthlight_usd.core.sampling import label_wrapped
-
     rec709 = np.maximum(acescg_to_rec709(np.asarray(pano_ldr, np.float64)[..., :3]), 0.0)
     red, green, blue = rec709[..., 0], rec709[..., 1], rec709[..., 2]
     luminance = luminance_rec709(rec709)
@@ -452,10 +451,7 @@ def _compute(ctx):
         far_m = float(options.get("far_m", FAR_M))
         sky_m = float(options.get("sky_m", SKY_M))
         if sky_m != far_m and abs(zenith_m - sky_m) <= 1e-6 * sky_m:
-            from depthlight_usd.core.conventions import pixel_solid_angle_sr
-
-            omega = np.broadcast_to(pixel_solid_angle_sr(depth.shape[1], depth.shape[0]), depth.shape)
-            share = float(omega[np.abs(depth - sky_m) <= 1e-6 * sky_m].sum() / omega.sum())
+            share = sphere_mean_radiance((np.abs(depth - sky_m) <= 1e-6 * sky_m).astype(np.float64))
             lines.append(f"a clear sky at the photo's top: open above, the sky ({100 * share:.0f} % of the sphere) "
                          f"{sky_m:g} m away")
         else:
